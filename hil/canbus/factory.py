@@ -1,0 +1,76 @@
+"""The one place that opens python-can buses. Every component takes the ``can.BusABC`` it returns."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import can
+
+from hil.canbus.contract import BusContract
+from hil.errors import BusOpenError
+
+DEFAULT_INTERFACE = "socketcan"
+DEFAULT_CHANNEL = "vcan0"
+# Enough for ~1 s of a fully loaded 500 kbit/s bus (about 3,700 frames of 16-byte skbs and
+# their overhead); the kernel default holds only a few hundred frames.
+DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
+
+
+def kernel_filters(contract: BusContract, names: Iterable[str]) -> list[dict[str, Any]]:
+    """python-can ``can_filters`` that pass exactly the named 11-bit frames."""
+    return [
+        {"can_id": contract.message(n).frame_id, "can_mask": 0x7FF, "extended": False}
+        for n in names
+    ]
+
+
+def make_bus(
+    interface: str = DEFAULT_INTERFACE,
+    channel: str = DEFAULT_CHANNEL,
+    *,
+    can_filters: Sequence[dict[str, Any]] | None = None,
+    receive_own_messages: bool = False,
+    rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
+    **kwargs: Any,
+) -> can.BusABC:
+    """Open a bus; any failure becomes one :class:`BusOpenError` line that says what to do."""
+    if interface not in can.VALID_INTERFACES:
+        known = ", ".join(sorted(can.VALID_INTERFACES))
+        raise BusOpenError(f"unknown python-can interface {interface!r} (known: {known})")
+    try:
+        bus = can.Bus(
+            interface=interface,
+            channel=channel,
+            can_filters=list(can_filters) if can_filters else None,
+            receive_own_messages=receive_own_messages,
+            **kwargs,
+        )
+    except Exception as exc:  # python-can backends raise CanError, OSError, ValueError, ...
+        raise BusOpenError(_open_error(interface, channel, exc)) from None
+    if interface == "socketcan":
+        _enlarge_rcvbuf(bus, rcvbuf_bytes)
+    return bus
+
+
+def _open_error(interface: str, channel: str, exc: Exception) -> str:
+    text = f"cannot open {interface} channel {channel!r}: {exc}"
+    if interface == "socketcan":
+        if isinstance(exc, OSError) and exc.errno == 97 or "Address family" in str(exc):
+            text += (" (this kernel has no SocketCAN; use --interface virtual, or run the vcan "
+                     "suite with tests/vcan_vm.py)")
+        elif "No such device" in str(exc):
+            text += (f" (create it: sudo modprobe vcan && sudo ip link add dev {channel} type vcan"
+                     f" && sudo ip link set up {channel})")
+    return text
+
+
+def _enlarge_rcvbuf(bus: can.BusABC, rcvbuf_bytes: int) -> None:
+    sock = getattr(bus, "socket", None)
+    if sock is None:
+        return
+    try:  # SO_RCVBUFFORCE ignores rmem_max but needs CAP_NET_ADMIN
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, rcvbuf_bytes)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)

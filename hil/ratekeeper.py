@@ -1,0 +1,43 @@
+"""Drift-free periodic scheduling on an injected monotonic clock.
+
+Deadlines are ``start + k * period``; they never accumulate the jitter of ``sleep``. A cycle
+that finishes after the next deadline has passed makes the keeper skip every deadline already
+in the past (counted in ``missed_total``) instead of running late cycles back to back.
+"""
+
+from __future__ import annotations
+
+import math
+
+from hil.clock import Clock
+
+
+class RateKeeper:
+    def __init__(self, period_s: float, clock: Clock, start_s: float | None = None) -> None:
+        if not (period_s > 0 and math.isfinite(period_s)):
+            raise ValueError(f"period must be a positive number of seconds, got {period_s!r}")
+        self.period_s = period_s
+        self._clock = clock
+        self._deadline_s = clock.now() if start_s is None else start_s
+        self.cycles = 0
+        self.missed_total = 0
+        self.last_lag_s = 0.0
+
+    @property
+    def deadline_s(self) -> float:
+        """Start time of the current cycle."""
+        return self._deadline_s
+
+    def wait(self) -> int:
+        """Sleep until the next deadline; return how many deadlines were missed (0 = on time)."""
+        now_s = self._clock.now()
+        self.last_lag_s = now_s - self._deadline_s
+        self._deadline_s += self.period_s
+        missed = 0
+        if now_s > self._deadline_s:
+            missed = int((now_s - self._deadline_s) // self.period_s) + 1
+            self._deadline_s += missed * self.period_s
+            self.missed_total += missed
+        self.cycles += 1
+        self._clock.sleep_until(self._deadline_s)
+        return missed
