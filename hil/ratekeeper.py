@@ -18,7 +18,8 @@ class RateKeeper:
             raise ValueError(f"period must be a positive number of seconds, got {period_s!r}")
         self.period_s = period_s
         self._clock = clock
-        self._deadline_s = clock.now() if start_s is None else start_s
+        self._start_s = clock.now() if start_s is None else start_s
+        self._k = 0  # index of the current deadline: start + k * period, never a running sum
         self.cycles = 0
         self.missed_total = 0
         self.last_lag_s = 0.0
@@ -26,18 +27,19 @@ class RateKeeper:
     @property
     def deadline_s(self) -> float:
         """Start time of the current cycle."""
-        return self._deadline_s
+        return self._start_s + self._k * self.period_s
 
     def wait(self) -> int:
         """Sleep until the next deadline; return how many deadlines were missed (0 = on time)."""
         now_s = self._clock.now()
-        self.last_lag_s = now_s - self._deadline_s
-        self._deadline_s += self.period_s
+        self.last_lag_s = now_s - self.deadline_s
+        self._k += 1
         missed = 0
-        if now_s > self._deadline_s:
-            missed = int((now_s - self._deadline_s) // self.period_s) + 1
-            self._deadline_s += missed * self.period_s
+        late_s = now_s - self.deadline_s
+        if late_s > 0:  # a deadline exactly at "now" is on time
+            missed = math.ceil(late_s / self.period_s)
+            self._k += missed
             self.missed_total += missed
         self.cycles += 1
-        self._clock.sleep_until(self._deadline_s)
+        self._clock.sleep_until(self.deadline_s)
         return missed

@@ -64,7 +64,9 @@ class BusContract:
             return self.messages[name]
         except KeyError:
             known = ", ".join(sorted(self.messages))
-            raise ContractError(f"no message {name!r} in {self.path.name} (known: {known})") from None
+            raise ContractError(
+                f"no message {name!r} in {self.path.name} (known: {known})"
+            ) from None
 
     def cantools_message(self, name: str) -> Message:
         return self.db.get_message_by_name(name)
@@ -86,7 +88,9 @@ def _parse_data_ids(text: str, where: str) -> tuple[int, ...]:
     try:
         ids = tuple(int(tok, 0) for tok in text.replace(",", " ").split())
     except ValueError:
-        raise ContractError(f"{where}: E2E_DataIDList is not a list of integers: {text!r}") from None
+        raise ContractError(
+            f"{where}: E2E_DataIDList is not a list of integers: {text!r}"
+        ) from None
     if len(ids) != PROFILE2_DATA_IDS:
         raise ContractError(f"{where}: profile 2 needs 16 data IDs, got {len(ids)}")
     if any(not 0 <= i <= 0xFF for i in ids):
@@ -133,7 +137,7 @@ def _spec(message: Message, path: Path) -> MessageSpec:
     )
 
 
-def _signal(message: Message, name: str, where: str):  # noqa: ANN202 - cantools Signal
+def _signal(message: Message, name: str, where: str):
     try:
         return message.get_signal_by_name(name)
     except KeyError:
@@ -164,5 +168,6 @@ def _load(path: Path) -> BusContract:
                     f"{spec.name}; data IDs must be unique so a frame cannot pass as another"
                 )
             seen[data_id] = spec.name
-    bitrate = db.dbc.attributes["Baudrate"].value if db.dbc and "Baudrate" in db.dbc.attributes else 500_000
+    attributes = db.dbc.attributes if db.dbc is not None else {}
+    bitrate = attributes["Baudrate"].value if "Baudrate" in attributes else 500_000
     return BusContract(path=path, db=db, bitrate_bps=int(bitrate), messages=specs)

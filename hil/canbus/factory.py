@@ -1,4 +1,4 @@
-"""The one place that opens python-can buses. Every component takes the ``can.BusABC`` it returns."""
+"""The one place that opens python-can buses: components take the ``can.BusABC`` it returns."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ DEFAULT_CHANNEL = "vcan0"
 # Enough for ~1 s of a fully loaded 500 kbit/s bus (about 3,700 frames of 16-byte skbs and
 # their overhead); the kernel default holds only a few hundred frames.
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux value; Python does not export it
 
 
 def kernel_filters(contract: BusContract, names: Iterable[str]) -> list[dict[str, Any]]:
@@ -57,9 +58,9 @@ def make_bus(
 def _open_error(interface: str, channel: str, exc: Exception) -> str:
     text = f"cannot open {interface} channel {channel!r}: {exc}"
     if interface == "socketcan":
-        if isinstance(exc, OSError) and exc.errno == 97 or "Address family" in str(exc):
+        if (isinstance(exc, OSError) and exc.errno == 97) or "Address family" in str(exc):
             text += (" (this kernel has no SocketCAN; use --interface virtual, or run the vcan "
-                     "suite with tests/vcan_vm.py)")
+                     "suite with scripts/vcan_vm.py)")
         elif "No such device" in str(exc):
             text += (f" (create it: sudo modprobe vcan && sudo ip link add dev {channel} type vcan"
                      f" && sudo ip link set up {channel})")
@@ -70,7 +71,16 @@ def _enlarge_rcvbuf(bus: can.BusABC, rcvbuf_bytes: int) -> None:
     sock = getattr(bus, "socket", None)
     if sock is None:
         return
-    try:  # SO_RCVBUFFORCE ignores rmem_max but needs CAP_NET_ADMIN
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, rcvbuf_bytes)
+    try:  # SO_RCVBUFFORCE ignores net.core.rmem_max but needs CAP_NET_ADMIN
+        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, rcvbuf_bytes)
     except OSError:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        try:  # capped at rmem_max; still better than the default
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        except OSError:
+            pass
+
+
+def receive_buffer_bytes(bus: can.BusABC) -> int | None:
+    """The kernel's receive buffer size of a socket-based bus (None for other buses)."""
+    sock = getattr(bus, "socket", None)
+    return None if sock is None else sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

@@ -8,8 +8,14 @@ from dataclasses import dataclass
 
 import can
 
-from hil.canbus.codec import Codec, Decoded, RejectKind, Rejected
-from hil.canbus.e2e import CheckStatus, CounterCheck, E2EStateMachine, StateMachineConfig, StreamState
+from hil.canbus.codec import Codec, Decoded, Rejected, RejectKind
+from hil.canbus.e2e import (
+    CheckStatus,
+    CounterCheck,
+    E2EStateMachine,
+    StateMachineConfig,
+    StreamState,
+)
 
 _SEQUENCE_REJECTS = {
     CheckStatus.WRONG_SEQUENCE: RejectKind.COUNTER_JUMP,

@@ -19,7 +19,9 @@ def positive_seconds(text: str) -> float:
     try:
         value = float(raw) * scale
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a duration: {text!r} (try 10, 10s or 500ms)") from None
+        raise argparse.ArgumentTypeError(
+            f"not a duration: {text!r} (try 10, 10s or 500ms)"
+        ) from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"duration must be positive, got {text!r}")
     return value

@@ -1,0 +1,95 @@
+#!/usr/bin/env bash
+# Idempotent set-up on a Debian/Ubuntu machine with Python 3.11: the virtual environment in
+# .venv with the package and its dev tools, and with --vm the packages the vcan VM harness
+# needs (QEMU, a stock kernel with the vcan module, can-utils, virtme-ng).
+#   scripts/setup.sh [--vm] [--host-can]
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="${HIL_VENV:-$ROOT/.venv}"
+WITH_VM=0
+HOST_CAN=0
+for arg in "$@"; do
+  case "$arg" in
+    --vm) WITH_VM=1 ;;
+    --host-can) HOST_CAN=1 ;;
+    *) echo "setup.sh: unknown option $arg (use --vm, --host-can)" >&2; exit 2 ;;
+  esac
+done
+LOG="$(mktemp -t hil-setup.XXXXXX.log)"
+trap 'rm -f "$LOG"' EXIT
+
+say() { echo "setup: $*" >&2; }
+fail() { say "$*"; [[ -s "$LOG" ]] && tail -n 40 "$LOG" >&2; exit 1; }
+
+as_root() {
+  if [[ $(id -u) -eq 0 ]]; then "$@"
+  elif command -v sudo >/dev/null; then sudo "$@"
+  else fail "need root (or sudo) for: $*"; fi
+}
+
+APT_UPDATED=0
+apt_install() {
+  local missing=() pkg
+  for pkg in "$@"; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
+  done
+  [[ ${#missing[@]} -eq 0 ]] && return 0
+  command -v apt-get >/dev/null || fail "missing system packages ${missing[*]} and no apt-get to install them"
+  if [[ $APT_UPDATED -eq 0 ]]; then
+    say "apt-get update"
+    as_root apt-get update -q >>"$LOG" 2>&1 || fail "apt-get update failed"
+    APT_UPDATED=1
+  fi
+  say "apt-get install ${missing[*]}"
+  as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+    "${missing[@]}" >>"$LOG" 2>&1 || fail "apt-get install ${missing[*]} failed"
+}
+
+# --- Python 3.11+ -----------------------------------------------------------------------
+find_python() {
+  local cand
+  for cand in "${PYTHON:-}" python3.11 python3.12 python3.13 python3; do
+    [[ -n "$cand" ]] && command -v "$cand" >/dev/null || continue
+    if "$cand" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+      echo "$cand"; return 0
+    fi
+  done
+  return 1
+}
+PY="$(find_python)" || { apt_install python3.11 python3.11-venv; PY="$(find_python)"; } ||
+  fail "no Python >= 3.11 found (set PYTHON=/path/to/python3.11)"
+
+if [[ ! -x "$VENV/bin/python" ]]; then
+  say "creating $VENV with $PY"
+  if ! "$PY" -m venv "$VENV" >>"$LOG" 2>&1; then
+    rm -rf "$VENV"
+    apt_install "python$("$PY" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')-venv"
+    "$PY" -m venv "$VENV" >>"$LOG" 2>&1 || fail "cannot create a virtual environment with $PY"
+  fi
+fi
+
+# --- the package ------------------------------------------------------------------------
+EXTRAS="dev"
+[[ $WITH_VM -eq 1 ]] && EXTRAS="dev,vm"
+STAMP="$VENV/.hil-installed-$EXTRAS"
+if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
+  say "pip install -e .[$EXTRAS] (torch is pinned to the CPU wheel; the first run takes minutes)"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
+    >>"$LOG" 2>&1 || fail "pip install failed"
+  touch "$STAMP"
+fi
+
+# --- system packages for the vcan suite -------------------------------------------------
+if [[ $HOST_CAN -eq 1 ]]; then
+  apt_install can-utils iproute2 kmod
+fi
+if [[ $WITH_VM -eq 1 ]]; then
+  kernel_pkg=linux-image-amd64
+  if ! apt-cache show "$kernel_pkg" >/dev/null 2>&1; then
+    [[ $APT_UPDATED -eq 1 ]] || { as_root apt-get update -q >>"$LOG" 2>&1; APT_UPDATED=1; }
+    apt-cache show "$kernel_pkg" >/dev/null 2>&1 || kernel_pkg=linux-image-generic  # Ubuntu
+  fi
+  apt_install qemu-system-x86 "$kernel_pkg" kmod can-utils iproute2 busybox-static
+fi
+say "ready: $VENV"

@@ -1,0 +1,105 @@
+#!/usr/bin/env bash
+# The whole test suite from a fresh clone: set-up, lint, the host tests, and the vcan suite on
+# a real SocketCAN, directly where this kernel has CAN, otherwise inside a VM
+# (scripts/vcan_vm.py). Prints the time split and a closing line with the totals.
+#   HIL_VCAN=auto|host|vm|off   where to run the vcan suite (default auto; off is refused in CI)
+#   extra arguments go to the host pytest run, e.g. scripts/test.sh -k codec
+set -uo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+VENV="${HIL_VENV:-$ROOT/.venv}"
+OUT="$ROOT/.vcan-out"
+mkdir -p "$OUT"
+now() { date +%s.%N; }
+since() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f", b - a }'; }
+
+host_has_can() {
+  python3 -c 'import socket; socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)' \
+    2>/dev/null
+}
+
+MODE="${HIL_VCAN:-auto}"
+if [[ "$MODE" == auto ]]; then
+  if host_has_can; then MODE=host; else MODE=vm; fi
+fi
+case "$MODE" in
+  host) SETUP_ARGS=(--host-can) ;;
+  vm) SETUP_ARGS=(--vm) ;;
+  off)
+    SETUP_ARGS=()
+    if [[ "${CI:-}" == true ]]; then echo "test.sh: HIL_VCAN=off is not allowed in CI" >&2; exit 2; fi ;;
+  *) echo "test.sh: HIL_VCAN must be auto, host, vm or off (got $MODE)" >&2; exit 2 ;;
+esac
+
+t=$(now)
+"$ROOT/scripts/setup.sh" "${SETUP_ARGS[@]}" || exit 1
+T_SETUP=$(since "$t")
+
+STATUS=0
+t=$(now)
+echo "== lint: ruff check"
+"$VENV/bin/ruff" check . || STATUS=1
+echo "== host tests"
+"$VENV/bin/python" -m pytest -m "not vcan" --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
+T_HOST=$(since "$t")
+
+T_BOOT=0; T_VCAN=0; VCAN_WHERE="$MODE"
+if [[ "$MODE" == host ]]; then
+  echo "== vcan tests on this host's SocketCAN"
+  t=$(now)
+  if [[ ! -e /sys/class/net/vcan0 ]]; then
+    as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
+    as_root modprobe vcan && as_root ip link add dev vcan0 type vcan && as_root ip link set up vcan0 ||
+      { echo "test.sh: cannot create vcan0 (needs root)" >&2; STATUS=1; }
+  fi
+  HIL_REQUIRE_VCAN=1 "$VENV/bin/python" -m pytest tests/vcan -m vcan -v \
+    --junitxml="$OUT/vcan-junit.xml" || STATUS=1
+  T_VCAN=$(since "$t")
+elif [[ "$MODE" == vm ]]; then
+  echo "== vcan tests inside a VM (this kernel has no SocketCAN)"
+  "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" || STATUS=1
+  [[ -f "$OUT/vm/vcan-junit.xml" ]] && cp "$OUT/vm/vcan-junit.xml" "$OUT/vcan-junit.xml"
+  if [[ -f "$OUT/vm/vcan-timing.json" ]]; then
+    read -r T_BOOT T_VCAN < <("$VENV/bin/python" -c 'import json,sys; d=json.load(open(sys.argv[1])); print(d["vm_boot_s"], d["vcan_tests_s"])' "$OUT/vm/vcan-timing.json")
+    VCAN_WHERE="VM ($("$VENV/bin/python" -c 'import json,sys; print(json.load(open(sys.argv[1]))["kernel"])' "$OUT/vm/vcan-timing.json"))"
+  fi
+fi
+
+"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" <<'PY'
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+out, mode, where, t_setup, t_host, t_boot, t_vcan, status = sys.argv[1:]
+
+def counts(path):
+    if not path.exists():
+        return None
+    root = ET.parse(path).getroot()
+    suites = [root] if root.tag == "testsuite" else list(root.iter("testsuite"))
+    c = {k: sum(int(s.get(k, 0)) for s in suites) for k in ("tests", "failures", "errors", "skipped")}
+    c["passed"] = c["tests"] - c["failures"] - c["errors"] - c["skipped"]
+    return c
+
+host = counts(Path(out) / "host-junit.xml") or dict(tests=0, passed=0, failures=0, errors=1, skipped=0)
+vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
+print()
+print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s")
+print(f"host tests: {host['passed']} passed, {host['failures'] + host['errors']} failed, {host['skipped']} skipped")
+if mode == "off":
+    print("vcan tests: not run (HIL_VCAN=off)")
+elif vcan is None:
+    print(f"vcan tests: no report from the {where} run")
+else:
+    print(f"vcan tests ({where}): {vcan['tests']} ran, {vcan['passed']} passed, "
+          f"{vcan['failures'] + vcan['errors']} failed, {vcan['skipped']} skipped")
+all_ = [c for c in (host, vcan) if c]
+passed = sum(c["passed"] for c in all_)
+failed = sum(c["failures"] + c["errors"] for c in all_)
+skipped = sum(c["skipped"] for c in all_)
+if mode != "off" and (vcan is None or vcan["tests"] == 0):
+    failed += 1
+print(f"total: {passed} passed, {failed} failed, {skipped} skipped")
+PY
+exit $STATUS

@@ -1,0 +1,67 @@
+"""can-utils as independent peers: ``candump -L`` in the background, helpers for its format."""
+
+from __future__ import annotations
+
+import queue
+import subprocess
+import threading
+import time
+
+import can
+
+# Start-up of anything under the VM's software emulation takes seconds: generous timeouts.
+TIMEOUT_S = 60.0
+SYNC_ID = 0x7FF
+
+
+class Candump:
+    """``candump -L`` as a subprocess whose lines a test can wait for."""
+
+    def __init__(self, channel: str) -> None:
+        self.channel = channel
+        self.proc = subprocess.Popen(["candump", "-L", channel], stdout=subprocess.PIPE,
+                                     text=True, bufsize=1)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def wait_for(self, frame_text: str, sender: can.BusABC | None = None,
+                 marker: can.Message | None = None) -> list[str]:
+        """Collect lines until one contains ``frame_text``; resend ``marker`` meanwhile (a
+        freshly started candump may not be listening yet)."""
+        deadline = time.monotonic() + TIMEOUT_S
+        next_send = 0.0
+        collected: list[str] = []
+        while time.monotonic() < deadline:
+            if sender is not None and marker is not None and time.monotonic() >= next_send:
+                sender.send(marker)
+                next_send = time.monotonic() + 0.5
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            collected.append(line)
+            if frame_text in line:
+                self.seen += collected
+                return collected
+        raise AssertionError(f"candump never showed {frame_text!r}; got {collected[-5:]}")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+
+
+def sync_marker(tag: int) -> can.Message:
+    return can.Message(arbitration_id=SYNC_ID, data=bytes([tag]), is_extended_id=False)
+
+
+def parse_candump_l(line: str) -> tuple[float, str, int, bytes]:
+    """'(1700000000.123456) vcan0 0A0#9C81...' -> (timestamp, channel, id, data)."""
+    stamp, channel, frame = line.split()
+    frame_id, _, data = frame.partition("#")
+    return float(stamp.strip("()")), channel, int(frame_id, 16), bytes.fromhex(data)
