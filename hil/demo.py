@@ -91,14 +91,15 @@ class SensorNode(threading.Thread):
 
     def run(self) -> None:
         t0 = self.keeper.deadline_s
-        tick = 0
+        tick, wheel_slot = 0, -1
         try:
             while not self.stop.is_set():
                 t_s = self.keeper.deadline_s - t0
                 accel, rate = self.drive.imu(t_s)
                 self._send("ImuAccel", accel)
                 self._send("ImuRate", rate)
-                if tick % WHEEL_EVERY_N_IMU == 0:
+                if tick // WHEEL_EVERY_N_IMU > wheel_slot:  # late rather than lost after a skip
+                    wheel_slot = tick // WHEEL_EVERY_N_IMU
                     self._send("WheelSpeeds", self.drive.wheels(t_s))
                 tick += 1 + self.keeper.wait()
         except BaseException as exc:  # reported in the summary, never silently lost

@@ -1,0 +1,97 @@
+"""The ``hil`` command line: subcommands listed, one-line errors, real output."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hil.canbus.vectors import e2e_vectors
+from hil.cli import SUBCOMMANDS, main
+from hil.cli.options import positive_seconds
+from hil.errors import ContractError
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    try:
+        rc = main(list(argv))
+    except SystemExit as exc:  # argparse exits on --help and bad arguments
+        rc = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_help_lists_every_subcommand(capsys):
+    rc, out, _ = run_cli(capsys, "--help")
+    assert rc == 0
+    for name in SUBCOMMANDS:
+        assert f"    {name} " in out
+
+
+def test_the_console_entry_point_runs():
+    out = subprocess.run([sys.executable, "-m", "hil", "--version"], capture_output=True,
+                         text=True, check=True).stdout
+    assert out.startswith("hil ")
+
+
+@pytest.mark.parametrize("argv", [
+    ["--frobnicate"],
+    ["demo", "--frobnicate"],
+    ["demo", "--duration", "-3"],
+    ["demo", "--duration", "soon"],
+    ["dbc", "--bitrate", "0"],
+    ["nosuchcommand"],
+])
+def test_bad_arguments_end_in_one_line(capsys, argv):
+    rc, out, err = run_cli(capsys, *argv)
+    assert rc == 2
+    assert out == ""
+    assert len(err.strip().splitlines()) == 1 and "error:" in err
+    assert "Traceback" not in err
+
+
+def test_user_errors_are_one_line_and_debug_shows_the_traceback(capsys, tmp_path):
+    missing = tmp_path / "none.dbc"
+    rc, _, err = run_cli(capsys, "dbc", "--dbc", str(missing))
+    assert rc == 1
+    assert err.strip() == f"hil dbc: error: DBC file not found: {missing}"
+    with pytest.raises(ContractError):
+        main(["--debug", "dbc", "--dbc", str(missing)])
+
+
+def test_unknown_bus_interface_is_a_one_line_error(capsys):
+    rc, _, err = run_cli(capsys, "demo", "--interface", "nosuchbus", "--duration", "1")
+    assert rc == 1
+    assert len(err.strip().splitlines()) == 2  # the start banner, then the error
+    assert "unknown python-can interface 'nosuchbus'" in err
+
+
+def test_dbc_table_shows_the_worst_case_bus_load(capsys):
+    rc, out, _ = run_cli(capsys, "dbc")
+    assert rc == 0
+    assert "ImuAccel       0x0A0   8      2ms IMU" in out
+    assert out.rstrip().splitlines()[-2].endswith("233200 bit/s = 46.64%")
+
+
+def test_dbc_json_and_bitrate(capsys):
+    rc, out, _ = run_cli(capsys, "dbc", "--json", "--bitrate", "1000000")
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["bitrate_bps"] == 1_000_000
+    assert doc["load_pct"] == pytest.approx(23.32)
+    assert {m["name"] for m in doc["messages"]} >= {"ImuAccel", "PredStatus", "DamperCmd"}
+
+
+def test_dbc_vectors_match_the_library(capsys, contract):
+    rc, out, _ = run_cli(capsys, "dbc", "--vectors", "--json")
+    assert rc == 0
+    assert [v["data"] for v in json.loads(out)] == [
+        v.data.hex().upper() for v in e2e_vectors(contract)]
+
+
+@pytest.mark.parametrize(("text", "seconds"), [
+    ("10", 10.0), ("2.5s", 2.5), ("500ms", 0.5), (" 3S ", 3.0)])
+def test_durations_parse_with_units(text, seconds):
+    assert positive_seconds(text) == pytest.approx(seconds)

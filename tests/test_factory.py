@@ -1,0 +1,67 @@
+"""The bus factory: every component's bus comes from make_bus."""
+
+from __future__ import annotations
+
+import socket
+
+import can
+import pytest
+
+from hil.canbus import kernel_filters, make_bus
+from hil.errors import BusOpenError
+
+
+def _host_has_socketcan() -> bool:
+    try:
+        socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError:
+        return False
+    return True
+
+
+def test_virtual_buses_on_one_channel_see_each_other():
+    a = make_bus("virtual", "factory-test")
+    b = make_bus("virtual", "factory-test")
+    try:
+        a.send(can.Message(arbitration_id=0x0A0, data=b"\x01\x02", is_extended_id=False))
+        msg = b.recv(timeout=1.0)
+        assert msg is not None and msg.arbitration_id == 0x0A0 and bytes(msg.data) == b"\x01\x02"
+        assert a.recv(timeout=0.05) is None  # own messages are not echoed by default
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_software_filters_on_the_virtual_bus(contract):
+    rx = make_bus("virtual", "factory-filter",
+                  can_filters=kernel_filters(contract, ["ImuAccel", "WheelSpeeds"]))
+    tx = make_bus("virtual", "factory-filter")
+    try:
+        for fid in (0x0A0, 0x0A1, 0x0B0, 0x200, 0x1A0):
+            tx.send(can.Message(arbitration_id=fid, data=bytes(8), is_extended_id=False))
+        got = []
+        while (msg := rx.recv(timeout=0.1)) is not None:
+            got.append(msg.arbitration_id)
+        assert got == [0x0A0, 0x0B0]
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+
+def test_kernel_filters_are_exact_11_bit_matches(contract):
+    assert kernel_filters(contract, ["ImuRate"]) == [
+        {"can_id": 0x0A1, "can_mask": 0x7FF, "extended": False}]
+
+
+def test_unknown_interface_is_one_clear_error():
+    with pytest.raises(BusOpenError, match=r"unknown python-can interface 'bogus' \(known: "):
+        make_bus("bogus", "x")
+
+
+@pytest.mark.skipif(_host_has_socketcan(), reason="this kernel has SocketCAN")
+def test_socketcan_on_a_kernel_without_can_says_what_to_do():
+    with pytest.raises(BusOpenError) as info:
+        make_bus("socketcan", "vcan0")
+    text = str(info.value)
+    assert "cannot open socketcan channel 'vcan0'" in text
+    assert "this kernel has no SocketCAN" in text and "\n" not in text
