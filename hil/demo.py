@@ -221,6 +221,7 @@ class DemoReport:
     latency_ms: dict[str, float]
     missed_deadlines: int
     errors: list[str] = field(default_factory=list)
+    interrupted: bool = False
 
     @property
     def faults_all_detected(self) -> bool:
@@ -253,16 +254,20 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
         listeners.append(logger)
     notifier = can.Notifier(monitor_bus, listeners, timeout=0.05)
     t_start = clock.now()
+    interrupted = False
     try:
         sensor.start()
         if config.inject_faults:
             injector.start()
         next_status = t_start + 0.5
-        while clock.now() - t_start < config.duration_s and sensor.is_alive():
-            clock.sleep_until(min(next_status, t_start + config.duration_s))
-            if status is not None and clock.now() >= next_status:
-                status(_status_line(clock.now() - t_start, monitor, receiver, contract))
-                next_status += 0.5
+        try:
+            while clock.now() - t_start < config.duration_s and sensor.is_alive():
+                clock.sleep_until(min(next_status, t_start + config.duration_s))
+                if status is not None and clock.now() >= next_status:
+                    status(_status_line(clock.now() - t_start, monitor, receiver, contract))
+                    next_status += 0.5
+        except KeyboardInterrupt:
+            interrupted = True  # Ctrl-C: stop the nodes and report what ran so far
     finally:
         t_stop = clock.now()
         stop.set()
@@ -292,6 +297,7 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
                     "max": float(lat.max())},
         missed_deadlines=sensor.keeper.missed_total,
         errors=errors,
+        interrupted=interrupted,
     )
 
 
@@ -309,7 +315,8 @@ def _status_line(t_s: float, monitor: Monitor, receiver: FrameReceiver,
 
 
 def format_report(report: DemoReport, contract: BusContract) -> str:
-    lines = [f"demo: {report.duration_s:.1f} s of sensor traffic on the bus", ""]
+    lines = [f"demo: {report.duration_s:.1f} s of sensor traffic on the bus"
+             + (" (interrupted)" if report.interrupted else ""), ""]
     lines.append(f"{'stream':<12} {'sent':>7} {'accepted':>9} {'rate Hz':>8} {'DBC Hz':>7} "
                  f"{'state':<8} {'transitions':>11}")
     for name in SENSOR_STREAMS:

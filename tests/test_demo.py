@@ -73,3 +73,21 @@ def test_cli_demo_prints_the_summary(capsys):
     assert rc == 0
     assert "result: OK, every injected fault was detected and counted" in out
     assert "bus load measured (exact bit stuffing)" in out
+
+
+def test_ctrl_c_ends_the_demo_with_the_summary_so_far():
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "demo", "--duration", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    assert proc.stderr.readline().startswith("hil demo: virtual bus")  # started
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert "(interrupted)" in out.splitlines()[0]
+    assert "result: OK" in out

@@ -164,7 +164,8 @@ class Codec:
         try:
             return self._decode(msg)
         except Exception as exc:  # a last line of defence: a loop must never die on input
-            return Rejected(RejectKind.MALFORMED, int(getattr(msg, "arbitration_id", -1) or -1),
+            fid = getattr(msg, "arbitration_id", None)
+            return Rejected(RejectKind.MALFORMED, fid if isinstance(fid, int) else -1,
                             float(getattr(msg, "timestamp", 0.0) or 0.0),
                             f"undecodable frame: {type(exc).__name__}: {exc}")
 
@@ -172,7 +173,7 @@ class Codec:
         ts = float(msg.timestamp)
         fid = int(msg.arbitration_id)
         if msg.is_error_frame:
-            return Rejected(RejectKind.ERROR_FRAME, fid, ts, "error frame")
+            return Rejected(RejectKind.ERROR_FRAME, fid, ts, f"error frame (class 0x{fid:X})")
         if msg.is_remote_frame:
             return Rejected(RejectKind.REMOTE_FRAME, fid, ts, f"remote frame {_fmt_id(fid)}")
         if msg.is_fd:
@@ -186,8 +187,8 @@ class Codec:
         data = bytes(msg.data)
         if len(data) != spec.length_bytes or msg.dlc != spec.length_bytes:
             return Rejected(RejectKind.WRONG_DLC, fid, ts,
-                            f"{spec.name} ({_fmt_id(fid)}): {len(data)} bytes, "
-                            f"expected {spec.length_bytes}")
+                            f"{spec.name} ({_fmt_id(fid)}): DLC {msg.dlc} with {len(data)} "
+                            f"data bytes, expected {spec.length_bytes}")
         if spec.protected and not e2e.crc_ok(data, spec.data_ids):
             return Rejected(RejectKind.BAD_CRC, fid, ts,
                             f"{spec.name} ({_fmt_id(fid)}): CRC 0x{data[0]:02X}, expected "

@@ -120,7 +120,8 @@ def _spec(message: Message, path: Path) -> MessageSpec:
         raise ContractError(f"{where}: unsupported E2E_Profile {profile!r} (supported: P02)")
     max_delta = int(_attr(message, "E2E_MaxDeltaCounter", 2) or 2)  # type: ignore[call-overload]
     receivers = sorted({r for s in message.signals for r in s.receivers})
-    payload = tuple(s.name for s in message.signals if s.name not in (crc_name, counter_name))
+    e2e_signals = (crc_name, counter_name) if profile else ()
+    payload = tuple(s.name for s in message.signals if s.name not in e2e_signals)
     return MessageSpec(
         name=message.name,
         frame_id=message.frame_id,

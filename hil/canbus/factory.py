@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -74,10 +75,8 @@ def _enlarge_rcvbuf(bus: can.BusABC, rcvbuf_bytes: int) -> None:
     try:  # SO_RCVBUFFORCE ignores net.core.rmem_max but needs CAP_NET_ADMIN
         sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, rcvbuf_bytes)
     except OSError:
-        try:  # capped at rmem_max; still better than the default
+        with contextlib.suppress(OSError):  # capped at rmem_max; better than the default
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
-        except OSError:
-            pass
 
 
 def receive_buffer_bytes(bus: can.BusABC) -> int | None:

@@ -17,6 +17,9 @@ from hil.canbus.e2e import (
     StreamState,
 )
 
+# Rejects of a standard data frame with a stream's identifier: errors of that stream. (An
+# extended or error frame whose id bits happen to equal a stream's id is not one.)
+_STREAM_ERRORS = {RejectKind.BAD_CRC, RejectKind.WRONG_DLC, RejectKind.OUT_OF_RANGE}
 _SEQUENCE_REJECTS = {
     CheckStatus.WRONG_SEQUENCE: RejectKind.COUNTER_JUMP,
     CheckStatus.REPEATED: RejectKind.REPEATED,
@@ -80,7 +83,8 @@ class FrameReceiver:
             return result
         status = stream.counter.check(result.counter)
         stream.sm.update(status)
-        stream.last_rx_s = now_s
+        if status is not CheckStatus.REPEATED:  # a stuck sender does not keep a stream fresh
+            stream.last_rx_s = now_s
         kind = _SEQUENCE_REJECTS.get(status)
         if kind is not None:
             rejected = Rejected(kind, result.frame_id, result.timestamp,
@@ -94,6 +98,8 @@ class FrameReceiver:
 
     def _reject(self, rejected: Rejected) -> None:
         self.rejects[rejected.kind] += 1
+        if rejected.kind not in _STREAM_ERRORS:  # not a data frame of that stream at all
+            return
         spec = self.codec.contract.by_id(rejected.frame_id)
         if spec is None or spec.name not in self._streams:
             return
