@@ -27,6 +27,7 @@ from hil.canbus.e2e import protect
 from hil.canbus.factory import make_bus
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
+from hil.errors import HilError
 from hil.ratekeeper import RateKeeper
 
 G_MPS2 = 9.80665
@@ -240,7 +241,17 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
     contract = load_contract(config.dbc_path)
     codec = Codec(contract)
     stop = threading.Event()
-    buses = [make_bus(config.interface, config.channel) for _ in range(3)]
+    logger = _open_logger(config.record_path) if config.record_path else None
+    buses: list[can.BusABC] = []
+    try:
+        for _ in range(3):
+            buses.append(make_bus(config.interface, config.channel))
+    except BaseException:
+        for bus in buses:
+            bus.shutdown()
+        if logger is not None:
+            logger.stop()
+        raise
     sensor_bus, rogue_bus, monitor_bus = buses
     drive = SyntheticDrive(config.speed_mps, config.seed)
     sensor = SensorNode(sensor_bus, codec, drive, clock, stop)
@@ -249,7 +260,6 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
     receiver = FrameReceiver(codec)
     monitor = Monitor(receiver, clock, on_frame=injector.on_frame)
     listeners: list[can.Listener] = [monitor]
-    logger = can.Logger(config.record_path) if config.record_path else None
     if logger is not None:
         listeners.append(logger)
     notifier = can.Notifier(monitor_bus, listeners, timeout=0.05)
@@ -299,6 +309,13 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
         errors=errors,
         interrupted=interrupted,
     )
+
+
+def _open_logger(path: str) -> can.Listener:
+    try:
+        return can.Logger(path)
+    except Exception as exc:  # unknown suffix (ValueError), missing folder (OSError), ...
+        raise HilError(f"cannot record to {path}: {exc}") from None
 
 
 def _status_line(t_s: float, monitor: Monitor, receiver: FrameReceiver,

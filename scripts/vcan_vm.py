@@ -111,6 +111,10 @@ def main() -> int:
         print(f"vcan_vm: the guest produced no test report (vng exit {rc})", file=sys.stderr)
         return rc or 1
     counts = summarize(junit)
+    # The guest console can lose its last lines at power-off; the report is complete.
+    for case in ET.parse(junit).getroot().iter("testcase"):
+        outcome = next((c.tag for c in case if c.tag in ("failure", "error", "skipped")), "passed")
+        print(f"vcan_vm:   {case.get('classname')}::{case.get('name')} {outcome.upper()}")
     tests_s = float(ET.parse(junit).getroot().iter("testsuite").__next__().get("time", 0.0))
     timing = {"vm_boot_s": round(boot_s or 0.0, 1), "vcan_tests_s": round(tests_s, 1),
               "vm_total_s": round(total_s, 1), "kernel": kernel.name, **counts}

@@ -68,6 +68,15 @@ def test_unknown_bus_interface_is_a_one_line_error(capsys):
     assert "unknown python-can interface 'nosuchbus'" in err
 
 
+def test_unwritable_recording_is_a_one_line_error(capsys, tmp_path):
+    target = tmp_path / "missing-folder" / "run.log"
+    rc, _, err = run_cli(capsys, "demo", "--duration", "1", "--record", str(target))
+    assert rc == 1
+    assert err.strip().splitlines()[-1].startswith(f"hil demo: error: cannot record to {target}")
+    rc, _, err = run_cli(capsys, "demo", "--duration", "1", "--record", str(tmp_path / "x.xyz"))
+    assert rc == 1 and "unknown log format" in err
+
+
 def test_dbc_table_shows_the_worst_case_bus_load(capsys):
     rc, out, _ = run_cli(capsys, "dbc")
     assert rc == 0
