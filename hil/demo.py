@@ -160,8 +160,10 @@ class FaultInjector(threading.Thread):
         self._send(RejectKind.UNKNOWN_ID, arbitration_id=0x7A5, data=bytes(8))
 
     def _replay(self) -> None:
-        # A frame from about 6 cycles ago: its CRC is valid, only the counter gives it away.
-        # Exactly two frames fail the counter check: the replay, and the next genuine frame.
+        # A genuine frame 6 cycles older than the newest one received: its CRC is valid, only
+        # the counter gives it away. Exactly two frames fail the counter check: the replay and
+        # the next genuine frame -- as long as the receiver is less than 8 frames (16 ms)
+        # behind, beyond which the 4-bit counter wraps into the accepted window.
         old = self.captured[1]
         self.bus.send(can.Message(arbitration_id=old.arbitration_id, is_extended_id=False,
                                   data=bytes(old.data)))
@@ -199,12 +201,13 @@ class Monitor(can.Listener):
             if not msg.is_error_frame:
                 self.bits += exact_frame_bits(msg.arbitration_id, bytes(msg.data),
                                               msg.is_extended_id)
-            if isinstance(result, Decoded):
+            accepted = isinstance(result, Decoded)
+            if accepted:
                 self.frames[result.name] += 1
                 self.latest[result.name] = result
                 if msg.timestamp:
                     self.latency_s.append(wall_s - msg.timestamp)
-        if self._on_frame is not None:
+        if accepted and self._on_frame is not None:  # the rogue node replays genuine frames only
             self._on_frame(msg)
 
 
@@ -235,8 +238,14 @@ class DemoReport:
                 all(s == "valid" for s in self.stream_states.values()))
 
 
+MIN_FAULT_DURATION_S = 1.0  # the last fault needs time for the stream to recover before the end
+
+
 def run_demo(config: DemoConfig, clock: Clock | None = None,
              status: Callable[[str], None] | None = None) -> DemoReport:
+    if config.inject_faults and config.duration_s < MIN_FAULT_DURATION_S:
+        raise HilError(f"a demo with fault injection needs at least {MIN_FAULT_DURATION_S:g} s "
+                       f"(got {config.duration_s:g} s); add --no-faults for shorter runs")
     clock = clock or MonotonicClock()
     contract = load_contract(config.dbc_path)
     codec = Codec(contract)

@@ -24,7 +24,7 @@ fail() { say "$*"; [[ -s "$LOG" ]] && tail -n 40 "$LOG" >&2; exit 1; }
 
 as_root() {
   if [[ $(id -u) -eq 0 ]]; then "$@"
-  elif command -v sudo >/dev/null; then sudo "$@"
+  elif command -v sudo >/dev/null; then sudo -n "$@"  # never prompt: CI has no terminal
   else fail "need root (or sudo) for: $*"; fi
 }
 
@@ -74,7 +74,7 @@ EXTRAS="dev"
 [[ $WITH_VM -eq 1 ]] && EXTRAS="dev,vm"
 STAMP="$VENV/.hil-installed-$EXTRAS"
 if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
-  say "pip install -e .[$EXTRAS] (torch is pinned to the CPU wheel; the first run takes minutes)"
+  say "pip install -e .[$EXTRAS] (torch==2.13.0 is pinned; the first run takes minutes)"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
     >>"$LOG" 2>&1 || fail "pip install failed"
   touch "$STAMP"

@@ -48,11 +48,12 @@ T_BOOT=0; T_VCAN=0; VCAN_WHERE="$MODE"
 if [[ "$MODE" == host ]]; then
   echo "== vcan tests on this host's SocketCAN"
   t=$(now)
+  as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo -n "$@"; fi; }
   if [[ ! -e /sys/class/net/vcan0 ]]; then
-    as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
-    as_root modprobe vcan && as_root ip link add dev vcan0 type vcan && as_root ip link set up vcan0 ||
-      { echo "test.sh: cannot create vcan0 (needs root)" >&2; STATUS=1; }
+    { as_root modprobe vcan && as_root ip link add dev vcan0 type vcan; } ||
+      { echo "test.sh: cannot create vcan0 (needs root or passwordless sudo)" >&2; STATUS=1; }
   fi
+  as_root ip link set up vcan0 || { echo "test.sh: cannot bring vcan0 up" >&2; STATUS=1; }
   HIL_REQUIRE_VCAN=1 "$VENV/bin/python" -m pytest tests/vcan -m vcan -v \
     --junitxml="$OUT/vcan-junit.xml" || STATUS=1
   T_VCAN=$(since "$t")
@@ -101,5 +102,8 @@ skipped = sum(c["skipped"] for c in all_)
 if mode != "off" and (vcan is None or vcan["tests"] == 0):
     failed += 1
 print(f"total: {passed} passed, {failed} failed, {skipped} skipped")
+sys.exit(1 if failed or status != "0" else 0)
 PY
+SUMMARY=$?
+[[ $STATUS -eq 0 ]] && STATUS=$SUMMARY
 exit $STATUS

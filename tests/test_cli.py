@@ -77,6 +77,12 @@ def test_unwritable_recording_is_a_one_line_error(capsys, tmp_path):
     assert rc == 1 and "unknown log format" in err
 
 
+def test_a_demo_too_short_for_its_faults_is_refused(capsys):
+    rc, _, err = run_cli(capsys, "demo", "--duration", "200ms")
+    assert rc == 1
+    assert "needs at least 1 s" in err and "--no-faults" in err
+
+
 def test_dbc_table_shows_the_worst_case_bus_load(capsys):
     rc, out, _ = run_cli(capsys, "dbc")
     assert rc == 0

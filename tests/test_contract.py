@@ -265,6 +265,7 @@ BROKEN = {
     "garbage": ("hello world, this {{ is not a DBC\n", None),
     "data_ids_15": (_edit(' 0x2E 0x2F";', ' 0x2E";'), "ImuAccel"),
     "data_id_duplicate": (_edit('"0x30 0x31 ', '"0x2A 0x31 '), "ImuRate"),
+    "data_id_repeated_in_one_message": (_edit('"0x20 0x21 ', '"0x21 0x21 '), "ImuAccel"),
     "data_id_not_a_byte": (_edit('"0x20 0x21 ', '"0x120 0x21 '), "ImuAccel"),
     "data_id_not_an_int": (_edit('"0x20 0x21 ', '"zz 0x21 '), "ImuAccel"),
     "crc_moved": (

@@ -95,6 +95,8 @@ def _parse_data_ids(text: str, where: str) -> tuple[int, ...]:
         raise ContractError(f"{where}: profile 2 needs 16 data IDs, got {len(ids)}")
     if any(not 0 <= i <= 0xFF for i in ids):
         raise ContractError(f"{where}: profile 2 data IDs are bytes (0..255): {text!r}")
+    if len(set(ids)) != len(ids):
+        raise ContractError(f"{where}: E2E_DataIDList repeats a data ID: {text!r}")
     return ids
 
 
