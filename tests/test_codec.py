@@ -10,10 +10,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dbc import DEFAULT_DBC_PATH
 from hil.canbus import Codec, Decoded, Encoded, Packer, Rejected, RejectKind, e2e, load_contract
 from hil.canbus.contract import BusContract
 from hil.errors import EncodeError
+from tests.dbc_edits import unprotected_heartbeat_dbc
 
 MESSAGE_NAMES = sorted(m.name for m in load_contract().db.messages)
 ENERGY = "Heave_0_3Hz_dB"
@@ -414,16 +414,7 @@ def test_reject_wheel_speed_out_of_range_but_sna_is_fine(contract: BusContract,
 
 # -------------------------------------------------------------------- unprotected message
 def _unprotected_codec(tmp_path: Path) -> Codec:
-    """The bundled DBC with PredHeartbeat's E2E attributes removed (the contract allows it)."""
-    text = DEFAULT_DBC_PATH.read_text()
-    for line in ('BA_ "E2E_Profile" BO_ 1008 "P02";\n',
-                 'BA_ "E2E_DataIDList" BO_ 1008 "0xA0 0xA1 0xA2 0xA3 0xA4 0xA5 0xA6 0xA7 0xA8 '
-                 '0xA9 0xAA 0xAB 0xAC 0xAD 0xAE 0xAF";\n'):
-        assert text.count(line) == 1
-        text = text.replace(line, "")
-    path = tmp_path / "unprotected_heartbeat.dbc"
-    path.write_text(text)
-    contract = load_contract(path)
+    contract = load_contract(unprotected_heartbeat_dbc(tmp_path, "unprotected_heartbeat.dbc"))
     assert not contract.message("PredHeartbeat").protected
     return Codec(contract)
 

@@ -8,7 +8,6 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc import DEFAULT_DBC_PATH
 from hil.canbus import (
     Codec,
     Decoded,
@@ -19,6 +18,7 @@ from hil.canbus import (
     load_contract,
 )
 from hil.canbus.e2e import CheckStatus, StreamState
+from tests.dbc_edits import unprotected_heartbeat_dbc
 
 ACCEL = {"AccelX_mps2": 0.5, "AccelY_mps2": -0.25, "AccelZ_mps2": 9.81}
 RATE = {"RateX_dps": 1.0, "RateY_dps": -2.0, "RateZ_dps": 0.5}
@@ -351,14 +351,7 @@ def test_unknown_ids_do_not_disturb_a_valid_stream(codec: Codec) -> None:
 
 
 def _unprotected_receiver(tmp_path: Path) -> FrameReceiver:
-    text = DEFAULT_DBC_PATH.read_text()
-    for line in ('BA_ "E2E_Profile" BO_ 1008 "P02";\n',
-                 'BA_ "E2E_DataIDList" BO_ 1008 "0xA0 0xA1 0xA2 0xA3 0xA4 0xA5 0xA6 0xA7 0xA8 '
-                 '0xA9 0xAA 0xAB 0xAC 0xAD 0xAE 0xAF";\n'):
-        assert text.count(line) == 1
-        text = text.replace(line, "")
-    path = tmp_path / "receiver_unprotected.dbc"
-    path.write_text(text)
+    path = unprotected_heartbeat_dbc(tmp_path, "receiver_unprotected.dbc")
     return FrameReceiver(Codec(load_contract(path)))
 
 
