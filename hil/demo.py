@@ -308,7 +308,7 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
         received=monitor.frames,
         rejects=receiver.rejects,
         injected=injector.injected,
-        stream_states={n: receiver.health(n, now_s - 0.1).state.value for n in SENSOR_STREAMS},
+        stream_states={n: receiver.health(n, now_s).state.value for n in SENSOR_STREAMS},
         stream_transitions={n: receiver.state_transitions(n) for n in SENSOR_STREAMS},
         measured_load_pct=100.0 * monitor.bits / elapsed_s / contract.bitrate_bps,
         nominal_sensor_load_pct=sum(r.load_pct for r in nominal.rows if r.name in SENSOR_STREAMS),
@@ -333,7 +333,7 @@ def _status_line(t_s: float, monitor: Monitor, receiver: FrameReceiver,
         frames = sum(monitor.frames.values())
         load = 100.0 * monitor.bits / max(t_s, 1e-9) / contract.bitrate_bps
         rejects = sum(receiver.rejects.values())
-        imu = receiver.health("ImuAccel", t_s + 0.0).state.value if t_s else "-"
+        imu = receiver.health("ImuAccel", monitor.clock.now()).state.value
         accel = monitor.latest.get("ImuAccel")
     az = f"{accel.values.get('AccelZ_mps2', float('nan')):6.2f}" if accel else "   n/a"
     return (f"t={t_s:5.1f}s  rx {frames:6d} frames  bus {load:4.1f}%  "

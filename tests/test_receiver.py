@@ -42,6 +42,13 @@ def _state(rx: FrameReceiver, name: str = "ImuAccel", now: float = 0.0) -> Strea
     return rx.health(name, now).state
 
 
+def _make_valid(rx: FrameReceiver, frames: list[can.Message]) -> None:
+    """Feed genuine frames one cycle apart; the stream must accept them all and be VALID."""
+    for i, frame in enumerate(frames):
+        assert isinstance(rx.receive(frame, now_s=i * DT), Decoded), i
+    assert _state(rx) is StreamState.VALID
+
+
 def _untouched(rx: FrameReceiver) -> None:
     for name in rx.stream_names():
         h = rx.health(name, 1.0)
@@ -139,9 +146,7 @@ def test_drops_resync_and_recovery(codec: Codec) -> None:
 def test_duplicate_is_repeated(codec: Codec) -> None:
     rx = FrameReceiver(codec)
     frames = _frames(codec, 6)
-    for i in range(4):
-        rx.receive(frames[i], now_s=i * DT)
-    assert _state(rx) is StreamState.VALID
+    _make_valid(rx, frames[:4])
     result = rx.receive(frames[3], now_s=4 * DT)
     assert isinstance(result, Rejected)
     assert result.kind is RejectKind.REPEATED
@@ -156,9 +161,7 @@ def test_duplicate_is_repeated(codec: Codec) -> None:
 def test_bad_crc_invalidates_the_stream(codec: Codec) -> None:
     rx = FrameReceiver(codec)
     frames = _frames(codec, 14)
-    for i in range(4):
-        rx.receive(frames[i], now_s=i * DT)
-    assert _state(rx) is StreamState.VALID
+    _make_valid(rx, frames[:4])
     result = rx.receive(_corrupt(frames[4]), now_s=4 * DT)
     assert isinstance(result, Rejected)
     assert result.kind is RejectKind.BAD_CRC
@@ -309,9 +312,7 @@ def test_timeout_is_three_cycle_times(codec: Codec, name: str) -> None:
 def test_replay_attack_is_caught(codec: Codec) -> None:
     rx = FrameReceiver(codec)
     frames = _frames(codec, 20)
-    for i in range(10):
-        assert isinstance(rx.receive(frames[i], now_s=i * DT), Decoded)
-    assert _state(rx) is StreamState.VALID
+    _make_valid(rx, frames[:10])
 
     replay = rx.receive(frames[4], now_s=10 * DT)  # genuine bytes, valid CRC, old counter
     assert isinstance(replay, Rejected)
@@ -391,9 +392,7 @@ def test_rejected_unprotected_frames_touch_no_stream(tmp_path: Path) -> None:
 def test_foreign_frame_types_do_not_touch_a_stream(codec: Codec, flags: dict) -> None:
     rx = FrameReceiver(codec)
     frames = _frames(codec, 4)
-    for i in range(4):
-        rx.receive(frames[i], now_s=i * DT)
-    assert _state(rx) is StreamState.VALID
+    _make_valid(rx, frames[:4])
     foreign = can.Message(arbitration_id=0x0A0, data=bytes(frames[3].data), **flags)
     result = rx.receive(foreign, now_s=4 * DT)
     assert isinstance(result, Rejected)

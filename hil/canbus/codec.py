@@ -130,8 +130,8 @@ class Codec:
             value = float(values[sig_name])
             if math.isnan(value):
                 if not saturate or info.sna_raw is None:
-                    raise EncodeError(f"{name}.{sig_name}: NaN (the signal has no SNA value)"
-                                      if info.sna_raw is None else f"{name}.{sig_name}: NaN")
+                    why = " (the signal has no SNA value)" if info.sna_raw is None else ""
+                    raise EncodeError(f"{name}.{sig_name}: NaN{why}")
                 phys[sig_name] = SNA
                 not_available.add(sig_name)
                 continue
