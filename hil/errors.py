@@ -15,3 +15,10 @@ class BusOpenError(HilError):
 
 class EncodeError(HilError):
     """Values could not be encoded into a frame (unknown message, missing or bad signal)."""
+
+
+class InputFileError(HilError):
+    """An input file (scenario, vehicle, drive record, PVS CSV) is missing or malformed.
+
+    The message names the file and, where it applies, the line, row or key.
+    """
