@@ -17,7 +17,7 @@ import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -69,7 +69,7 @@ class DriveRecord:
     #: Provenance: source, scenario, vehicle parameters, seed, how derived signals were made.
     meta: dict[str, Any] = field(default_factory=dict)
 
-    _CORE = (
+    _CORE: ClassVar[tuple[str, ...]] = (
         "time_s",
         "imu_accel_mps2",
         "imu_rate_radps",
@@ -79,7 +79,7 @@ class DriveRecord:
         "pitch_rate_radps",
         "roll_rate_radps",
     )
-    _SHAPES = {
+    _SHAPES: ClassVar[dict[str, tuple[int, ...]]] = {
         "imu_accel_mps2": (3,),
         "imu_rate_radps": (3,),
         "wheel_speed_mps": (4,),
