@@ -44,6 +44,7 @@ class DriveEvent:
     side: str  # "both", "left", "right"
     height_m: float = float("nan")
     duration_s: float = 0.0
+    axle: str = "front"  # "front", "rear", or "unknown" (PVS labels)
 
 
 @dataclass

@@ -37,6 +37,16 @@ def positive_int(text: str) -> int:
     return value
 
 
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser, *, default_interface: str) -> None:
     group = parser.add_argument_group("CAN bus")
     group.add_argument("--interface", default=default_interface, metavar="NAME",

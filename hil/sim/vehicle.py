@@ -1,0 +1,231 @@
+"""Full-vehicle ride model: 7 degrees of freedom, integrated exactly between samples.
+
+Degrees of freedom ``q = [z, pitch, roll, zu_FL, zu_FR, zu_RL, zu_RR]``: sprung-body heave
+(up), pitch (nose down positive, ISO 8855) and roll (left side up positive) about the
+sprung centre of mass, and the four unsprung masses (up). All are measured from the static
+equilibrium of the loading case, so gravity and the static preloads cancel.
+
+The model is linear (springs, passive dampers, anti-roll bars, tyre stiffness and damping)
+plus three nonlinear forces: tyre lift-off (a tyre pulls no load), bump stops and rebound
+stops. The linear part is discretised exactly with the matrix exponential, the road taken
+as piecewise linear between substeps (first-order hold, so tyre damping sees the road's
+slope). The nonlinear forces and the external damper forces are held over one substep
+(zero-order hold). With no contact loss and no stop contact the result is exact up to
+round-off; see ``docs/simulator.md`` for the measured accuracy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from hil.sim.params import VehicleParams
+
+N_DOF = 7
+N_STATE = 2 * N_DOF
+#: Zero-order-hold inputs: road slope dzr/dt (4), external damper force (4), pitch moment
+#: (1), nonlinear suspension force (4), nonlinear tyre force (4).
+_W_ZR_DOT = slice(0, 4)
+_W_EXT = slice(4, 8)
+_W_PITCH = 8
+_W_NL_SUSP = slice(9, 13)
+_W_NL_TYRE = slice(13, 17)
+_N_W = 17
+
+
+@dataclass(frozen=True)
+class RideMatrices:
+    """Second-order form ``M q'' + C q' + K q = Kr zr + Cr zr' + B w``."""
+
+    mass: np.ndarray  # (7, 7)
+    damping: np.ndarray  # (7, 7)
+    stiffness: np.ndarray  # (7, 7)
+    #: Suspension deflection (extension positive) d = D q, per corner.
+    deflection: np.ndarray  # (4, 7)
+    road_stiffness: np.ndarray  # (7, 4)
+    road_damping: np.ndarray  # (7, 4)
+    #: Generalised force of a per-corner extension force (body up, wheel down).
+    corner_force: np.ndarray  # (7, 4)
+    wheel_force: np.ndarray  # (7, 4)
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``x' = A x + Br zr + Bw w`` with ``x = [q, q']`` and the ZOH inputs ``w``."""
+        m_inv = np.linalg.inv(self.mass)
+        a = np.zeros((N_STATE, N_STATE))
+        a[:N_DOF, N_DOF:] = np.eye(N_DOF)
+        a[N_DOF:, :N_DOF] = -m_inv @ self.stiffness
+        a[N_DOF:, N_DOF:] = -m_inv @ self.damping
+        br = np.zeros((N_STATE, 4))
+        br[N_DOF:] = m_inv @ self.road_stiffness
+        forces = np.zeros((N_DOF, _N_W))
+        forces[:, _W_ZR_DOT] = self.road_damping
+        forces[:, _W_EXT] = self.corner_force
+        forces[1, _W_PITCH] = 1.0
+        forces[:, _W_NL_SUSP] = self.corner_force
+        forces[:, _W_NL_TYRE] = self.wheel_force
+        bw = np.zeros((N_STATE, _N_W))
+        bw[N_DOF:] = m_inv @ forces
+        return a, br, bw
+
+
+def ride_matrices(p: VehicleParams) -> RideMatrices:
+    x, y = np.array(p.corner_x_m), np.array(p.corner_y_m)
+    # Body displacement at each corner: z - x·pitch + y·roll (small angles).
+    body_at_corner = np.column_stack([np.ones(4), -x, y])
+    deflection = np.hstack([body_at_corner, -np.eye(4)])
+
+    k_corner = np.diag(p.spring_n_per_m)
+    for k_arb, (left, right), track in (
+        (p.anti_roll_front_nm_per_rad, (0, 1), p.track_front_m),
+        (p.anti_roll_rear_nm_per_rad, (2, 3), p.track_rear_m),
+    ):
+        # A bar resists the difference of left and right deflection: roll of body vs axle.
+        k = k_arb / track**2
+        k_corner[left, left] += k
+        k_corner[right, right] += k
+        k_corner[left, right] -= k
+        k_corner[right, left] -= k
+    c_corner = np.diag(p.damper_ns_per_m)
+    kt, ct = np.diag(p.tyre_stiffness_n_per_m), np.diag(p.tyre_damping_ns_per_m)
+    wheel = np.zeros((N_DOF, 4))
+    wheel[3:, :] = np.eye(4)
+
+    mass = np.diag([p.sprung_mass_kg, p.pitch_inertia_kgm2, p.roll_inertia_kgm2,
+                    *p.unsprung_mass_kg])
+    return RideMatrices(
+        mass=mass,
+        damping=deflection.T @ c_corner @ deflection + wheel @ ct @ wheel.T,
+        stiffness=deflection.T @ k_corner @ deflection + wheel @ kt @ wheel.T,
+        deflection=deflection,
+        road_stiffness=wheel @ kt,
+        road_damping=wheel @ ct,
+        corner_force=deflection.T,
+        wheel_force=wheel,
+    )
+
+
+def natural_frequencies_hz(p: VehicleParams) -> np.ndarray:
+    """Undamped natural frequencies of the linear model, ascending (7 values)."""
+    m = ride_matrices(p)
+    eig = np.linalg.eigvals(np.linalg.solve(m.mass, m.stiffness))
+    return np.sort(np.sqrt(eig.real)) / (2 * np.pi)
+
+
+class RideModel:
+    """The integrator. ``substep`` advances ``substep_s``; the state is public for loggers.
+
+    The closed loop calls :meth:`substep` with the road under each wheel at the start and
+    end of the step and the damper forces its ECU commands; offline runs use
+    :func:`hil.sim.run.simulate`, which drives the same method.
+    """
+
+    def __init__(self, params: VehicleParams, substep_s: float = 0.0005) -> None:
+        if substep_s <= 0:
+            raise ValueError("substep_s must be positive")
+        self.params = params
+        self.substep_s = substep_s
+        self.matrices = ride_matrices(params)
+        a, br, bw = self.matrices.state_space()
+        self._a, self._br, self._bw = a, br, bw
+        self._phi, self._gamma_r0, self._gamma_r1, self._gamma_w = _discretise(a, br, bw, substep_s)
+        self._m_inv = np.linalg.inv(self.matrices.mass)
+        self._d = self.matrices.deflection
+        self._kt = np.array(params.tyre_stiffness_n_per_m)
+        self._ct = np.array(params.tyre_damping_ns_per_m)
+        self._tyre_static_n = np.array(params.static_tyre_load_n())
+        self._bump_m = np.array(params.bump_stop_clearance_m)
+        self._rebound_m = np.array(params.rebound_clearance_m)
+        self._k_stop = params.bump_stop_n_per_m
+        self.x = np.zeros(N_STATE)
+
+    # -- the nonlinear forces, from the state at the start of a substep --------------
+    def nonlinear_forces(
+        self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(stop force per corner, extension positive; tyre lift-off correction per wheel)."""
+        q, qd = x[:N_DOF], x[N_DOF:]
+        d = self._d @ q
+        stop = np.where(d < -self._bump_m, -self._k_stop * (d + self._bump_m), 0.0)
+        stop = np.where(d > self._rebound_m, -self._k_stop * (d - self._rebound_m), stop)
+        tyre = self._tyre_static_n + self._kt * (zr_m - q[3:]) + self._ct * (zr_dot_mps - qd[3:])
+        # A tyre cannot pull: cancel the linear tyre force wherever the total would be < 0.
+        lift = np.where(tyre < 0.0, -tyre, 0.0)
+        return stop, lift
+
+    def substep(
+        self,
+        zr0_m: np.ndarray,
+        zr1_m: np.ndarray,
+        external_force_n: np.ndarray | None = None,
+        pitch_moment_nm: float = 0.0,
+    ) -> np.ndarray:
+        """Advance one substep; return the ZOH input vector used (for output reconstruction)."""
+        zr_dot = (zr1_m - zr0_m) / self.substep_s
+        w = np.zeros(_N_W)
+        w[_W_ZR_DOT] = zr_dot
+        if external_force_n is not None:
+            w[_W_EXT] = external_force_n
+        w[_W_PITCH] = pitch_moment_nm
+        stop, lift = self.nonlinear_forces(self.x, zr0_m, zr_dot)
+        w[_W_NL_SUSP] = stop
+        w[_W_NL_TYRE] = lift
+        self.x = (
+            self._phi @ self.x
+            + self._gamma_r0 @ zr0_m
+            + self._gamma_r1 @ (zr1_m - zr0_m)
+            + self._gamma_w @ w
+        )
+        return w
+
+    def accelerations(self, x: np.ndarray, zr_m: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Generalised accelerations q'' for states (..., 14), road (..., 4), inputs (..., 17)."""
+        xd = x @ self._a.T + zr_m @ self._br.T + w @ self._bw.T
+        return xd[..., N_DOF:]
+
+    def suspension_deflection_m(self, x: np.ndarray) -> np.ndarray:
+        """Per-corner deflection from static, extension positive, for states (..., 14)."""
+        return x[..., :N_DOF] @ self._d.T
+
+    def suspension_velocity_mps(self, x: np.ndarray) -> np.ndarray:
+        return x[..., N_DOF:] @ self._d.T
+
+    def tyre_load_n(self, x: np.ndarray, zr_m: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Total vertical tyre load (static plus dynamic, never negative)."""
+        zu, zu_dot = x[..., 3:N_DOF], x[..., N_DOF + 3:]
+        zr_dot = w[..., _W_ZR_DOT]
+        load = self._tyre_static_n + self._kt * (zr_m - zu) + self._ct * (zr_dot - zu_dot)
+        return np.maximum(load, 0.0)
+
+    def passive_damper_force_n(self, x: np.ndarray) -> np.ndarray:
+        """Force of the passive dampers per corner, extension positive on the body."""
+        return -self.suspension_velocity_mps(x) * np.array(self.params.damper_ns_per_m)
+
+    def energy_j(self, x: np.ndarray) -> np.ndarray:
+        """Kinetic plus elastic energy about the equilibrium (valid without lift-off)."""
+        q, qd = x[..., :N_DOF], x[..., N_DOF:]
+        m, k = self.matrices.mass, self.matrices.stiffness
+        return 0.5 * np.einsum("...i,ij,...j->...", qd, m, qd) + 0.5 * np.einsum(
+            "...i,ij,...j->...", q, k, q
+        )
+
+
+def _discretise(
+    a: np.ndarray, br: np.ndarray, bw: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Exact discretisation: ZOH for ``w``, first-order hold for the road ``zr``."""
+    n, nr, nw = a.shape[0], br.shape[1], bw.shape[1]
+    size = n + 2 * nr + nw
+    block = np.zeros((size, size))
+    block[:n, :n] = a
+    block[:n, n : n + nr] = br
+    # The road ramps from zr0 to zr1 over the step: d(zr)/dt = (zr1 - zr0) / h.
+    block[n : n + nr, n + nr : n + 2 * nr] = np.eye(nr) / h
+    block[:n, n + 2 * nr :] = bw
+    e = expm(block * h)
+    phi = e[:n, :n]
+    gamma_r0 = e[:n, n : n + nr]
+    gamma_r1 = e[:n, n + nr : n + 2 * nr]
+    gamma_w = e[:n, n + 2 * nr :]
+    return phi, gamma_r0, gamma_r1, gamma_w
