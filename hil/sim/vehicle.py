@@ -138,6 +138,13 @@ class RideModel:
         self._bump_m = np.array(params.bump_stop_clearance_m)
         self._rebound_m = np.array(params.rebound_clearance_m)
         self._k_stop = params.bump_stop_n_per_m
+        # The road enters through its values at both ends of the step and its slope.
+        slope = self._gamma_w[:, _W_ZR_DOT] / substep_s
+        self._road0 = self._gamma_r0 - self._gamma_r1 - slope
+        self._road1 = self._gamma_r1 + slope
+        self._gamma_ext = self._gamma_w[:, _W_EXT]
+        self._gamma_pitch = self._gamma_w[:, _W_PITCH]
+        self._gamma_nl = self._gamma_w[:, _W_NL_SUSP.start:]
         self.x = np.zeros(N_STATE)
 
     # -- the nonlinear forces, from the state at the start of a substep --------------
@@ -145,14 +152,21 @@ class RideModel:
         self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(stop force per corner, extension positive; tyre lift-off correction per wheel)."""
-        q, qd = x[:N_DOF], x[N_DOF:]
-        d = self._d @ q
-        stop = np.where(d < -self._bump_m, -self._k_stop * (d + self._bump_m), 0.0)
-        stop = np.where(d > self._rebound_m, -self._k_stop * (d - self._rebound_m), stop)
-        tyre = self._tyre_static_n + self._kt * (zr_m - q[3:]) + self._ct * (zr_dot_mps - qd[3:])
+        nl = self._contact(x, zr_m, zr_dot_mps)
+        return nl[:4], nl[4:]
+
+    def _contact(self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray) -> np.ndarray:
+        d = self._d @ x[:N_DOF]
+        out = np.empty(8)
+        # Bump stop when compressed past its clearance, rebound stop when extended past it.
+        out[:4] = self._k_stop * (
+            np.maximum(-d - self._bump_m, 0.0) - np.maximum(d - self._rebound_m, 0.0)
+        )
+        tyre = (self._tyre_static_n + self._kt * (zr_m - x[3:N_DOF])
+                + self._ct * (zr_dot_mps - x[N_DOF + 3:]))
         # A tyre cannot pull: cancel the linear tyre force wherever the total would be < 0.
-        lift = np.where(tyre < 0.0, -tyre, 0.0)
-        return stop, lift
+        np.maximum(-tyre, 0.0, out=out[4:])
+        return out
 
     def substep(
         self,
@@ -161,22 +175,33 @@ class RideModel:
         external_force_n: np.ndarray | None = None,
         pitch_moment_nm: float = 0.0,
     ) -> np.ndarray:
-        """Advance one substep; return the ZOH input vector used (for output reconstruction)."""
+        """Advance one substep; return the ZOH input vector used (for output reconstruction).
+
+        The contact forces (stops, lift-off) are averaged over the step's start and its
+        predicted end (Heun): holding them at the start value gains or loses energy at
+        every contact change.
+        """
         zr_dot = (zr1_m - zr0_m) / self.substep_s
+        linear = self._phi @ self.x + self._road0 @ zr0_m + self._road1 @ zr1_m
+        if pitch_moment_nm:
+            linear += self._gamma_pitch * pitch_moment_nm
+        if external_force_n is not None:
+            linear += self._gamma_ext @ external_force_n
+        nl = self._contact(self.x, zr0_m, zr_dot)
+        started = nl.any()
+        predicted = linear + self._gamma_nl @ nl if started else linear
+        nl_end = self._contact(predicted, zr1_m, zr_dot)
+        if started or nl_end.any():
+            nl = 0.5 * (nl + nl_end)
+            self.x = linear + self._gamma_nl @ nl
+        else:
+            self.x = linear
         w = np.zeros(_N_W)
         w[_W_ZR_DOT] = zr_dot
         if external_force_n is not None:
             w[_W_EXT] = external_force_n
         w[_W_PITCH] = pitch_moment_nm
-        stop, lift = self.nonlinear_forces(self.x, zr0_m, zr_dot)
-        w[_W_NL_SUSP] = stop
-        w[_W_NL_TYRE] = lift
-        self.x = (
-            self._phi @ self.x
-            + self._gamma_r0 @ zr0_m
-            + self._gamma_r1 @ (zr1_m - zr0_m)
-            + self._gamma_w @ w
-        )
+        w[_W_NL_SUSP.start:] = nl
         return w
 
     def accelerations(self, x: np.ndarray, zr_m: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -202,13 +227,24 @@ class RideModel:
         """Force of the passive dampers per corner, extension positive on the body."""
         return -self.suspension_velocity_mps(x) * np.array(self.params.damper_ns_per_m)
 
-    def energy_j(self, x: np.ndarray) -> np.ndarray:
-        """Kinetic plus elastic energy about the equilibrium (valid without lift-off)."""
+    def energy_j(self, x: np.ndarray, zr_m: np.ndarray | None = None) -> np.ndarray:
+        """Kinetic plus potential energy about the equilibrium, for states (..., 14).
+
+        Includes the nonlinear parts: a lifted tyre stores no more energy once its preload
+        is gone (the potential grows only linearly, with the wheel's weight), and a stop
+        stores ½·k·penetration².
+        """
         q, qd = x[..., :N_DOF], x[..., N_DOF:]
         m, k = self.matrices.mass, self.matrices.stiffness
-        return 0.5 * np.einsum("...i,ij,...j->...", qd, m, qd) + 0.5 * np.einsum(
+        energy = 0.5 * np.einsum("...i,ij,...j->...", qd, m, qd) + 0.5 * np.einsum(
             "...i,ij,...j->...", q, k, q
         )
+        zr = np.zeros(4) if zr_m is None else zr_m
+        lift_m = np.maximum(q[..., 3:] - zr - self._tyre_static_n / self._kt, 0.0)
+        energy = energy - 0.5 * np.sum(self._kt * lift_m**2, axis=-1)
+        d = q @ self._d.T
+        pen = np.maximum(-d - self._bump_m, 0.0) + np.maximum(d - self._rebound_m, 0.0)
+        return energy + 0.5 * self._k_stop * np.sum(pen**2, axis=-1)
 
 
 def _discretise(

@@ -1,0 +1,57 @@
+"""CWT features and the band-energy targets they predict (see docs/energy.md)."""
+
+from hil.spectral.bands import (
+    BAND_NAMES,
+    BANDS_HZ,
+    DBC_DB_MAX,
+    DBC_DB_MIN,
+    DBC_DB_STEP,
+    ENERGY_FLOOR,
+    MODE_ENERGY_UNITS,
+    MODE_UNITS,
+    MODES,
+    band_index,
+    db_to_energy,
+    dbc_signal_name,
+    energy_to_db,
+    saturates_dbc,
+)
+from hil.spectral.cwt import CwtConfig, band_power, cwt, signal_band_power, wavelet_admissibility
+from hil.spectral.targets import (
+    TargetEnergy,
+    current_band_power,
+    future_band_energy,
+    modes_band_power,
+    past_band_energy,
+    trusted_samples,
+    window_samples,
+)
+
+__all__ = [
+    "BANDS_HZ",
+    "BAND_NAMES",
+    "DBC_DB_MAX",
+    "DBC_DB_MIN",
+    "DBC_DB_STEP",
+    "ENERGY_FLOOR",
+    "MODES",
+    "MODE_ENERGY_UNITS",
+    "MODE_UNITS",
+    "CwtConfig",
+    "TargetEnergy",
+    "band_index",
+    "band_power",
+    "current_band_power",
+    "cwt",
+    "db_to_energy",
+    "dbc_signal_name",
+    "energy_to_db",
+    "future_band_energy",
+    "modes_band_power",
+    "past_band_energy",
+    "saturates_dbc",
+    "signal_band_power",
+    "trusted_samples",
+    "wavelet_admissibility",
+    "window_samples",
+]
