@@ -254,6 +254,9 @@ def _parse_obstacles(entries: Any, fail: Any) -> tuple[Obstacle, ...]:
         for key in ("kind", "position_m", "height_m"):
             if key not in entry:
                 raise fail(f"{label} lacks {key}")
+        position = entry["position_m"]
+        if isinstance(position, bool) or not isinstance(position, int | float):
+            raise fail(f"{label} position_m = {position!r} is not a number")
         entry.setdefault("length_m", 0.0 if entry.get("shape") in ("rect", "block")
                          and entry.get("kind") == "step" else 0.5)
         for k in range(repeat):

@@ -1,0 +1,100 @@
+"""Whole runs: determinism, the wheelbase delay, gravity at rest, events, speed changes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hil.sim.params import GRAVITY_MPS2, load_vehicle
+from hil.sim.road import Obstacle
+from hil.sim.run import simulate
+from hil.sim.scenario import Scenario, load_scenario
+from hil.sim.sensors import SensorConfig
+from hil.sim.speed import SpeedProfile
+
+QUIET = SensorConfig(accel_noise_mps2=0.0, gyro_noise_dps=0.0, wheel_speed_noise_mps=0.0,
+                     accel_lsb_mps2=0.0, gyro_lsb_dps=0.0, wheel_speed_lsb_mps=0.0)
+
+
+def smooth(speed_kmh: float = 90.0, duration_s: float = 3.0, **changes) -> Scenario:
+    base = Scenario(name="t", vehicle="lcf_van", speed=SpeedProfile.constant(speed_kmh),
+                    seed=3, duration_s=duration_s, sensors=QUIET, lead_in_s=1.0)
+    return dataclasses.replace(base, **changes)
+
+
+def test_same_scenario_gives_the_same_bytes(tmp_path) -> None:
+    scenario = load_scenario("track_a").with_overrides(duration_s=2.0)
+    a = simulate(scenario).save(tmp_path / "a.npz")
+    b = simulate(scenario).save(tmp_path / "b.npz")
+    c = simulate(scenario.with_overrides(seed=99)).save(tmp_path / "c.npz")
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()
+
+
+def test_rear_wheels_see_the_road_wheelbase_over_speed_later() -> None:
+    # 90 km/h = 25 m/s over a 5 m wheelbase: exactly 0.2 s = 100 samples at 500 Hz.
+    bump = Obstacle(kind="bump", position_m=20.0, height_m=0.05, length_m=0.8)
+    record = simulate(smooth(obstacles=(bump,), contact_length_m=0.0))
+    road = record.extras["road_height_m"]
+    delay = 100
+    assert road[:, 0].max() == pytest.approx(0.05, rel=0.01)
+    np.testing.assert_allclose(road[delay:, 2], road[:-delay, 0], atol=1e-12)
+    np.testing.assert_allclose(road[delay:, 3], road[:-delay, 1], atol=1e-12)
+    front = [e for e in record.events if e.axle == "front"]
+    rear = [e for e in record.events if e.axle == "rear"]
+    assert front[0].time_s == pytest.approx(20.0 / 25.0)
+    assert rear[0].time_s - front[0].time_s == pytest.approx(0.2)
+
+
+def test_smooth_road_at_rest_reads_gravity_and_no_motion() -> None:
+    record = simulate(smooth())
+    np.testing.assert_allclose(record.imu_accel_mps2[:, 2], GRAVITY_MPS2, atol=1e-9)
+    np.testing.assert_allclose(record.imu_accel_mps2[:, :2], 0.0, atol=1e-9)
+    assert np.max(np.abs(record.heave_accel_mps2)) < 1e-9
+    np.testing.assert_allclose(record.wheel_speed_mps, 25.0, atol=1e-9)
+    p = load_vehicle("lcf_van")
+    np.testing.assert_allclose(record.extras["tyre_load_n"], np.tile(p.static_tyre_load_n(),
+                                                                      (record.n_samples, 1)))
+
+
+def test_single_sided_obstacle_rolls_the_body_and_symmetric_one_does_not() -> None:
+    left = Obstacle(kind="bump", position_m=10.0, height_m=0.05, length_m=0.8, side="left")
+    both = dataclasses.replace(left, side="both")
+    roll_left = simulate(smooth(obstacles=(left,))).roll_rate_radps
+    roll_both = simulate(smooth(obstacles=(both,))).roll_rate_radps
+    assert np.max(np.abs(roll_left)) > 0.05  # rad/s
+    assert np.max(np.abs(roll_both)) < 1e-9
+    # The left wheel rises first: left side up is positive roll (ISO 8855).
+    first = roll_left[np.argmax(np.abs(roll_left) > 0.01)]
+    assert first > 0
+
+
+def test_braking_pitches_the_nose_down() -> None:
+    profile = SpeedProfile(((0.0, 80.0), (1.0, 80.0), (3.0, 40.0)))
+    record = simulate(smooth(speed=profile, duration_s=3.0))
+    braking = (record.time_s > 1.5) & (record.time_s < 3.0)
+    assert np.mean(record.extras["body_pitch_rad"][braking]) > 0.002  # nose down, rad
+    assert np.mean(record.imu_accel_mps2[braking, 0]) < -4.0  # 40 km/h in 2 s = -5.6 m/s²
+    assert record.vehicle_speed_mps[-1] == pytest.approx(40 / 3.6, rel=0.01)
+
+
+def test_heavier_van_rides_lower_in_frequency() -> None:
+    """Free ringing after a bump: the body oscillation is slower with 9000 kg than 3000 kg."""
+    bump = Obstacle(kind="bump", position_m=5.0, height_m=0.03, length_m=0.5)
+
+    def ring_hz(mass_kg: float) -> float:
+        sc = smooth(speed_kmh=30.0, duration_s=8.0, obstacles=(bump,), total_mass_kg=mass_kg)
+        z = simulate(sc).extras["body_heave_m"]
+        tail = z[1500:]  # after both axles passed (3 s)
+        crossings = np.nonzero(np.diff(np.signbit(tail - tail.mean())))[0]
+        return 500.0 / (2 * np.mean(np.diff(crossings)))
+
+    assert ring_hz(9000.0) < 0.85 * ring_hz(3000.0)
+
+
+def test_progress_reaches_one() -> None:
+    seen: list[float] = []
+    simulate(smooth(duration_s=1.0), progress=seen.append)
+    assert seen[-1] == 1.0 and seen == sorted(seen)
