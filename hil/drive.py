@@ -53,13 +53,16 @@ class DriveRecord:
 
     sample_rate_hz: float
     time_s: np.ndarray  # (N,) float64, starts at 0
-    #: Accelerometer specific force in sensor axes, gravity included (+9.81 on z at rest).
+    #: Accelerometer specific force, gravity included (+9.81 on z at rest), in vehicle axes:
+    #: the simulator's IMU is mounted aligned, a PVS IMU is mapped through its axis map.
     imu_accel_mps2: np.ndarray  # (N, 3)
-    #: Gyro angular rate in sensor axes.
+    #: Gyro angular rate, vehicle axes.
     imu_rate_radps: np.ndarray  # (N, 3)
     wheel_speed_mps: np.ndarray  # (N, 4) FL, FR, RL, RR
     vehicle_speed_mps: np.ndarray  # (N,)
-    #: The three model channels: heave acceleration (gravity removed), pitch rate, roll rate.
+    #: The body's heave acceleration (gravity removed), pitch rate and roll rate as well as the
+    #: record knows them: simulator truth at the sprung CoM; for PVS, the mapped dashboard IMU.
+    #: The targets are computed from these.
     heave_accel_mps2: np.ndarray  # (N,)
     pitch_rate_radps: np.ndarray  # (N,)
     roll_rate_radps: np.ndarray  # (N,)
