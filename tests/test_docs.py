@@ -34,3 +34,20 @@ def test_readme_commands_exist():
         assert (ROOT / cmd).is_file(), cmd
     ci = (ROOT / ".ci/run").read_text()
     assert "scripts/test.sh" in ci
+
+
+def test_simulator_doc_quotes_the_natural_frequencies():
+    from hil.sim.validate import natural_frequency_table
+
+    doc = (ROOT / "docs/simulator.md").read_text()
+    for line in natural_frequency_table():
+        assert line in doc, f"docs/simulator.md is out of date: {line!r}"
+
+
+def test_simulator_doc_lists_the_shipped_scenarios_and_vehicles():
+    from hil.sim.params import builtin_vehicles
+    from hil.sim.scenario import builtin_scenarios
+
+    doc = (ROOT / "docs/simulator.md").read_text()
+    for name in builtin_scenarios() + builtin_vehicles():
+        assert f"`{name}`" in doc, name

@@ -57,6 +57,20 @@ def _simulated_gain(p: VehicleParams, f_hz: float) -> complex:
     return complex(s, c) / 0.002
 
 
+def natural_frequency_table() -> list[str]:
+    """The natural-frequency table of docs/simulator.md, line by line (fast: eigenvalues)."""
+    lines = ["| total mass | body modes (heave/pitch/roll, coupled) [Hz] | wheel hop [Hz] |",
+             "|---|---|---|"]
+    cases = [(f"{m:.0f} kg", load_vehicle("lcf_van", total_mass_kg=m))
+             for m in (3000.0, 5500.0, 9000.0)]
+    cases.append(("passenger_car", load_vehicle("passenger_car")))
+    for label, params in cases:
+        f = natural_frequencies_hz(params)
+        lines.append(f"| {label} | {', '.join(f'{x:.2f}' for x in f[:3])} | "
+                     f"{', '.join(f'{x:.2f}' for x in f[3:])} |")
+    return lines
+
+
 def main() -> None:
     p = _symmetric()
     print("Quarter-car check (symmetric van, in-phase road, body displacement / road)")
@@ -69,15 +83,8 @@ def main() -> None:
               f"{abs(sim) / abs(exact) - 1:+.1e} | {phase_mrad:+.3f} |")
     print()
     print("Natural frequencies of the lcf_van (undamped linear model) [Hz]")
-    print("| total mass | body modes (heave/pitch/roll, coupled) | wheel hop (4) |")
-    print("|---|---|---|")
-    for mass in (3000.0, 5500.0, 9000.0):
-        f = natural_frequencies_hz(load_vehicle("lcf_van", total_mass_kg=mass))
-        print(f"| {mass:.0f} kg | {', '.join(f'{x:.2f}' for x in f[:3])} | "
-              f"{', '.join(f'{x:.2f}' for x in f[3:])} |")
-    f = natural_frequencies_hz(load_vehicle("passenger_car"))
-    print(f"| passenger_car | {', '.join(f'{x:.2f}' for x in f[:3])} | "
-          f"{', '.join(f'{x:.2f}' for x in f[3:])} |")
+    for line in natural_frequency_table():
+        print(line)
     print()
     van = load_vehicle("lcf_van")
     undamped = dataclasses.replace(van, damper_ns_per_m=(0.0,) * 4,
