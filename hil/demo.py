@@ -29,8 +29,8 @@ from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
 from hil.errors import HilError
 from hil.ratekeeper import RateKeeper
+from hil.units import GRAVITY_MPS2
 
-G_MPS2 = 9.80665
 IMU_PERIOD_S = 0.002
 WHEEL_EVERY_N_IMU = 5  # 100 Hz wheel speeds on the 500 Hz IMU grid
 SENSOR_STREAMS = ("ImuAccel", "ImuRate", "WheelSpeeds")
@@ -65,7 +65,7 @@ class SyntheticDrive:
         heave = 0.6 * math.sin(2 * math.pi * 1.3 * t_s) + 6.0 * self._bump(t_s)
         accel = {"AccelX_mps2": 0.05 * n[0],
                  "AccelY_mps2": 0.3 * math.sin(2 * math.pi * 0.7 * t_s) + 0.05 * n[1],
-                 "AccelZ_mps2": G_MPS2 + heave + 0.05 * n[2]}
+                 "AccelZ_mps2": GRAVITY_MPS2 + heave + 0.05 * n[2]}
         rate = {"RateX_dps": 2.0 * math.sin(2 * math.pi * 0.9 * t_s) + 0.1 * n[3],
                 "RateY_dps": 1.5 * math.sin(2 * math.pi * 1.1 * t_s) + 20.0 * self._bump(t_s - 0.36)
                 + 0.1 * n[4],

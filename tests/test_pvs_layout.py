@@ -15,7 +15,8 @@ from hil.pvs import (
     gps_mpu_file,
     write_pvs_folder,
 )
-from hil.pvs.layout import DEFAULT_START_EPOCH_S, GRAVITY_MPS2
+from hil.pvs.layout import DEFAULT_START_EPOCH_S
+from hil.units import GRAVITY_MPS2
 
 
 def _read(path) -> tuple[list[str], np.ndarray]:

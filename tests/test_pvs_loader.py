@@ -11,7 +11,7 @@ import pytest
 from hil.drive import load_drive
 from hil.errors import InputFileError
 from hil.pvs import LABEL_COLUMNS, AxisMap, SyntheticBump, load_pvs, write_pvs_folder
-from hil.pvs.layout import GRAVITY_MPS2
+from hil.units import GRAVITY_MPS2
 
 GPS = "dataset_gps_mpu_left.csv"
 LABELS = "dataset_labels.csv"

@@ -7,12 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hil.sim.params import GRAVITY_MPS2, load_vehicle
+from hil.sim.params import load_vehicle
 from hil.sim.road import Obstacle
 from hil.sim.run import simulate
 from hil.sim.scenario import Scenario, load_scenario
 from hil.sim.sensors import SensorConfig
 from hil.sim.speed import SpeedProfile
+from hil.units import GRAVITY_MPS2
 
 QUIET = SensorConfig(accel_noise_mps2=0.0, gyro_noise_dps=0.0, wheel_speed_noise_mps=0.0,
                      accel_lsb_mps2=0.0, gyro_lsb_dps=0.0, wheel_speed_lsb_mps=0.0)

@@ -15,7 +15,6 @@ import math
 import numpy as np
 import pytest
 
-from hil.sim.params import GRAVITY_MPS2
 from hil.sim.sensors import (
     DEG_PER_RAD,
     SensorConfig,
@@ -24,6 +23,7 @@ from hil.sim.sensors import (
     imu_readout,
     measure_wheel_speeds,
 )
+from hil.units import GRAVITY_MPS2
 
 G = GRAVITY_MPS2
 

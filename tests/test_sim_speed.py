@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.sim.speed import KMH_PER_MPS, SpeedProfile
+from hil.sim.speed import SpeedProfile
+from hil.units import KMH_PER_MPS
 
 # 0-10 s: 36 -> 72 km/h (accelerating 1 m/s²), 10-20 s: hold 72, 20-25 s: 72 -> 18 km/h
 # (decelerating 3 m/s²), then constant 18 km/h.

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from hil.sim.params import GRAVITY_MPS2, VehicleParams, load_vehicle
+from hil.sim.params import VehicleParams, load_vehicle
 from hil.sim.vehicle import N_DOF, RideModel, natural_frequencies_hz, ride_matrices
+from hil.units import GRAVITY_MPS2
 
 H_S = 0.0005  # the simulator's default substep (2 kHz)
 

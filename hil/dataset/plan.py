@@ -20,6 +20,7 @@ import numpy as np
 from hil.sim.road import Obstacle
 from hil.sim.scenario import Scenario
 from hil.sim.speed import SpeedProfile
+from hil.units import KMH_PER_MPS
 
 CATEGORIES = ("random_road", "symmetric_bumps", "single_sided_bumps")
 
@@ -100,7 +101,7 @@ def _speed_profile(plan: DatasetPlan, rng: np.random.Generator) -> SpeedProfile:
     # Change speed once, at a comfortable 0.5-1.5 m/s², somewhere in the run.
     v1 = float(rng.uniform(lo, hi))
     accel = float(rng.uniform(0.5, 1.5))
-    ramp_s = max(abs(v1 - v0) / 3.6 / accel, 1.0)
+    ramp_s = max(abs(v1 - v0) / KMH_PER_MPS / accel, 1.0)
     t0 = float(rng.uniform(5.0, max(plan.run_duration_s - ramp_s - 5.0, 5.5)))
     return SpeedProfile(((0.0, round(v0, 2)), (round(t0, 3), round(v0, 2)),
                          (round(t0 + ramp_s, 3), round(v1, 2))))

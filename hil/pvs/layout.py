@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.units import GRAVITY_MPS2
+
 SOURCE_RATE_HZ = 100.0
 SIDES = ("left", "right")
 #: Where each MPU-9250 sits on each side of the front axle.
 SENSORS = ("dashboard", "above_suspension", "below_suspension")
 _AXES = ("x", "y", "z")
-GRAVITY_MPS2 = 9.80665
 
 
 def gps_mpu_file(side: str) -> str:

@@ -16,8 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.errors import InputFileError
-
-GRAVITY_MPS2 = 9.80665
+from hil.units import GRAVITY_MPS2
 
 _SCHEMA: dict[str, tuple[str, ...]] = {
     "geometry": ("wheelbase_m", "track_front_m", "track_rear_m"),

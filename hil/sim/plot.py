@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.drive import WHEELS, DriveRecord
+from hil.units import GRAVITY_MPS2, KMH_PER_MPS
 
 
 def plot_run(record: DriveRecord, path: str | Path, title: str | None = None) -> Path:
@@ -23,7 +24,7 @@ def plot_run(record: DriveRecord, path: str | Path, title: str | None = None) ->
             axes[0].plot(t, road[:, i] * 100, lw=0.7, label=wheel)
         axes[0].set_ylabel("road under wheel [cm]")
         axes[0].legend(ncol=4, fontsize=8, loc="upper right")
-    axes[1].plot(t, record.imu_accel_mps2[:, 2] - 9.80665, lw=0.5, color="0.6",
+    axes[1].plot(t, record.imu_accel_mps2[:, 2] - GRAVITY_MPS2, lw=0.5, color="0.6",
                  label="IMU z − g (noisy, at mount)")
     axes[1].plot(t, record.heave_accel_mps2, lw=0.7, color="C3", label="heave at CoM (truth)")
     axes[1].set_ylabel("vertical accel [m/s²]")
@@ -34,8 +35,9 @@ def plot_run(record: DriveRecord, path: str | Path, title: str | None = None) ->
     ax_rate.set_ylabel("body rate [deg/s]")
     ax_rate.legend(fontsize=8, loc="upper right")
     for i, wheel in enumerate(WHEELS):
-        axes[3].plot(t, record.wheel_speed_mps[:, i] * 3.6, lw=0.6, label=wheel)
-    axes[3].plot(t, record.vehicle_speed_mps * 3.6, lw=1.0, color="k", ls="--", label="vehicle")
+        axes[3].plot(t, record.wheel_speed_mps[:, i] * KMH_PER_MPS, lw=0.6, label=wheel)
+    axes[3].plot(t, record.vehicle_speed_mps * KMH_PER_MPS, lw=1.0, color="k", ls="--",
+                 label="vehicle")
     axes[3].set_ylabel("wheel speed [km/h]")
     axes[3].set_xlabel("time [s]")
     axes[3].legend(ncol=5, fontsize=8, loc="upper right")

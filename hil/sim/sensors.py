@@ -14,9 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
-from hil.sim.params import GRAVITY_MPS2
-
-DEG_PER_RAD = 180.0 / np.pi
+from hil.units import DEG_PER_RAD, GRAVITY_MPS2
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KMH_PER_MPS = 3.6
+from hil.units import KMH_PER_MPS
 
 
 @dataclass(frozen=True)
