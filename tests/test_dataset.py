@@ -92,8 +92,27 @@ def test_arrays_line_up_with_the_manifest(small: Dataset) -> None:
 
 def test_bump_runs_are_more_transient_than_random_roads(small: Dataset) -> None:
     runs = small.manifest["runs"]
-    share = {r["category"]: r["transient"] / r["valid"] for r in runs}
+    share = {
+        category: np.mean([r["transient"] / r["valid"] for r in runs if r["category"] == category])
+        for category in CATEGORIES
+    }
     assert share["symmetric_bumps"] > share["random_road"]
+    assert share["single_sided_bumps"] > share["random_road"]
+
+
+def test_all_valid_rows_cover_whole_runs(small: Dataset) -> None:
+    rows = small.all_valid_rows("val")
+    assert np.all(small.valid[rows])
+    assert set(small.run_of(rows).tolist()) == set(small.split_runs("val"))
+    assert set(small.val_index.tolist()) <= set(rows.tolist())
+    assert len(rows) == sum(r["valid"] for r in small.manifest["runs"] if r["split"] == "val")
+
+
+def test_changing_the_split_share_keeps_every_road() -> None:
+    a = plan_runs(DatasetPlan(seed=3, validation_share=0.2))
+    b = plan_runs(DatasetPlan(seed=3, validation_share=0.3))
+    assert [s.scenario for s in a] == [s.scenario for s in b]
+    assert [s.split for s in a] != [s.split for s in b]
 
 
 def test_transient_mask_marks_event_neighbourhood() -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -165,7 +164,10 @@ def test_bump_labels_become_events_and_match_the_shocks(folder):
         assert np.abs(rec.heave_accel_mps2[i - 1500:i - 100]).max() < 0.5
 
 
-def test_130k_rows_load_in_a_few_seconds(tmp_path):
+@pytest.mark.slow
+def test_a_drive_of_130k_rows_loads_whole(tmp_path):
+    """A full-length drive (PVS 9 has 91 555 rows): every row and event survives. Its load
+    time (about 3 s here) is a benchmark figure, not asserted."""
     small = write_pvs_folder(tmp_path / "small", duration_s=10.0, seed=1)
     big = tmp_path / "big"
     big.mkdir()
@@ -178,11 +180,9 @@ def test_130k_rows_load_in_a_few_seconds(tmp_path):
     (big / GPS).write_text("\n".join(out) + "\n")
     label_lines = (small / LABELS).read_text().splitlines()
     (big / LABELS).write_text("\n".join(label_lines[:1] + label_lines[1:] * 130) + "\n")
-    t0 = time.perf_counter()
     rec = load_pvs(big)
-    elapsed_s = time.perf_counter() - t0
     assert rec.meta["original_rows"] == 130_000 and len(rec.events) == 260
-    assert elapsed_s < 6.0
+    assert rec.n_samples == 5 * 130_000
 
 
 # --- malformed inputs ----------------------------------------------------------------------

@@ -97,8 +97,10 @@ def test_passenger_car_ride_frequencies_are_those_of_a_car():
     assert 10.0 <= hop_f <= 15.0 and 10.0 <= hop_r <= 15.0
 
 
-@pytest.mark.parametrize("name", ["lcf_van", "passenger_car"])
-@pytest.mark.parametrize("total", [None, 3000.0, 9000.0])
+@pytest.mark.parametrize(("name", "total"), [
+    ("lcf_van", None), ("lcf_van", 3000.0), ("lcf_van", 9000.0),
+    ("passenger_car", None), ("passenger_car", 1400.0),
+])
 def test_static_loads_carry_the_whole_weight(name, total):
     v = load_vehicle(name, total_mass_kg=total)
     weight = v.total_mass_kg * GRAVITY_MPS2
@@ -152,7 +154,7 @@ def test_inertia_grows_with_payload_by_the_parallel_axis_theorem():
     assert vans[2].roll_inertia_kgm2 == pytest.approx(ixx, rel=1e-12)
 
 
-def test_bump_stop_clearance_shrinks_with_load_and_never_goes_negative():
+def test_bump_stop_clearance_shrinks_with_load_and_overload_is_refused():
     masses = [3000.0, 4500.0, 5500.0, 7000.0, 9000.0]
     vans = [load_vehicle("lcf_van", total_mass_kg=m) for m in masses]
     assert vans[0].bump_stop_clearance_m == pytest.approx((0.12,) * 4)
@@ -168,11 +170,12 @@ def test_bump_stop_clearance_shrinks_with_load_and_never_goes_negative():
     van = vans[2]
     sag_front = (van.static_spring_load_n()[0] - 2300.0 * GRAVITY_MPS2 * 3.1 / 5.0 / 2) / 126000
     assert van.bump_stop_clearance_m[0] == pytest.approx(0.12 - sag_front, rel=1e-9)
-    # A car loaded far beyond its design sits on the bump stops: clamped at zero.
+    # A car loaded far beyond its design would sit on its bump stops: refused, naming
+    # the file and the corner.
     for total in (3000.0, 9000.0):
-        car = load_vehicle("passenger_car", total_mass_kg=total)
-        assert all(c == 0.0 for c in car.bump_stop_clearance_m)
-        assert all(c > 0.08 for c in car.rebound_clearance_m)
+        with pytest.raises(InputFileError, match=r"passenger_car\.toml.*bump stop"):
+            load_vehicle("passenger_car", total_mass_kg=total)
+    assert min(load_vehicle("passenger_car", total_mass_kg=1400.0).bump_stop_clearance_m) > 0
 
 
 def test_mass_below_the_empty_vehicle_names_the_file():

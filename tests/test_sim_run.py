@@ -99,3 +99,78 @@ def test_progress_reaches_one() -> None:
     seen: list[float] = []
     simulate(smooth(duration_s=1.0), progress=seen.append)
     assert seen[-1] == 1.0 and seen == sorted(seen)
+
+
+def test_imu_ahead_of_the_cg_sees_pitch_acceleration() -> None:
+    """IMU vertical reading = CoM heave - x·pitch acceleration + y·roll acceleration (+ g),
+    with the mount given from the front axle and the CoM from the loading case."""
+    bump = Obstacle(kind="bump", position_m=5.0, height_m=0.04, length_m=0.6, side="left")
+    mount = (0.5, 0.4, 1.0)  # 0.5 m ahead of the front axle, 0.4 m left, 1 m up
+    sensors = dataclasses.replace(QUIET, imu_position_m=mount, bandwidth_hz=0.0)
+    record = simulate(smooth(obstacles=(bump,), sensors=sensors, total_mass_kg=7000.0))
+    p = load_vehicle("lcf_van", total_mass_kg=7000.0)
+    rx = mount[0] + p.cg_behind_front_axle_m
+    assert record.meta["imu_offset_from_cg_m"] == pytest.approx(
+        [rx, 0.4, 1.0 - p.cg_height_m])
+    pitch_acc = np.gradient(record.pitch_rate_radps, 1 / 500)
+    roll_acc = np.gradient(record.roll_rate_radps, 1 / 500)
+    expected = record.heave_accel_mps2 - rx * pitch_acc + 0.4 * roll_acc
+    measured = record.imu_accel_mps2[:, 2] - GRAVITY_MPS2
+    scale = np.max(np.abs(measured))
+    assert scale > 1.0  # the bump did shake it
+    # Small-angle gravity and the centripetal term make up the rest, a few per cent at most.
+    assert np.max(np.abs(measured - expected)) < 0.05 * scale
+
+
+def test_custom_vehicle_file_gives_the_same_bytes_from_any_directory(tmp_path, monkeypatch
+                                                                   ) -> None:
+    from hil.sim.params import vehicle_path
+
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "van.toml").write_text(vehicle_path("lcf_van").read_text())
+    (tmp_path / "run.toml").write_text(
+        '[scenario]\nvehicle = "van.toml"\nduration_s = 1.0\n[speed]\nkmh = 50\n')
+    monkeypatch.chdir(tmp_path)
+    a = simulate(load_scenario("run.toml")).save(tmp_path / "a.npz")
+    monkeypatch.chdir(tmp_path / "sub")
+    b = simulate(load_scenario("../run.toml")).save(tmp_path / "b.npz")
+    c = simulate(load_scenario(tmp_path / "run.toml")).save(tmp_path / "c.npz")
+    assert a.read_bytes() == b.read_bytes() == c.read_bytes()
+
+
+@pytest.mark.parametrize(("toml", "message"), [
+    ('[scenario]\nduration_s = 2\n[speed]\nkmh = 50\n[[obstacles]]\nkind = "bump"\n'
+     'position_m = 500\nheight_m = 0.05\n', None),  # beyond the run: fine, just never reached
+    ('[scenario]\nduration_s = 2\n[speed]\nkmh = 50\n[road]\ndx_m = 5\n', "dx_m"),
+    ('[scenario]\nduration_s = 0.001\n[speed]\nkmh = 50\n', "shorter than one sample"),
+    ('[scenario]\nduration_s = 2\n[speed]\nkmh = 50\n[sensors]\nbandwidth_hz = 5000\n',
+     "bandwidth_hz"),
+    ('[scenario]\nduration_s = 2\n[speed]\nkmh = 50\n[[obstacles]]\nkind = "bump"\n'
+     'position_m = 0.2\nheight_m = 0.05\nstagger_m = -1\n', "before the start"),
+    ('[scenario]\nduration_s = 2\ntotal_mass_kg = 30000\n[speed]\nkmh = 50\n', "bump stop"),
+])
+def test_bad_scenarios_are_one_line_errors_not_tracebacks(tmp_path, capsys, toml, message):
+    from hil.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text(toml)
+    rc = main(["sim", str(path), "--out", str(tmp_path / "o.npz")])
+    err = capsys.readouterr().err
+    if message is None:
+        assert rc == 0
+    else:
+        assert rc == 1
+        assert message in err and "s.toml" in err and len(err.strip().splitlines()) == 1
+
+
+def test_non_utf8_scenario_and_negative_seed(tmp_path, capsys) -> None:
+    from hil.cli import main
+
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('[scenario]\nname = "Straße"\n'.encode("latin-1"))
+    assert main(["sim", str(path), "--out", str(tmp_path / "o.npz")]) == 1
+    assert "UTF-8" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["sim", "track_b", "--seed", "-1", "--out", str(tmp_path / "o.npz")])
+    assert info.value.code == 2
+    assert "negative" in capsys.readouterr().err

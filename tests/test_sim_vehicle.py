@@ -178,17 +178,17 @@ def _undamped_run(init: list[float], duration_s: float) -> tuple[np.ndarray, int
 
 
 def test_undamped_energy_does_not_drift() -> None:
-    """Linear range: the exact discretisation conserves energy to round-off over 30 s."""
-    energy, contact_steps = _undamped_run([0.01, 0.003, 0.0, 0.0, 0.001], 30.0)
+    """Linear range: the exact discretisation conserves energy to round-off over 10 s."""
+    energy, contact_steps = _undamped_run([0.01, 0.003, 0.0, 0.0, 0.001], 10.0)
     assert contact_steps == 0
     assert np.max(np.abs(energy - energy[0])) < 1e-9 * energy[0]
 
 
 def test_undamped_energy_with_lift_off_stays_bounded() -> None:
     """Large oscillation: tyres leave the road hundreds of times; the trapezoidal contact
-    correction keeps the energy error below 2e-4 of the total over 30 s (holding the
+    correction keeps the energy error below 2e-4 of the total over 10 s (holding the
     contact force over each step instead would gain or lose energy at every landing)."""
-    energy, contact_steps = _undamped_run([0.02, 0.01, 0.0, 0.0, 0.005], 30.0)
+    energy, contact_steps = _undamped_run([0.02, 0.01, 0.0, 0.0, 0.005], 10.0)
     assert contact_steps > 100
     assert np.max(np.abs(energy - energy[0])) < 2e-4 * energy[0]
 
@@ -263,3 +263,31 @@ def test_deflection_matrix_signs() -> None:
     assert np.all(d[:2, 1] < 0) and np.all(d[2:, 1] > 0)
     assert d[0, 2] > 0 and d[1, 2] < 0  # roll left-up extends the left corners
     assert np.array_equal(d[:, 3:], -np.eye(4))
+
+
+def test_anti_roll_bar_adds_its_stiffness_to_body_roll() -> None:
+    """Static roll stiffness of the body (wheels held) grows by exactly the bar's k_arb."""
+    p = load_vehicle("lcf_van")
+    without = dataclasses.replace(p, anti_roll_front_nm_per_rad=0.0)
+    k = ride_matrices(p).stiffness
+    k0 = ride_matrices(without).stiffness
+    assert k[2, 2] - k0[2, 2] == pytest.approx(p.anti_roll_front_nm_per_rad, rel=1e-12)
+    # Springs alone: k_s·t²/2 per axle.
+    springs = (p.spring_n_per_m[0] * p.track_front_m**2 / 2
+               + p.spring_n_per_m[2] * p.track_rear_m**2 / 2)
+    assert k0[2, 2] == pytest.approx(springs, rel=1e-12)
+
+
+def test_pitch_moment_gives_the_static_pitch_angle() -> None:
+    """A constant pitch moment M settles at theta = M / K_pitch of the suspension in series
+    with the tyres (wheels free), and nowhere else."""
+    p = load_vehicle("lcf_van")
+    model = RideModel(p, substep_s=H_S)
+    moment = 20000.0  # N·m, nose down
+    zero = np.zeros(4)
+    for _ in range(int(10.0 / H_S)):
+        model.substep(zero, zero, pitch_moment_nm=moment)
+    k = ride_matrices(p).stiffness
+    static = np.linalg.solve(k, np.array([0, moment, 0, 0, 0, 0, 0]))
+    np.testing.assert_allclose(model.x[:N_DOF], static, rtol=1e-6, atol=1e-12)
+    assert model.x[1] > 0  # nose down

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from hil.cli.options import positive_float
+from hil.cli.options import non_negative_int, positive_float
 from hil.errors import HilError
 from hil.sim.params import load_vehicle
 from hil.sim.scenario import builtin_scenarios, load_scenario
@@ -18,8 +18,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "sim", help="simulate a scenario (road, vehicle, sensors) into a drive record",
         description="Run a scenario file through the 7-DOF ride simulator and write the "
-        "500 Hz drive record (.npz: IMU, wheel speeds, body truth, road, tyre loads). The same "
-        "scenario and seed always give the same bytes. Built-in scenarios: "
+        "drive record (.npz at the scenario's sample rate, default 500 Hz: IMU, wheel speeds, "
+        "body truth, road, tyre loads). The same scenario and seed always give the same "
+        "bytes (with the same numpy and scipy). "
+        "Built-in scenarios: "
         f"{', '.join(builtin_scenarios())}. The format is in docs/simulator.md.",
         epilog="Example: hil sim track_b --speed-kmh 120 --mass-kg 9000 --out runs/b.npz "
         "--plot runs/b.png",
@@ -31,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="drive at this constant speed instead of the file's speed profile")
     p.add_argument("--mass-kg", type=positive_float, metavar="KG",
                    help="total vehicle mass (payload is what exceeds the empty vehicle)")
-    p.add_argument("--seed", type=int, metavar="N", help="replace the scenario's seed")
+    p.add_argument("--seed", type=non_negative_int, metavar="N",
+                   help="replace the scenario's seed (road and sensor noise)")
     p.add_argument("--duration-s", type=positive_float, metavar="S",
                    help="simulate this long instead of to the end of the road")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -167,7 +167,7 @@ def build_dataset(
             np.save(tmp / f"{split}_index.npy", np.sort(np.concatenate(rows)))
         np.save(tmp / "run_offsets.npy", offsets)
         manifest = _manifest(plan, summaries, offsets, kept_rows, arrays,
-                             time.perf_counter() - start, tmp)
+                             time.perf_counter() - start, tmp, specs[0].scenario.sample_rate_hz)
         del arrays
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
         if out.exists():
@@ -205,7 +205,8 @@ def _single_thread() -> None:
         pass
 
 
-def _manifest(plan, summaries, offsets, kept_rows, arrays, build_s, folder) -> dict:  # type: ignore[no-untyped-def]
+def _manifest(plan, summaries, offsets, kept_rows, arrays, build_s, folder,  # type: ignore[no-untyped-def]
+              sample_rate_hz) -> dict:
     summaries = sorted(summaries, key=lambda s: s["index"])
     valid = np.asarray(arrays["valid"])
     transient = np.asarray(arrays["transient"])
@@ -223,7 +224,7 @@ def _manifest(plan, summaries, offsets, kept_rows, arrays, build_s, folder) -> d
     return {
         "format_version": FORMAT_VERSION,
         "plan": plan.as_dict(),
-        "sample_rate_hz": 500.0,
+        "sample_rate_hz": sample_rate_hz,
         "signal_columns": list(SIGNAL_COLUMNS),
         "truth_columns": list(TRUTH_COLUMNS),
         "targets": "future 0.5 s mean band power, (mode heave/pitch/roll, band 0-3/3-8/8-15/"

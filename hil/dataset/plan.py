@@ -55,8 +55,10 @@ class DatasetPlan:
             raise ValueError(f"steady_keep must be in (0, 1] (got {self.steady_keep})")
         if not 0.0 < self.validation_share < 1.0:
             raise ValueError(f"validation_share must be in (0, 1) (got {self.validation_share})")
-        if self.run_duration_s < 10.0:
-            raise ValueError(f"run_duration_s must be at least 10 s (got {self.run_duration_s})")
+        if not 10.0 <= self.run_duration_s <= 600.0:
+            raise ValueError(
+                f"run_duration_s must be between 10 and 600 s (got {self.run_duration_s})"
+            )
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -74,7 +76,10 @@ def plan_runs(plan: DatasetPlan) -> list[RunSpec]:
     """Deterministic from ``plan.seed``: the same plan gives the same runs."""
     rng = np.random.default_rng([plan.seed, 0xDA7A])
     categories = [CATEGORIES[i % len(CATEGORIES)] for i in range(plan.runs)]
-    splits = _split_by_run(categories, plan.validation_share, rng)
+    # The split has its own generator: changing the validation share moves runs between
+    # splits but does not change any run's road.
+    splits = _split_by_run(categories, plan.validation_share,
+                           np.random.default_rng([plan.seed, 0x5B17]))
     specs = []
     for i, (category, split) in enumerate(zip(categories, splits, strict=True)):
         run_seed = int(rng.integers(0, 2**31 - 1))

@@ -59,5 +59,17 @@ class Dataset:
         """Run number of each global row."""
         return np.searchsorted(self.run_offsets, rows, side="right") - 1
 
+    def split_runs(self, split: str) -> list[int]:
+        return [r["index"] for r in self.manifest["runs"] if r["split"] == split]
+
+    def all_valid_rows(self, split: str) -> np.ndarray:
+        """Every valid row of a split's runs, unbalanced. ``val_index`` keeps all transient
+        rows but only a tenth of the steady ones, which biases metrics towards shocks;
+        evaluate on these rows when the whole drive should count."""
+        rows = [np.arange(self.run_offsets[r], self.run_offsets[r + 1])
+                for r in self.split_runs(split)]
+        all_rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        return all_rows[self.valid[all_rows]]
+
     def run_slice(self, run: int) -> slice:
         return slice(int(self.run_offsets[run]), int(self.run_offsets[run + 1]))

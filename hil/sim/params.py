@@ -169,9 +169,13 @@ def vehicle_path(name_or_path: str | Path) -> Path:
 def read_vehicle_file(name_or_path: str | Path) -> dict[str, Any]:
     path = vehicle_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{path}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise InputFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise InputFileError(f"{path}: {exc.strerror}") from None
     for section, keys in _SCHEMA.items():
         table = data.get(section)
         if not isinstance(table, dict):
@@ -219,7 +223,7 @@ def load_vehicle(
     else:
         payload = load["nominal_kg"] if payload_kg is None else payload_kg
         if payload < 0:
-            raise InputFileError(f"payload {payload:g} kg must not be negative")
+            raise InputFileError(f"{raw['_path']}: payload {payload:g} kg must not be negative")
 
     m0, mp = curb["sprung_mass_kg"], payload
     ms = m0 + mp
@@ -237,6 +241,9 @@ def load_vehicle(
         + mp * (ly**2 + lz**2) / 12 + mp * (zp - z_cg) ** 2
     )
     wheelbase = geo["wheelbase_m"]
+    if not 0 < xp < geo["wheelbase_m"]:
+        raise InputFileError(f"{raw['_path']}: [payload] centre_behind_front_axle_m = {xp:g} "
+                             f"lies outside the {geo['wheelbase_m']:g} m wheelbase")
     if not 0 < x_cg < wheelbase:
         raise InputFileError(f"{raw['_path']}: sprung centre of mass lies outside the wheelbase")
     wheel_radius = tyre["rolling_radius_m"]
@@ -257,7 +264,15 @@ def load_vehicle(
             corner_spring_load(ms, x_cg), corner_spring_load(m0, x0), springs, strict=True
         )
     ]
-    bump = tuple(max(sus["bump_stop_clearance_m"] - s, 0.0) for s in sag)
+    worst = max(range(4), key=lambda i: sag[i])
+    if sag[worst] >= sus["bump_stop_clearance_m"]:
+        raise InputFileError(
+            f"{raw['_path']}: a payload of {mp:g} kg (total {ms + sum(m_unsprung):g} kg) "
+            f"sags the {('FL', 'FR', 'RL', 'RR')[worst]} spring {sag[worst] * 100:.1f} cm, onto "
+            f"its bump stop ({sus['bump_stop_clearance_m'] * 100:.1f} cm of travel): the "
+            f"vehicle cannot carry it"
+        )
+    bump = tuple(sus["bump_stop_clearance_m"] - s for s in sag)
     rebound = tuple(sus["rebound_clearance_m"] + s for s in sag)
 
     return VehicleParams(

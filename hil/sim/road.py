@@ -294,11 +294,21 @@ def obstacle_profile(
     x = np.asarray(x_m, dtype=float)
     left = np.zeros_like(x)
     right = np.zeros_like(x)
+    # On an ascending grid each obstacle only touches its own stretch (a step: from its
+    # start on), so the cost is the obstacles' length, not obstacles × road length.
+    ascending = x.ndim == 1 and bool(np.all(np.diff(x) >= 0))
     for ob in obstacles:
-        if ob.side in ("both", "left"):
-            left += ob.profile_m(x, ob.position_m)
-        if ob.side in ("both", "right"):
-            right += ob.profile_m(x, ob.position_m + ob.stagger_m)
+        for track, start, wanted in ((left, ob.position_m, ("both", "left")),
+                                     (right, ob.position_m + ob.stagger_m, ("both", "right"))):
+            if ob.side not in wanted:
+                continue
+            if ascending:
+                lo = int(np.searchsorted(x, start, side="left"))
+                hi = len(x) if ob.kind == "step" else int(
+                    np.searchsorted(x, start + ob.length_m, side="right"))
+                track[lo:hi] += ob.profile_m(x[lo:hi], start)
+            else:
+                track += ob.profile_m(x, start)
     return left, right
 
 

@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from hil.drive import DriveEvent, DriveRecord
-from hil.sim.params import load_vehicle
+from hil.errors import HilError
+from hil.sim.params import VehicleParams, builtin_vehicles, load_vehicle, vehicle_path
 from hil.sim.road import RoadProfile
 from hil.sim.scenario import Scenario
-from hil.sim.sensors import imu_kinematics, imu_lowpass, imu_readout, measure_wheel_speeds
+from hil.sim.sensors import (
+    StreamingLowpass,
+    imu_kinematics,
+    imu_readout,
+    measure_wheel_speeds,
+)
 from hil.sim.vehicle import N_DOF, RideModel
 
 GENERATOR = "hil.sim 1"
@@ -21,12 +30,16 @@ _ROAD_MARGIN_M = 10.0
 def simulate(
     scenario: Scenario,
     progress: Callable[[float], None] | None = None,
+    chunk_substeps: int = 20_000,
 ) -> DriveRecord:
-    """Simulate one run; the same scenario (and seed) gives the same record, bit for bit.
+    """Simulate one run; the same scenario (and seed) gives the same record, bit for bit,
+    with the same numpy and scipy builds.
 
     Time 0 is when the front axle is at road position 0 of the scenario; the vehicle drives
     ``lead_in_s`` before that at the initial speed so start-up transients have died out.
-    ``progress`` is called with the fraction done.
+    The integration runs in chunks of ``chunk_substeps`` and keeps only output-rate samples,
+    so memory grows with the output, not with the 2 kHz substeps. ``progress`` is called
+    with the fraction done.
     """
     params = load_vehicle(
         scenario.vehicle, total_mass_kg=scenario.total_mass_kg, payload_kg=scenario.payload_kg
@@ -35,54 +48,30 @@ def simulate(
     h = 1.0 / scenario.substep_hz
     duration = scenario.run_duration_s()
     n_out = round(duration * scenario.sample_rate_hz)
+    if n_out < 1:
+        raise HilError(f"{scenario.source or scenario.name}: duration {duration:g} s is shorter "
+                       f"than one sample at {scenario.sample_rate_hz:g} Hz")
     n_lead = round(scenario.lead_in_s * scenario.sample_rate_hz) * n_sub
     n_steps = n_lead + n_out * n_sub
-    t = (np.arange(n_steps + 1) - n_lead) * h
+    speed_profile = scenario.speed
+    v0 = float(speed_profile.speed_mps(np.array([0.0]))[0])
 
-    v0 = scenario.speed.speed_mps(np.array([0.0]))[0]
-    distance = np.where(t < 0, v0 * t, scenario.speed.distance_m(np.maximum(t, 0.0)))
-    speed = np.where(t < 0, v0, scenario.speed.speed_mps(np.maximum(t, 0.0)))
-    accel = np.where(t < 0, 0.0, scenario.speed.accel_mps2(np.maximum(t, 0.0)))
+    def kinematics(k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = (k - n_lead) * h
+        after = np.maximum(t, 0.0)
+        distance = np.where(t < 0, v0 * t, speed_profile.distance_m(after))
+        speed = np.where(t < 0, v0, speed_profile.speed_mps(after))
+        accel = np.where(t < 0, 0.0, speed_profile.accel_mps2(after))
+        return distance, speed, accel
 
-    # Road coordinates: the rear axle starts on the road at 0 when the lead-in begins.
-    offset = params.wheelbase_m + v0 * scenario.lead_in_s
-    road_length = offset + max(float(distance[-1]), scenario.road_length_m or 0.0) + _ROAD_MARGIN_M
-    shifted = [
-        type(ob)(**{**ob.__dict__, "position_m": ob.position_m + offset})
-        for ob in scenario.obstacles
-    ]
-    road = RoadProfile.build(
-        road_length,
-        road_class=scenario.road_class,
-        seed=scenario.seed,
-        obstacles=shifted,
-        dx_m=scenario.dx_m,
-        track_width_m=(params.track_front_m + params.track_rear_m) / 2,
-        coherence_a=scenario.coherence_a,
-        contact_length_m=scenario.contact_length_m,
-    )
-    front = offset + distance
-    fl, fr = road.height_m(front)
-    rl, rr = road.height_m(front - params.wheelbase_m)
-    zr = np.column_stack([fl, fr, rl, rr])
-    # Longitudinal acceleration pitches the body: m·a·h about the ground (no anti-dive).
-    pitch_moment = -params.sprung_mass_kg * accel * params.cg_height_m
+    road, offset = _build_road(scenario, params, float(kinematics(np.array([n_steps]))[0][0]))
 
-    model = RideModel(params, substep_s=h)
-    states = np.empty((n_steps + 1, 14))
-    inputs = np.empty((n_steps + 1, 17))
-    states[0] = model.x
-    chunk = max(n_steps // 100, 1)
-    for k in range(n_steps):
-        inputs[k] = model.substep(zr[k], zr[k + 1], None, pitch_moment[k])
-        states[k + 1] = model.x
-        if progress is not None and k % chunk == 0:
-            progress(k / n_steps)
-    inputs[n_steps] = inputs[n_steps - 1]
-    if progress is not None:
-        progress(1.0)
+    def road_under_wheels(distance: np.ndarray) -> np.ndarray:
+        front = offset + distance
+        fl, fr = road.height_m(front)
+        rl, rr = road.height_m(front - params.wheelbase_m)
+        return np.column_stack([fl, fr, rl, rr])
 
-    qdd = model.accelerations(states, zr, inputs)
     cfg = scenario.sensors
     mount = np.array(cfg.imu_position_m)
     offset_from_cg = np.array([
@@ -90,44 +79,74 @@ def simulate(
         mount[1],
         mount[2] - params.cg_height_m,
     ])
-    force, rate = imu_kinematics(
-        offset_from_cg_m=offset_from_cg,
-        heave_accel_mps2=qdd[:, 0],
-        pitch_rad=states[:, 1],
-        roll_rad=states[:, 2],
-        pitch_rate_radps=states[:, N_DOF + 1],
-        roll_rate_radps=states[:, N_DOF + 2],
-        pitch_accel_radps2=qdd[:, 1],
-        roll_accel_radps2=qdd[:, 2],
-        longitudinal_accel_mps2=accel,
-    )
-    force, rate = imu_lowpass(force, rate, scenario.substep_hz, cfg)
+    force_filter = StreamingLowpass(scenario.substep_hz, cfg.bandwidth_hz)
+    rate_filter = StreamingLowpass(scenario.substep_hz, cfg.bandwidth_hz)
+    model = RideModel(params, substep_s=h)
+    parts: dict[str, list[np.ndarray]] = {
+        name: [] for name in ("x", "zr", "w", "qdd", "speed", "force", "rate")
+    }
 
-    out = slice(n_lead, n_steps, n_sub)  # output samples: t = 0, 1/fs, ...
+    for k0 in range(0, n_steps, chunk_substeps):
+        k1 = min(k0 + chunk_substeps, n_steps)
+        k = np.arange(k0, k1 + 1)
+        distance, speed, accel = kinematics(k)
+        zr = road_under_wheels(distance)
+        # Longitudinal acceleration pitches the body: m·a·h about the ground (no anti-dive).
+        pitch_moment = -params.sprung_mass_kg * accel * params.cg_height_m
+        n = k1 - k0
+        states = np.empty((n, 14))
+        inputs = np.empty((n, 17))
+        for j in range(n):
+            states[j] = model.x
+            inputs[j] = model.substep(zr[j], zr[j + 1], None, pitch_moment[j])
+        # Outputs at the start of each substep, with the contact forces of that instant.
+        inputs = model.output_inputs(inputs, states, zr[:n])
+        qdd = model.accelerations(states, zr[:n], inputs)
+        force, rate = imu_kinematics(
+            offset_from_cg_m=offset_from_cg,
+            heave_accel_mps2=qdd[:, 0],
+            pitch_rad=states[:, 1],
+            roll_rad=states[:, 2],
+            pitch_rate_radps=states[:, N_DOF + 1],
+            roll_rate_radps=states[:, N_DOF + 2],
+            pitch_accel_radps2=qdd[:, 1],
+            roll_accel_radps2=qdd[:, 2],
+            longitudinal_accel_mps2=accel[:n],
+        )
+        force, rate = force_filter(force), rate_filter(rate)
+        keep = (k[:n] >= n_lead) & ((k[:n] - n_lead) % n_sub == 0)
+        for name, arr in (("x", states), ("zr", zr[:n]), ("w", inputs), ("qdd", qdd),
+                          ("speed", speed[:n]), ("force", force), ("rate", rate)):
+            parts[name].append(arr[keep])
+        if progress is not None:
+            progress(k1 / n_steps)
+
+    out = {name: np.concatenate(arrs) for name, arrs in parts.items()}
+    x_out, zr_out, w_out, qdd = out["x"], out["zr"], out["w"], out["qdd"]
     rng = np.random.default_rng([scenario.seed, 0x5E7])
-    imu_accel, imu_rate = imu_readout(force[out], rate[out], cfg, rng)
-    tyre_load = model.tyre_load_n(states[out], zr[out], inputs[out])
+    imu_accel, imu_rate = imu_readout(out["force"], out["rate"], cfg, rng)
+    tyre_load = model.tyre_load_n(x_out, zr_out, w_out)
     static = np.array(params.static_tyre_load_n())
     wheel_speed = measure_wheel_speeds(
-        speed[out], tyre_load - static, np.array(params.tyre_stiffness_n_per_m),
+        out["speed"], tyre_load - static, np.array(params.tyre_stiffness_n_per_m),
         params.rolling_radius_m, cfg, rng,
     )
-    x_out = states[out]
-    time_s = np.arange(n_out) / scenario.sample_rate_hz
+    scenario_meta = scenario.as_dict()
+    scenario_meta["vehicle"] = _vehicle_label(scenario.vehicle)
 
     return DriveRecord(
         sample_rate_hz=scenario.sample_rate_hz,
-        time_s=time_s,
+        time_s=np.arange(n_out) / scenario.sample_rate_hz,
         imu_accel_mps2=imu_accel,
         imu_rate_radps=imu_rate,
         wheel_speed_mps=wheel_speed,
-        vehicle_speed_mps=speed[out].copy(),
-        heave_accel_mps2=qdd[out, 0].copy(),
+        vehicle_speed_mps=out["speed"],
+        heave_accel_mps2=qdd[:, 0].copy(),
         pitch_rate_radps=x_out[:, N_DOF + 1].copy(),
         roll_rate_radps=x_out[:, N_DOF + 2].copy(),
         events=_events(scenario, params.wheelbase_m, duration),
         extras={
-            "road_height_m": zr[out].copy(),
+            "road_height_m": zr_out,
             "suspension_travel_m": model.suspension_deflection_m(x_out),
             "tyre_load_n": tyre_load,
             "passive_damper_force_n": model.passive_damper_force_n(x_out),
@@ -139,8 +158,9 @@ def simulate(
         meta={
             "source": "simulator",
             "generator": GENERATOR,
-            "scenario": scenario.as_dict(),
+            "scenario": scenario_meta,
             "vehicle": params.as_dict(),
+            "vehicle_file_sha256": _vehicle_sha256(scenario.vehicle),
             "ride_frequencies_hz": params.ride_frequencies_hz(),
             "imu_offset_from_cg_m": offset_from_cg.tolist(),
             "truth_channels": "heave_accel_mps2, pitch_rate_radps and roll_rate_radps are the "
@@ -149,6 +169,41 @@ def simulate(
             "tyre's dynamic deflection; no slip",
         },
     )
+
+
+def _build_road(scenario: Scenario, params: VehicleParams, last_distance_m: float
+                ) -> tuple[RoadProfile, float]:
+    """The road in road coordinates: the rear axle starts at 0 when the lead-in begins."""
+    v0 = float(scenario.speed.speed_mps(np.array([0.0]))[0])
+    offset = params.wheelbase_m + v0 * scenario.lead_in_s
+    furthest = max([last_distance_m, scenario.road_length_m or 0.0]
+                   + [ob.end_m for ob in scenario.obstacles])
+    shifted = [dataclasses.replace(ob, position_m=ob.position_m + offset)
+               for ob in scenario.obstacles]
+    try:
+        road = RoadProfile.build(
+            offset + furthest + _ROAD_MARGIN_M,
+            road_class=scenario.road_class,
+            seed=scenario.seed,
+            obstacles=shifted,
+            dx_m=scenario.dx_m,
+            track_width_m=(params.track_front_m + params.track_rear_m) / 2,
+            coherence_a=scenario.coherence_a,
+            contact_length_m=scenario.contact_length_m,
+        )
+    except ValueError as exc:
+        raise HilError(f"{scenario.source or scenario.name}: road: {exc}") from None
+    return road, offset
+
+
+def _vehicle_label(vehicle: str) -> str:
+    """A built-in name as is; a file by its name only, so the record does not depend on the
+    directory the scenario was run from (its contents are hashed alongside)."""
+    return vehicle if vehicle in builtin_vehicles() else Path(vehicle).name
+
+
+def _vehicle_sha256(vehicle: str) -> str:
+    return hashlib.sha256(vehicle_path(vehicle).read_bytes()).hexdigest()
 
 
 def _events(scenario: Scenario, wheelbase_m: float, duration_s: float) -> list[DriveEvent]:

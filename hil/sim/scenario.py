@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.errors import InputFileError
-from hil.sim.params import builtin_vehicles, read_vehicle_file
+from hil.sim.params import builtin_vehicles, load_vehicle, read_vehicle_file
 from hil.sim.road import ISO8608_GD_N0_M3, Obstacle
 from hil.sim.sensors import SensorConfig
 from hil.sim.speed import SpeedProfile
@@ -70,6 +70,8 @@ class Scenario:
         if seed is not None:
             changes["seed"] = int(seed)
         if duration_s is not None:
+            if duration_s * self.sample_rate_hz < 1:
+                raise InputFileError(f"duration {duration_s:g} s is shorter than one sample")
             changes["duration_s"] = float(duration_s)
         return dataclasses.replace(self, **changes)
 
@@ -114,9 +116,11 @@ def scenario_path(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     path = scenario_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{path}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise InputFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
         raise InputFileError(f"{path}: {exc.strerror}") from None
     return parse_scenario(data, source=path)
@@ -150,6 +154,11 @@ def parse_scenario(data: dict[str, Any], source: str | Path = "<scenario>") -> S
     payload = _get(sc, "payload_kg", float, "[scenario]", fail, nonneg=True)
     if total is not None and payload is not None:
         raise fail("[scenario] give total_mass_kg or payload_kg, not both")
+    try:
+        load_vehicle(vehicle, total_mass_kg=total, payload_kg=payload)
+    except InputFileError as exc:
+        key = "total_mass_kg" if total is not None else "payload_kg"
+        raise fail(f"[scenario] {key}: {exc}") from None
     seed = _get(sc, "seed", int, "[scenario]", fail, default=0, nonneg=True)
     duration = _get(sc, "duration_s", float, "[scenario]", fail, positive=True)
 
@@ -203,6 +212,15 @@ def parse_scenario(data: dict[str, Any], source: str | Path = "<scenario>") -> S
         eval_total_mass_kg=tuple(_number_list(ev, "total_mass_kg", "[evaluation]", fail)),
         source=Path(where).name,
     )
+    if scenario.dx_m > 0.5:
+        raise fail(f"[road] dx_m = {scenario.dx_m:g} must be at most 0.5 m (the default, "
+                   "0.05 m, resolves 20 Hz at 3.6 km/h)")
+    bandwidth = scenario.sensors.bandwidth_hz
+    if bandwidth and bandwidth >= substep_hz / 2:
+        raise fail(f"[sensors] bandwidth_hz = {bandwidth:g} must be 0 (off) or below half the "
+                   f"{substep_hz:g} Hz substep rate")
+    if duration is not None and duration * rate < 1:
+        raise fail(f"[scenario] duration_s = {duration:g} is shorter than one sample")
     if length is not None:
         for ob in obstacles:
             if ob.end_m > length:
@@ -264,8 +282,9 @@ def _parse_obstacles(entries: Any, fail: Any) -> tuple[Obstacle, ...]:
                 ob = Obstacle(**{**entry, "position_m": entry["position_m"] + k * spacing})
             except (ValueError, TypeError) as exc:
                 raise fail(f"{label}: {exc}") from None
-            if ob.position_m < 0:
-                raise fail(f"{label}: position_m = {ob.position_m:g} must be >= 0")
+            if ob.position_m + min(ob.stagger_m, 0.0) < 0:
+                raise fail(f"{label}: position_m = {ob.position_m:g} (with stagger_m = "
+                           f"{ob.stagger_m:g}) puts it before the start of the road")
             out.append(ob)
     return tuple(sorted(out, key=lambda ob: ob.position_m))
 

@@ -44,18 +44,31 @@ class SensorConfig:
                 raise ValueError(f"sensors.{name} = {value!r} must be a non-negative number")
 
 
+class StreamingLowpass:
+    """Causal 2nd-order Butterworth along axis 0, fed block by block (state carried over),
+    started at rest at the first sample's value. Bandwidth 0 passes the signal through."""
+
+    def __init__(self, rate_hz: float, bandwidth_hz: float) -> None:
+        if bandwidth_hz < 0 or bandwidth_hz >= rate_hz / 2:
+            raise ValueError(f"bandwidth {bandwidth_hz:g} Hz must be 0 (off) or below half "
+                             f"the {rate_hz:g} Hz rate it is applied at")
+        self._sos = butter(2, bandwidth_hz, fs=rate_hz, output="sos") if bandwidth_hz else None
+        self._zi: np.ndarray | None = None
+
+    def __call__(self, block: np.ndarray) -> np.ndarray:
+        if self._sos is None or len(block) == 0:
+            return block
+        if self._zi is None:
+            base = sosfilt_zi(self._sos)  # (sections, 2)
+            self._zi = base[:, :, None] * block[0][None, None, :]
+        out, self._zi = sosfilt(self._sos, block, axis=0, zi=self._zi)
+        return out
+
+
 def _lowpass(signal: np.ndarray, rate_hz: float, bandwidth_hz: float) -> np.ndarray:
-    """Causal 2nd-order Butterworth along axis 0, started at the first sample's value."""
-    if bandwidth_hz <= 0 or bandwidth_hz >= rate_hz / 2:
+    if bandwidth_hz <= 0:
         return signal
-    sos = butter(2, bandwidth_hz, fs=rate_hz, output="sos")
-    zi = sosfilt_zi(sos)
-    out = np.empty_like(signal)
-    cols = signal.reshape(len(signal), -1)
-    res = out.reshape(len(signal), -1)
-    for j in range(cols.shape[1]):
-        res[:, j], _ = sosfilt(sos, cols[:, j], zi=zi * cols[0, j])
-    return out
+    return StreamingLowpass(rate_hz, bandwidth_hz)(signal)
 
 
 def _quantise(x: np.ndarray, lsb: float) -> np.ndarray:

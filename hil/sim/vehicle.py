@@ -156,6 +156,7 @@ class RideModel:
         return nl[:4], nl[4:]
 
     def _contact(self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray) -> np.ndarray:
+        """The 8 contact forces (4 stop forces, 4 lift-off corrections) for one state."""
         d = self._d @ x[:N_DOF]
         out = np.empty(8)
         # Bump stop when compressed past its clearance, rebound stop when extended past it.
@@ -166,6 +167,28 @@ class RideModel:
                 + self._ct * (zr_dot_mps - x[N_DOF + 3:]))
         # A tyre cannot pull: cancel the linear tyre force wherever the total would be < 0.
         np.maximum(-tyre, 0.0, out=out[4:])
+        return out
+
+    def contact_forces(
+        self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`_contact` for many states at once: (..., 14), (..., 4), (..., 4) -> (..., 8)."""
+        d = x[..., :N_DOF] @ self._d.T
+        stop = self._k_stop * (
+            np.maximum(-d - self._bump_m, 0.0) - np.maximum(d - self._rebound_m, 0.0)
+        )
+        tyre = (self._tyre_static_n + self._kt * (zr_m - x[..., 3:N_DOF])
+                + self._ct * (zr_dot_mps - x[..., N_DOF + 3:]))
+        return np.concatenate([stop, np.maximum(-tyre, 0.0)], axis=-1)
+
+    def output_inputs(
+        self, w: np.ndarray, x: np.ndarray, zr_m: np.ndarray
+    ) -> np.ndarray:
+        """The input vectors of substeps ``w`` with the contact forces re-evaluated at the
+        states ``x`` themselves, for outputs (accelerations, loads) at those instants; the
+        integration used the step's trapezoidal average instead."""
+        out = np.array(w, copy=True)
+        out[..., _W_NL_SUSP.start:] = self.contact_forces(x, zr_m, w[..., _W_ZR_DOT])
         return out
 
     def substep(
@@ -236,11 +259,15 @@ class RideModel:
         """
         q, qd = x[..., :N_DOF], x[..., N_DOF:]
         m, k = self.matrices.mass, self.matrices.stiffness
-        energy = 0.5 * np.einsum("...i,ij,...j->...", qd, m, qd) + 0.5 * np.einsum(
-            "...i,ij,...j->...", q, k, q
-        )
         zr = np.zeros(4) if zr_m is None else zr_m
-        lift_m = np.maximum(q[..., 3:] - zr - self._tyre_static_n / self._kt, 0.0)
+        zu = q[..., 3:]
+        # q'Kq counts each tyre as ½·kt·zu²; with a road it stores ½·kt·(zu − zr)².
+        energy = (
+            0.5 * np.einsum("...i,ij,...j->...", qd, m, qd)
+            + 0.5 * np.einsum("...i,ij,...j->...", q, k, q)
+            + 0.5 * np.sum(self._kt * ((zu - zr) ** 2 - zu**2), axis=-1)
+        )
+        lift_m = np.maximum(zu - zr - self._tyre_static_n / self._kt, 0.0)
         energy = energy - 0.5 * np.sum(self._kt * lift_m**2, axis=-1)
         d = q @ self._d.T
         pen = np.maximum(-d - self._bump_m, 0.0) + np.maximum(d - self._rebound_m, 0.0)
