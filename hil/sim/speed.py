@@ -74,10 +74,9 @@ class SpeedProfile:
             if travelled + seg >= distance_m:
                 rest = distance_m - travelled
                 slope = (v1 - v0) / dt if dt != float("inf") else 0.0
-                if abs(slope) < 1e-12:
-                    tau = rest / v0
-                else:  # rest = v0·tau + slope·tau²/2, the root in [0, dt]
-                    tau = (-v0 + math.sqrt(v0 * v0 + 2 * slope * rest)) / slope
+                # rest = v0·tau + slope·tau²/2: the root in [0, dt], in the form that stays
+                # exact as the slope goes to zero.
+                tau = 2 * rest / (v0 + math.sqrt(max(v0 * v0 + 2 * slope * rest, 0.0)))
                 t = t0 + tau
                 return t if t <= horizon_s else None
             travelled += seg
