@@ -10,7 +10,6 @@ import numpy as np
 
 from hil.drive import DriveRecord
 from hil.pvs.layout import SENSORS, SIDES, AxisMap
-from hil.pvs.loader import load_pvs
 
 
 def axis_map(text: str) -> AxisMap:
@@ -62,6 +61,8 @@ def summary(record: DriveRecord) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.pvs.loader import load_pvs  # scipy is slow to import; only when it runs
+
     record = load_pvs(args.folder, side=args.side, sensor=args.sensor, axes=args.axes)
     saved = str(record.save(args.out)) if args.out else None
     info = summary(record)

@@ -13,7 +13,17 @@ from hil.pvs.layout import (
     gps_mpu_file,
     write_pvs_folder,
 )
-from hil.pvs.loader import load_pvs
+
+
+def __getattr__(name: str):  # type: ignore[no-untyped-def]
+    # The loader pulls in scipy (about 0.5 s); import it only when it is asked for, so the
+    # CLI's start-up and the layout constants stay light.
+    if name == "load_pvs":
+        from hil.pvs.loader import load_pvs
+
+        return load_pvs
+    raise AttributeError(f"module 'hil.pvs' has no attribute {name!r}")
+
 
 __all__ = [
     "BUMP_LABELS",

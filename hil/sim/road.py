@@ -12,7 +12,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import fft, signal
 
 #: ISO 8608 geometric-mean displacement PSD Gd(n0) [m^3 = m^2/(cycles/m)] at n0 = 0.1 cycles/m.
 #: Each class spans [Gd/2, 2*Gd) (a factor 4, i.e. 6 dB, per class).
@@ -139,12 +138,16 @@ def iso8608_tracks(
 def _irfft_cosines(amp_m: np.ndarray, phase: np.ndarray, n_fft: int) -> np.ndarray:
     """sum_k amp_k * cos(2 pi k j / n_fft + phase_k) for j = 0..n_fft-1."""
     spectrum = 0.5 * n_fft * amp_m * np.exp(1j * phase)
+    from scipy import fft
+
     return fft.irfft(spectrum, n=n_fft)
 
 
 def _synthesis_length(n_points: int, dx_m: float, n_min_cpm: float) -> int:
     """Even FFT length >= the grid and >= one period of n_min, so short roads keep long waves."""
     need = max(n_points, math.ceil(1.0 / (n_min_cpm * dx_m)))
+    from scipy import fft
+
     return 2 * fft.next_fast_len(math.ceil(need / 2), real=True)
 
 
@@ -161,6 +164,8 @@ def fit_iso8608(
     Welch (Hann, 50 % overlap, one-sided, fs = 1/dx_m) gives m^2/(cycles/m) directly; the
     least-squares fit uses every Welch bin in [n_lo_cpm, n_hi_cpm].
     """
+    from scipy import signal
+
     n_cpm, psd_m3 = signal.welch(profile_m, fs=1.0 / dx_m, nperseg=min(nperseg, len(profile_m)))
     sel = (n_cpm >= n_lo_cpm) & (n_cpm <= n_hi_cpm) & (psd_m3 > 0)
     if sel.sum() < 3:

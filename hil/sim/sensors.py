@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from hil.units import DEG_PER_RAD, GRAVITY_MPS2
 
@@ -52,12 +51,16 @@ class StreamingLowpass:
         if bandwidth_hz < 0 or bandwidth_hz >= rate_hz / 2:
             raise ValueError(f"bandwidth {bandwidth_hz:g} Hz must be 0 (off) or below half "
                              f"the {rate_hz:g} Hz rate it is applied at")
+        from scipy.signal import butter  # scipy.signal costs ~0.5 s to import: only when used
+
         self._sos = butter(2, bandwidth_hz, fs=rate_hz, output="sos") if bandwidth_hz else None
         self._zi: np.ndarray | None = None
 
     def __call__(self, block: np.ndarray) -> np.ndarray:
         if self._sos is None or len(block) == 0:
             return block
+        from scipy.signal import sosfilt, sosfilt_zi
+
         if self._zi is None:
             base = sosfilt_zi(self._sos)  # (sections, 2)
             self._zi = base[:, :, None] * block[0][None, None, :]
