@@ -16,3 +16,15 @@ def contract() -> BusContract:
 @pytest.fixture(scope="session")
 def codec(contract: BusContract) -> Codec:
     return Codec(contract)
+
+
+@pytest.fixture(scope="session")
+def small_dataset_path(tmp_path_factory):
+    """A 6-run, 12 s-per-run dataset (about 5 s to build), shared by the dataset and model
+    tests."""
+    from hil.dataset import DatasetPlan
+    from hil.dataset.build import build_dataset
+
+    out = tmp_path_factory.mktemp("ds") / "small"
+    build_dataset(out, DatasetPlan(runs=6, run_duration_s=12.0, seed=5), workers=1)
+    return out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -14,10 +16,10 @@ SMALL = DatasetPlan(runs=6, run_duration_s=12.0, seed=5)
 
 
 @pytest.fixture(scope="module")
-def small(tmp_path_factory) -> Dataset:
-    out = tmp_path_factory.mktemp("ds") / "small"
-    build_dataset(out, SMALL, workers=1)
-    return Dataset.open(out)
+def small(small_dataset_path) -> Dataset:
+    dataset = Dataset.open(small_dataset_path)
+    assert dataset.manifest["plan"] == json.loads(json.dumps(SMALL.as_dict()))  # same plan
+    return dataset
 
 
 def test_full_plan_follows_the_seed() -> None:

@@ -1,0 +1,104 @@
+"""Training batches from a dataset: whole-run power maps, cut into feature windows.
+
+The causal transform (``features.power_map``) runs once per run; every sample's input is
+then a slice, so a training step costs a gather, not a CWT. The maps are cached next to
+the dataset (``features-<hash>.npy``, float16 log-power, keyed by the feature config).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hil.dataset.store import Dataset
+from hil.model.features import (
+    FeatureConfig,
+    input_band_energy,
+    input_modes,
+    power_map,
+    to_model_space,
+)
+
+
+@dataclass
+class Batch:
+    maps: np.ndarray  # (B, 3, S, T) float32
+    energy: np.ndarray  # (B, 3) float32, gate input
+    speed_mps: np.ndarray  # (B,) float32
+    input_energy: np.ndarray  # (B, 12) float32, E_in in model space
+    target: np.ndarray  # (B, 12) float32, model space
+    rows: np.ndarray  # (B,) dataset rows
+
+
+def feature_cache_key(config: FeatureConfig) -> str:
+    text = json.dumps(config.as_dict(), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+class FeatureStore:
+    """log(1+P) of every dataset row, (C, S, T) float16, memory-mapped from a cache file."""
+
+    def __init__(self, dataset: Dataset, config: FeatureConfig,
+                 progress: Callable[[int, int], None] | None = None) -> None:
+        self.dataset = dataset
+        self.config = config
+        path = dataset.path / f"features-{feature_cache_key(config)}.npy"
+        if not path.is_file():
+            self._build(path, progress)
+        self.log_power = np.load(path, mmap_mode="r")
+        self.speed_mps = np.asarray(dataset.signals[:, 6:10], dtype=np.float32).mean(axis=1)
+
+    def _build(self, path: Path, progress: Callable[[int, int], None] | None) -> None:
+        ds, cfg = self.dataset, self.config
+        total = int(ds.run_offsets[-1])
+        tmp = path.with_name(path.name + ".tmp")
+        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16,
+                                        shape=(3, cfg.n_scales, total))
+        for r in range(ds.n_runs):
+            sl = ds.run_slice(r)
+            sig = np.asarray(ds.signals[sl], dtype=np.float64)
+            modes = input_modes(sig[:, 0:3], sig[:, 3:6], cfg)
+            out[:, :, sl] = np.log1p(power_map(modes, cfg)).astype(np.float16)
+            if progress is not None:
+                progress(r + 1, ds.n_runs)
+        out.flush()
+        del out
+        tmp.replace(path)
+
+    def batch(self, rows: np.ndarray) -> Batch:
+        rows = np.asarray(rows)
+        cfg = self.config
+        k = np.arange(cfg.n_columns)[::-1] * cfg.column_step
+        cols = rows[:, None] - k  # (B, T)
+        logp = np.asarray(self.log_power[:, :, cols.ravel()], dtype=np.float32)
+        logp = logp.reshape(logp.shape[0], logp.shape[1], len(rows), cfg.n_columns)
+        maps = np.moveaxis(logp, 2, 0)  # (B, C, S, T)
+        energy = maps.mean(axis=(2, 3))
+        std = maps.std(axis=(2, 3), keepdims=True)
+        z = (maps - energy[:, :, None, None]) / np.maximum(std, 1e-6)
+        power = np.expm1(np.moveaxis(maps, 0, 2))  # (C, S, B, T) back to power for E_in
+        e_in = _band_energy_of_windows(power, cfg)
+        target = to_model_space(np.asarray(self.dataset.targets[rows], dtype=np.float64))
+        return Batch(
+            maps=z.astype(np.float32),
+            energy=energy.astype(np.float32),
+            speed_mps=self.speed_mps[rows],
+            input_energy=e_in.reshape(len(rows), 12),
+            target=target.reshape(len(rows), 12).astype(np.float32),
+            rows=rows,
+        )
+
+
+def _band_energy_of_windows(power: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """(C, S, B, T) window power -> (B, 3, 4) mean band power in model space."""
+    bands = (config.cwt.band_matrix() > 0).astype(np.float64)
+    e = np.einsum("bs,csn->ncb", bands, power.mean(axis=-1))
+    return np.log1p(e).astype(np.float32)
+
+
+__all__ = ["Batch", "FeatureStore", "feature_cache_key", "input_band_energy"]

@@ -1,0 +1,201 @@
+"""Causal CWT features: what the network sees at time t uses no sample after t.
+
+The seed paper's buffer-and-crop (section 2.2.2) takes data on both sides of the input
+window; at run time there is nothing to the right of "now". We make the transform causal
+by construction instead of by padding:
+
+* Each scale's kernel is PyWavelets' complex Morlet (cmor1.5-1.0), sampled directly and
+  scaled like ``pywt.cwt`` (``a^-1/2 · conj(psi(m/a))``), and truncated to
+  ``support_sigmas`` envelope standard deviations into the past (at most ``history_s``)
+  and to ``lookahead_s`` into the future.
+* The column for time t at scale s is centred at ``t - d_s`` with
+  ``d_s = min(support_sigmas·sigma_s, lookahead_s)``: its support ends at t. Each band
+  therefore carries a delay of d_s (40 ms by default, for every scale here), and the low
+  scales lose the future half of their envelope beyond it. docs/model.md tabulates it.
+* Because a column depends only on samples inside its own support, a column never
+  changes once its support is in the past: the daemon computes each one once (issue 5),
+  and training computes whole runs with one FFT convolution per scale and slices windows.
+
+The feature map is log(1 + P) of the band-weighted power ``P = w_s·|W|²`` (weights as the
+targets', docs/energy.md) on ``n_columns`` columns spaced ``column_step`` samples apart,
+z-scored per channel over the map (instance-level, seed section 2.2). Heave is in m/s²
+and the rates in deg/s so the three channels have comparable magnitudes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from hil.spectral.cwt import CwtConfig
+from hil.units import DEG_PER_RAD, GRAVITY_MPS2
+
+#: Feature-unit scale of each mode: heave m/s², pitch and roll deg/s.
+MODE_FEATURE_SCALE = np.array([1.0, DEG_PER_RAD, DEG_PER_RAD])
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    cwt: CwtConfig = field(default_factory=CwtConfig)
+    #: Columns the network sees and their spacing (5 samples = 100 columns per second).
+    n_columns: int = 32
+    column_step: int = 5
+    #: How far past "now" a column's centre may lie: the feature delay.
+    lookahead_s: float = 0.04
+    #: Kernel extent into the past, in envelope standard deviations, and at most this long.
+    support_sigmas: float = 3.0
+    history_s: float = 1.0
+    #: Gravity is removed from the heave channel with the mean of this much past IMU z.
+    gravity_window_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.n_columns < 4 or self.column_step < 1:
+            raise ValueError("need n_columns >= 4 and column_step >= 1")
+        if self.lookahead_s < 0 or self.history_s <= 0 or self.support_sigmas <= 0:
+            raise ValueError("lookahead_s >= 0, history_s > 0 and support_sigmas > 0 required")
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self.cwt.sample_rate_hz
+
+    @property
+    def n_scales(self) -> int:
+        return self.cwt.n_scales
+
+    @cached_property
+    def kernels(self) -> tuple[tuple[np.ndarray, int], ...]:
+        """Per scale: (complex kernel over offsets -past..+future, its future length d_s)."""
+        fs = self.sample_rate_hz
+        b, c = self.cwt.bandwidth_b, self.cwt.center_c
+        out = []
+        for a, f in zip(self.cwt.scales(), self.cwt.frequencies_hz(), strict=True):
+            sigma_samples = self.cwt.envelope_std_s(f) * fs
+            past = min(math.ceil(self.support_sigmas * sigma_samples), round(self.history_s * fs))
+            future = min(math.ceil(self.support_sigmas * sigma_samples),
+                         round(self.lookahead_s * fs))
+            m = np.arange(-past, future + 1)
+            u = m / a
+            envelope = np.exp(-(u**2) / b)
+            psi = (math.pi * b) ** -0.5 * envelope * np.exp(2j * math.pi * c * u)
+            # A truncated Morlet is no longer zero-mean: remove its DC with the envelope's
+            # shape, so a constant (gravity residue, gyro bias) gives no power at any scale.
+            psi = psi - psi.sum() / envelope.sum() * envelope
+            out.append((np.conj(psi) / math.sqrt(a), future))
+        return tuple(out)
+
+    @property
+    def delays_samples(self) -> np.ndarray:
+        """d_s: how many samples before "now" each scale's newest column is centred."""
+        return np.array([future for _, future in self.kernels])
+
+    @property
+    def history_samples(self) -> int:
+        """Samples before "now" the newest feature map needs (window plus kernel support)."""
+        longest_past = max(len(k) - 1 - future for k, future in self.kernels)
+        span = (self.n_columns - 1) * self.column_step
+        return int(span + self.delays_samples.max() + longest_past + 1)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        return d
+
+
+def heave_from_imu(accel_z_mps2: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """Heave acceleration from the IMU's specific force: minus the causal mean of the past
+    ``gravity_window_s`` (gravity plus any bias), so the daemon can do the same."""
+    n = round(config.gravity_window_s * config.sample_rate_hz)
+    csum = np.concatenate([[0.0], np.cumsum(accel_z_mps2 - GRAVITY_MPS2)])
+    idx = np.arange(1, len(accel_z_mps2) + 1)
+    lo = np.maximum(idx - n, 0)
+    mean = (csum[idx] - csum[lo]) / (idx - lo)
+    return accel_z_mps2 - GRAVITY_MPS2 - mean
+
+
+def input_modes(imu_accel_mps2: np.ndarray, imu_rate_radps: np.ndarray,
+                config: FeatureConfig) -> np.ndarray:
+    """(3, N) model channels from the raw IMU, in feature units (m/s², deg/s)."""
+    heave = heave_from_imu(imu_accel_mps2[:, 2], config)
+    return np.stack([heave, imu_rate_radps[:, 1] * DEG_PER_RAD, imu_rate_radps[:, 0] * DEG_PER_RAD])
+
+
+def power_map(modes: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """Band-weighted power P[c, s, n] (float32) for every sample n of whole signals.
+
+    Column n at scale s is the transform centred at ``n - d_s``, i.e. it uses samples up to
+    n only. The first ``history_samples`` columns lack part of their support (treated as
+    zero signal) and are not valid model inputs.
+    """
+    from scipy.signal import oaconvolve
+
+    modes = np.asarray(modes, dtype=np.float64)
+    n = modes.shape[-1]
+    weights = config.cwt.scale_weights()
+    out = np.empty((modes.shape[0], config.n_scales, n), dtype=np.float32)
+    for s, (kernel, _) in enumerate(config.kernels):
+        # Column n = sum_i x[n - K + 1 + i]·kernel[i]: the "full" convolution with the
+        # reversed kernel, at index n (samples before the record count as zero).
+        w = oaconvolve(modes, kernel[None, ::-1], mode="full", axes=-1)[..., :n]
+        out[:, s, :] = (weights[s] * (w.real**2 + w.imag**2)).astype(np.float32)
+    return out
+
+
+def power_now(recent: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """P[c, s] of the newest column from the most recent samples (C, >= longest kernel),
+    by direct dot products: no sample after the last one is touched, by construction.
+    The daemon's incremental path; equal to :func:`power_map`'s last column."""
+    recent = np.asarray(recent, dtype=np.float64)
+    weights = config.cwt.scale_weights()
+    out = np.empty((recent.shape[0], config.n_scales))
+    for s, (kernel, _) in enumerate(config.kernels):
+        w = recent[:, recent.shape[1] - len(kernel):] @ kernel
+        out[:, s] = weights[s] * (w.real**2 + w.imag**2)
+    return out
+
+
+def to_model_space(energy_si: np.ndarray) -> np.ndarray:
+    """Band energies (..., 3, 4) in SI units² -> the network's output space,
+    ``log(1 + E)`` with E in feature units² (heave m²/s⁴, pitch and roll deg²/s²)."""
+    scale = (MODE_FEATURE_SCALE**2)[:, None]
+    return np.log1p(np.maximum(energy_si, 0.0) * scale)
+
+
+def from_model_space(y: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_model_space`: (..., 3, 4) back to SI units²."""
+    scale = (MODE_FEATURE_SCALE**2)[:, None]
+    return np.expm1(np.maximum(y, 0.0)) / scale
+
+
+def input_band_energy(power: np.ndarray, t_index: np.ndarray, config: FeatureConfig
+                      ) -> np.ndarray:
+    """Mean band power of the input over each sample's feature window, (B, 3, 4), in the
+    network's output space: the E_in of the physics-consistency loss."""
+    cols = window_columns(np.asarray(t_index), config)  # (B, T)
+    p = power[:, :, cols].mean(axis=-1)  # (C, S, B)
+    bands = (config.cwt.band_matrix() > 0).astype(np.float64)  # (4, S)
+    e = np.einsum("bs,csn->ncb", bands, p)  # (B, C, 4), feature units²
+    return np.log1p(e).astype(np.float32)
+
+
+def window_columns(t_index: int | np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """Sample indices of the ``n_columns`` columns ending at sample t (oldest first)."""
+    k = np.arange(config.n_columns)[::-1] * config.column_step
+    return np.asarray(t_index)[..., None] - k
+
+
+def feature_maps(power: np.ndarray, t_index: np.ndarray, config: FeatureConfig
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Model inputs at samples ``t_index`` from a power map (C, S, N).
+
+    Returns (maps (B, C, S, T) float32: z-scored log(1+P); energy (B, C) float32: the mean
+    of log(1+P) over each map before the z-score, the gate's global input energy).
+    """
+    cols = window_columns(np.asarray(t_index), config)  # (B, T)
+    maps = np.log1p(power[:, :, cols])  # (C, S, B, T)
+    maps = np.moveaxis(maps, 2, 0)  # (B, C, S, T)
+    energy = maps.mean(axis=(2, 3))
+    std = maps.std(axis=(2, 3), keepdims=True)
+    z = (maps - energy[:, :, None, None]) / np.maximum(std, 1e-6)
+    return z.astype(np.float32), energy.astype(np.float32)

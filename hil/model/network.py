@@ -1,0 +1,88 @@
+"""The PI-GCNN (seed section 2.3): three conv blocks, global average pooling, the scaled
+vehicle speed before the regressor, and a parallel physics gate that starts closed."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+N_OUTPUTS = 12  # 3 modes × 4 bands, mode-major (heave 0-3 Hz, heave 3-8 Hz, ...)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    in_channels: int = 3
+    widths: tuple[int, ...] = (32, 64, 96)
+    regressor_hidden: int = 128
+    gate_hidden: int = 16
+    #: Initial bias of the gate's output unit: sigmoid(-4) = 0.018, the gate starts closed.
+    gate_bias: float = -4.0
+    use_gate: bool = True
+    #: Vehicle speed is divided by this before it joins the features.
+    speed_scale_mps: float = 30.0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _block(c_in: int, c_out: int, pool: bool) -> nn.Sequential:
+    layers: list[nn.Module] = [
+        nn.Conv2d(c_in, c_out, kernel_size=3, padding=1, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    ]
+    if pool:
+        layers.append(nn.MaxPool2d(2))
+    return nn.Sequential(*layers)
+
+
+class PIGCNN(nn.Module):
+    """``forward(maps (B, 3, S, T), speed_mps (B,), energy (B, 3)) -> (B, 12)``.
+
+    Outputs are non-negative band energies in the model space of
+    :func:`hil.model.features.to_model_space`; ``forward`` returns ``g·y`` and
+    :meth:`parts` returns the gate and the ungated regression separately.
+    """
+
+    def __init__(self, config: NetworkConfig = NetworkConfig()) -> None:
+        super().__init__()
+        self.config = config
+        widths = (config.in_channels, *config.widths)
+        self.backbone = nn.Sequential(*[
+            _block(widths[i], widths[i + 1], pool=i < len(config.widths) - 1)
+            for i in range(len(config.widths))
+        ])
+        self.pool = nn.AdaptiveAvgPool2d(1)
+        self.regressor = nn.Sequential(
+            nn.Linear(config.widths[-1] + 1, config.regressor_hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.regressor_hidden, N_OUTPUTS),
+            nn.Softplus(),
+        )
+        self.gate = nn.Sequential(
+            nn.Linear(config.in_channels, config.gate_hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.gate_hidden, 1),
+        )
+        nn.init.constant_(self.gate[-1].bias, config.gate_bias)
+
+    def parts(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        features = self.pool(self.backbone(maps)).flatten(1)
+        speed = (speed_mps / self.config.speed_scale_mps).reshape(-1, 1)
+        y = self.regressor(torch.cat([features, speed], dim=1))
+        if not self.config.use_gate:
+            return torch.ones_like(y[:, :1]), y
+        g = torch.sigmoid(self.gate(energy))
+        return g, y
+
+    def forward(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
+                ) -> torch.Tensor:
+        g, y = self.parts(maps, speed_mps, energy)
+        return g * y
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,95 @@
+"""Training on a small dataset: artefacts, reproducibility, resume, DDP replicas."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hil.errors import InputFileError
+from hil.model.train import OptimConfig, TrainConfig, load_model, load_train_config, train
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def tiny(dataset: Path, out: Path, epochs: int = 2) -> TrainConfig:
+    return TrainConfig(dataset=str(dataset), out=str(out), seed=3,
+                       train_samples_per_epoch=256, val_samples=256,
+                       optim=OptimConfig(epochs=epochs, batch_size=32))
+
+
+def weights(out: Path) -> dict[str, torch.Tensor]:
+    return torch.load(out / "checkpoint.pt", weights_only=False)["model"]
+
+
+def test_training_writes_a_model_card_and_loads_safely(small_dataset_path, tmp_path) -> None:
+    result = train(tiny(small_dataset_path, tmp_path / "run"))
+    out = tmp_path / "run"
+    assert len(result["history"]) == 2
+    assert all(np.isfinite(h["val_loss"]) for h in result["history"])
+    card = json.loads((out / "model.json").read_text())
+    assert 50_000 < card["parameters"] < 150_000
+    assert card["features"]["lookahead_s"] == 0.04 and card["loss"]["gamma"] == 0.6
+    assert len(card["metrics"]["val_pearson_r"]) == 12
+    model, _ = load_model(out / "model.json")
+    assert not model.training
+    # A tampered weights file is refused.
+    (out / "model.pt").write_bytes((out / "model.pt").read_bytes() + b"x")
+    with pytest.raises(InputFileError, match="SHA-256"):
+        load_model(out / "model.json")
+
+
+def test_same_seed_same_weights_and_resume_continues_exactly(small_dataset_path, tmp_path
+                                                             ) -> None:
+    straight = tmp_path / "straight"
+    train(tiny(small_dataset_path, straight, epochs=3))
+    again = tmp_path / "again"
+    train(tiny(small_dataset_path, again, epochs=3))
+    split = tmp_path / "split"
+    train(tiny(small_dataset_path, split, epochs=3), stop_after=2)  # interrupted
+    assert torch.load(split / "checkpoint.pt", weights_only=False)["epoch"] == 2
+    train(tiny(small_dataset_path, split, epochs=3), resume=True)
+    a, b, c = weights(straight), weights(again), weights(split)
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+        assert torch.equal(a[name], c[name]), name
+    other = tmp_path / "other"
+    train(dataclasses.replace(tiny(small_dataset_path, other, epochs=3), seed=4))
+    assert not all(torch.equal(a[n], weights(other)[n]) for n in a)
+
+
+def test_config_file_errors_name_the_file(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('dataset = "x"\n[optim]\nepochz = 3\n')
+    with pytest.raises(InputFileError, match=r"bad\.toml.*epochz"):
+        load_train_config(bad)
+    with pytest.raises(InputFileError, match="no such"):
+        load_train_config(tmp_path / "missing.toml")
+    config = load_train_config(ROOT / "configs/pigcnn.toml")
+    assert config.optim.epochs == 100 and config.optim.batch_size == 64
+    assert config.loss.lambda_sparse == 0.05 and config.loss.lambda_phys == 0.1
+
+
+@pytest.mark.slow
+def test_two_cpu_processes_under_torchrun_keep_identical_replicas(small_dataset_path,
+                                                                  tmp_path) -> None:
+    cfg = tmp_path / "ddp.toml"
+    cfg.write_text(
+        f'dataset = "{small_dataset_path}"\nout = "{tmp_path / "ddp"}"\nseed = 1\n'
+        "train_samples_per_epoch = 256\nval_samples = 128\n[optim]\nepochs = 1\n"
+        "batch_size = 32\n")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+         "-m", "hil", "train", str(cfg)],
+        capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    card = json.loads((tmp_path / "ddp" / "model.json").read_text())
+    assert card["distributed"] == {"world_size": 2, "replicas_agree": True}
