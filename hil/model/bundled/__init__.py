@@ -1,0 +1,19 @@
+"""The model the daemon loads by default (``model.json`` + ``model.pt`` + ``model.onnx``).
+
+Reproduce it with ``hil dataset --out data/train && hil train configs/pigcnn-cpu.toml``
+(docs/model.md has the figures of the shipped one).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from hil.errors import HilError
+
+
+def default_model_card() -> Path:
+    card = Path(str(resources.files("hil.model.bundled") / "model.json"))
+    if not card.is_file():
+        raise HilError(f"no bundled model at {card} (train one: hil train configs/pigcnn-cpu.toml)")
+    return card
