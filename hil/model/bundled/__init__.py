@@ -17,3 +17,33 @@ def default_model_card() -> Path:
     if not card.is_file():
         raise HilError(f"no bundled model at {card} (train one: hil train configs/pigcnn-cpu.toml)")
     return card
+
+
+#: The fixed short run a bundled model is checked against (fast: 14 s of Track B, one bump crossing).
+REFERENCE_RUN = {"track": "track_b", "speed_kmh": 60.0, "total_mass_kg": 5500.0,
+                 "duration_s": 14.0, "stride": 20}
+
+
+def reference_predictions(card_path: str | Path) -> dict:
+    """Predictions of a model on :data:`REFERENCE_RUN`, and that run's targets."""
+    import numpy as np
+
+    from hil.model.evaluate import evaluate_drive
+    from hil.model.features import FeatureConfig
+    from hil.model.train import load_model
+    from hil.sim.run import simulate
+    from hil.sim.scenario import load_scenario
+    from hil.spectral.cwt import CwtConfig
+
+    model, card = load_model(card_path)
+    feat = dict(card["features"])
+    feat["cwt"] = CwtConfig(**feat["cwt"])
+    run = REFERENCE_RUN
+    scenario = load_scenario(run["track"]).with_overrides(
+        speed_kmh=run["speed_kmh"], total_mass_kg=run["total_mass_kg"],
+        duration_s=run["duration_s"])
+    result = evaluate_drive(simulate(scenario), {"model": (model, FeatureConfig(**feat))},
+                            stride=run["stride"])
+    return {"run": run, "rows": result.rows.tolist(),
+            "prediction": np.round(result.predictions["model"], 6).tolist(),
+            "target": np.round(result.target, 6).tolist()}
