@@ -93,3 +93,21 @@ def test_two_cpu_processes_under_torchrun_keep_identical_replicas(small_dataset_
     assert proc.returncode == 0, proc.stderr[-3000:]
     card = json.loads((tmp_path / "ddp" / "model.json").read_text())
     assert card["distributed"] == {"world_size": 2, "replicas_agree": True}
+
+
+def test_the_ablation_configs_differ_from_the_full_model_only_where_the_seed_says() -> None:
+    full = load_train_config(ROOT / "configs/pigcnn-cpu.toml")
+    variants = {name: load_train_config(ROOT / f"configs/ablation-{name}.toml")
+                for name in ("m0", "m1", "m2")}
+    expected = {  # (gate, sparsity, physics)
+        "m0": (False, 0.0, 0.0),
+        "m1": (False, 0.05, 0.1),
+        "m2": (True, 0.0, 0.0),
+    }
+    for name, cfg in variants.items():
+        got = (cfg.network.use_gate, cfg.loss.lambda_sparse, cfg.loss.lambda_phys)
+        assert got == expected[name], name
+        assert cfg.features == full.features and cfg.optim == full.optim, name
+        assert cfg.train_samples_per_epoch == full.train_samples_per_epoch, name
+    assert (full.network.use_gate, full.loss.lambda_sparse, full.loss.lambda_phys) == (
+        True, 0.05, 0.1)

@@ -19,7 +19,8 @@ def default_model_card() -> Path:
     return card
 
 
-#: The fixed short run a bundled model is checked against (fast: 14 s of Track B, one bump crossing).
+#: The fixed short run a bundled model is checked against (fast: 14 s of Track B, one
+#: bump crossing).
 REFERENCE_RUN = {"track": "track_b", "speed_kmh": 60.0, "total_mass_kg": 5500.0,
                  "duration_s": 14.0, "stride": 20}
 
