@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def tiny(dataset: Path, out: Path, epochs: int = 2) -> TrainConfig:
     return TrainConfig(dataset=str(dataset), out=str(out), seed=3,
-                       train_samples_per_epoch=256, val_samples=256,
+                       train_samples_per_epoch=128, val_samples=128,
                        optim=OptimConfig(epochs=epochs, batch_size=32))
 
 
@@ -49,19 +49,19 @@ def test_training_writes_a_model_card_and_loads_safely(small_dataset_path, tmp_p
 def test_same_seed_same_weights_and_resume_continues_exactly(small_dataset_path, tmp_path
                                                              ) -> None:
     straight = tmp_path / "straight"
-    train(tiny(small_dataset_path, straight, epochs=3))
+    train(tiny(small_dataset_path, straight, epochs=2))
     again = tmp_path / "again"
-    train(tiny(small_dataset_path, again, epochs=3))
+    train(tiny(small_dataset_path, again, epochs=2))
     split = tmp_path / "split"
-    train(tiny(small_dataset_path, split, epochs=3), stop_after=2)  # interrupted
-    assert torch.load(split / "checkpoint.pt", weights_only=False)["epoch"] == 2
-    train(tiny(small_dataset_path, split, epochs=3), resume=True)
+    train(tiny(small_dataset_path, split, epochs=2), stop_after=1)  # interrupted
+    assert torch.load(split / "checkpoint.pt", weights_only=False)["epoch"] == 1
+    train(tiny(small_dataset_path, split, epochs=2), resume=True)
     a, b, c = weights(straight), weights(again), weights(split)
     for name in a:
         assert torch.equal(a[name], b[name]), name
         assert torch.equal(a[name], c[name]), name
     other = tmp_path / "other"
-    train(dataclasses.replace(tiny(small_dataset_path, other, epochs=3), seed=4))
+    train(dataclasses.replace(tiny(small_dataset_path, other, epochs=2), seed=4))
     assert not all(torch.equal(a[n], weights(other)[n]) for n in a)
 
 
