@@ -26,7 +26,7 @@ def stationary_drive(seconds: float = 12.0) -> DriveRecord:
                        heave, pitch, roll)
 
 
-def test_persistence_of_a_stationary_signal_equals_the_target() -> None:
+def test_causal_baselines_are_steady_and_in_the_right_bands() -> None:
     torch.manual_seed(0)
     models = {"net": (PIGCNN(), FeatureConfig())}
     result = evaluate_drive(stationary_drive(), models, stride=10)
@@ -36,13 +36,37 @@ def test_persistence_of_a_stationary_signal_equals_the_target() -> None:
     for pred in result.predictions.values():
         assert pred.shape == result.target.shape == (len(result.rows), 12)
         assert np.all(np.isfinite(pred))
-    # Same signal in the IMU and the truth, stationary: the past 0.5 s predicts the next
-    # 0.5 s, in the model's output space, within 2 % (units of baselines and targets agree).
-    persistence, target = result.predictions["persistence"], result.target
-    loud = target > 0.05
-    np.testing.assert_allclose(persistence[loud], target[loud], rtol=0.02)
-    # The channels the tones live in are the loud ones: heave 3-8, pitch 0-3, roll 8-15 Hz.
+    # A stationary signal: the causal baselines are steady, and loud exactly where the
+    # truth is (heave 3-8, pitch 0-3, roll 8-15 Hz).
+    loud = result.target > 0.05
     assert loud[:, 1].all() and loud[:, 4].all() and loud[:, 10].all()
+    for name in ("persistence", "real-time baseline"):
+        pred = result.predictions[name]
+        for ch in (1, 4, 10):
+            # A truncated (one-sided) wavelet is no longer analytic: |W|² ripples at 2f.
+            # Over the 0.14 s window the 2 Hz pitch tone keeps a 3.5 % ripple.
+            assert pred[:, ch].std() < 0.05 * pred[:, ch].mean(), (name, ch)
+            # Louder than every channel of its mode that carries no tone.
+            mode = ch // 4
+            others = [c for c in range(4 * mode, 4 * mode + 4) if not loud[0, c]]
+            assert all(pred[:, ch].mean() > 3 * pred[:, c].mean() for c in others)
+
+
+def test_baselines_do_not_see_the_future() -> None:
+    drive = stationary_drive()
+    burst = drive.imu_accel_mps2.copy()
+    burst[4000:, 2] += 5.0 * np.sin(2 * np.pi * 12 * np.arange(len(burst) - 4000) / 500)
+    later = DriveRecord(500.0, drive.time_s, burst, drive.imu_rate_radps,
+                        drive.wheel_speed_mps, drive.vehicle_speed_mps,
+                        drive.heave_accel_mps2, drive.pitch_rate_radps, drive.roll_rate_radps)
+    models = {"net": (PIGCNN(), FeatureConfig())}
+    a = evaluate_drive(drive, models, stride=10)
+    b = evaluate_drive(later, models, stride=10)
+    before = a.rows < 4000
+    for name in ("net", "real-time baseline", "persistence"):
+        np.testing.assert_allclose(a.predictions[name][before], b.predictions[name][before],
+                                   rtol=1e-4, atol=1e-6)
+        assert not np.allclose(a.predictions[name][~before], b.predictions[name][~before])
 
 
 def test_conditions_give_one_r_row_each() -> None:

@@ -2,7 +2,9 @@
 
 Each (track, speed, mass) condition is simulated, the model predicts every ``stride``-th
 valid sample from the IMU channels alone, and the future-energy target comes from the
-body truth (docs/energy.md). Pearson R is computed per channel and condition in the
+body truth (docs/energy.md). The baselines (the seed's real-time baseline: the past
+0.14 s; persistence: the past 0.5 s) are computed from the same causal CWT as the model's
+features, so no predictor sees past "now". Pearson R is computed per channel and condition in the
 model's output space, log(1 + E), then averaged over the conditions (the seed's
 cross-condition averaging, section 3.2).
 """
@@ -25,8 +27,7 @@ from hil.model.features import (
 )
 from hil.model.network import PIGCNN
 from hil.model.train import pearson_per_channel
-from hil.spectral.targets import future_band_energy, past_band_energy
-from hil.units import DEG_PER_RAD
+from hil.spectral.targets import future_band_energy
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
 REALTIME_WINDOW_S = 0.14
@@ -58,10 +59,18 @@ def predict(model: PIGCNN, features: FeatureConfig, record: DriveRecord, rows: n
     return np.concatenate(out) if out else np.zeros((0, 12), np.float32)
 
 
-def baseline_inputs_si(record: DriveRecord, features: FeatureConfig) -> np.ndarray:
-    """(3, N) IMU-derived channels in SI (m/s², rad/s): what the baselines may look at."""
-    modes = input_modes(record.imu_accel_mps2, record.imu_rate_radps, features)
-    return modes / np.array([1.0, DEG_PER_RAD, DEG_PER_RAD])[:, None]
+def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
+                       ) -> np.ndarray:
+    """Mean band power over the past ``window`` samples ending at each sample, from the
+    causal power map (C, S, N): (N, 3, 4) in the model's output space. Like the model, it
+    sees no sample after t (the columns carry the features' look-ahead delay)."""
+    bands = (config.cwt.band_matrix() > 0).astype(np.float64)  # (4, S)
+    band_power = np.einsum("bs,csn->ncb", bands, power.astype(np.float64))  # (N, C, 4)
+    csum = np.concatenate([np.zeros((1, *band_power.shape[1:])), np.cumsum(band_power, 0)])
+    idx = np.arange(1, band_power.shape[0] + 1)
+    lo = np.maximum(idx - window, 0)
+    mean = (csum[idx] - csum[lo]) / (idx - lo)[:, None, None]
+    return np.log1p(np.maximum(mean, 0.0)).astype(np.float32)
 
 
 def evaluate_drive(record: DriveRecord, models: dict[str, tuple[PIGCNN, FeatureConfig]],
@@ -75,14 +84,16 @@ def evaluate_drive(record: DriveRecord, models: dict[str, tuple[PIGCNN, FeatureC
         len(rows), 12))
     for name, (model, features) in models.items():
         result.predictions[name] = predict(model, features, record, rows)
-    some_features = next(iter(models.values()))[1] if models else FeatureConfig()
-    observed = baseline_inputs_si(record, some_features)
-    for name, window in (("real-time baseline", REALTIME_WINDOW_S),
-                         ("persistence", PERSISTENCE_WINDOW_S)):
-        past = past_band_energy(observed, sample_rate_hz=record.sample_rate_hz,
-                                window_s=window)
-        result.predictions[name] = to_model_space(
-            np.nan_to_num(past.energy[rows])).reshape(len(rows), 12)
+    # The baselines look at the same causal power map the model does (the first model's
+    # feature config), so none of them sees the future.
+    features = next(iter(models.values()))[1] if models else FeatureConfig()
+    power = power_map(input_modes(record.imu_accel_mps2, record.imu_rate_radps, features),
+                      features)
+    fs = record.sample_rate_hz
+    for name, window_s in (("real-time baseline", REALTIME_WINDOW_S),
+                           ("persistence", PERSISTENCE_WINDOW_S)):
+        energy = causal_band_energy(power, round(window_s * fs), features)
+        result.predictions[name] = energy[rows].reshape(len(rows), 12)
     return result
 
 
