@@ -16,7 +16,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the IMU channels, and print Pearson R per channel (3 modes x 4 bands) in the "
         "model's output space log(1+E), averaged over the conditions, for the model, the "
         "real-time baseline (CWT energy of the past 0.14 s) and persistence (the past "
-        "0.5 s as the forecast).",
+        "0.5 s as the forecast); the baselines use the model's causal CWT.",
         epilog="Example: hil eval --model runs/pigcnn-cpu/model.json --tracks track_a track_b",
     )
     p.add_argument("--model", action="append", default=[], metavar="CARD",
