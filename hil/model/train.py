@@ -15,7 +15,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from hil.model.features import FeatureConfig
 from hil.model.loss import LossConfig, pigcnn_loss
 from hil.model.network import PIGCNN, NetworkConfig, parameter_count
 from hil.spectral.cwt import CwtConfig
+from hil.tomlfile import read_toml
 
 
 @dataclass(frozen=True)
@@ -63,12 +63,7 @@ class TrainConfig:
 def load_train_config(path: str | Path) -> TrainConfig:
     """A TOML training config; unknown keys and bad values are one-line errors."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(f"{path}: no such training config") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: {exc}") from None
+    data = read_toml(path, "training config")
     try:
         return _build(TrainConfig, data, path.stem)
     except (TypeError, ValueError) as exc:

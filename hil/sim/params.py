@@ -9,13 +9,13 @@ not change with load, so a heavier vehicle rides lower in frequency, as a real o
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from hil.errors import InputFileError
+from hil.sim.packaged import builtin_names, resolve
+from hil.tomlfile import read_toml
 from hil.units import GRAVITY_MPS2
 
 _SCHEMA: dict[str, tuple[str, ...]] = {
@@ -146,36 +146,17 @@ class VehicleParams:
 
 def builtin_vehicles() -> list[str]:
     """Names of the parameter sets shipped in ``hil/sim/vehicles``."""
-    folder = resources.files("hil.sim") / "vehicles"
-    return sorted(
-        p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml")
-    )
+    return builtin_names("vehicles")
 
 
 def vehicle_path(name_or_path: str | Path) -> Path:
     """A built-in name (``lcf_van``) or a path to a TOML file."""
-    text = str(name_or_path)
-    if text in builtin_vehicles():
-        return Path(str(resources.files("hil.sim") / "vehicles" / f"{text}.toml"))
-    path = Path(text)
-    if not path.is_file():
-        raise InputFileError(
-            f"{text}: no such vehicle file or built-in vehicle "
-            f"(built-in: {', '.join(builtin_vehicles())})"
-        )
-    return path
+    return resolve(name_or_path, "vehicles", "vehicle")
 
 
 def read_vehicle_file(name_or_path: str | Path) -> dict[str, Any]:
     path = vehicle_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputFileError(f"{path}: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise InputFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except OSError as exc:
-        raise InputFileError(f"{path}: {exc.strerror}") from None
+    data = read_toml(path, "vehicle file")
     for section, keys in _SCHEMA.items():
         table = data.get(section)
         if not isinstance(table, dict):

@@ -7,17 +7,17 @@ See ``docs/simulator.md`` for the format; ``hil/sim/scenarios/`` holds the shipp
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from hil.errors import InputFileError
+from hil.sim.packaged import builtin_names, resolve
 from hil.sim.params import builtin_vehicles, load_vehicle, read_vehicle_file
 from hil.sim.road import ISO8608_GD_N0_M3, Obstacle
 from hil.sim.sensors import SensorConfig
 from hil.sim.speed import SpeedProfile
+from hil.tomlfile import read_toml
 
 _TABLES = {"scenario", "speed", "road", "obstacles", "sensors", "sim", "evaluation"}
 _SCENARIO_KEYS = {"name", "description", "vehicle", "total_mass_kg", "payload_kg", "seed",
@@ -94,35 +94,16 @@ class Scenario:
 
 
 def builtin_scenarios() -> list[str]:
-    folder = resources.files("hil.sim") / "scenarios"
-    return sorted(
-        p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml")
-    )
+    return builtin_names("scenarios")
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
-    text = str(name_or_path)
-    if text in builtin_scenarios():
-        return Path(str(resources.files("hil.sim") / "scenarios" / f"{text}.toml"))
-    path = Path(text)
-    if not path.is_file():
-        raise InputFileError(
-            f"{text}: no such scenario file or built-in scenario "
-            f"(built-in: {', '.join(builtin_scenarios())})"
-        )
-    return path
+    return resolve(name_or_path, "scenarios", "scenario")
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     path = scenario_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputFileError(f"{path}: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise InputFileError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except OSError as exc:
-        raise InputFileError(f"{path}: {exc.strerror}") from None
+    data = read_toml(path, "scenario file")
     return parse_scenario(data, source=path)
 
 
