@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
 
     from hil.model.bundled import default_model_card
     from hil.model.evaluate import Condition, evaluate_conditions
+    from hil.model.features import FeatureConfig
     from hil.model.train import load_model
     from hil.sim.scenario import load_scenario
     from hil.spectral.bands import BAND_NAMES
@@ -46,13 +47,8 @@ def run(args: argparse.Namespace) -> int:
     models = {}
     for card_path in cards:
         model, card = load_model(card_path)
-        from hil.model.features import FeatureConfig
-        from hil.spectral.cwt import CwtConfig
-
-        feat = dict(card["features"])
-        feat["cwt"] = CwtConfig(**feat["cwt"])
-        name = card.get("label") or card_path
-        models[name] = (model, FeatureConfig(**feat))
+        models[card.get("label") or card_path] = (model,
+                                                  FeatureConfig.from_dict(card["features"]))
     tables = {}
     for track in args.tracks:
         sc = load_scenario(track)

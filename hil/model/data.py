@@ -18,8 +18,9 @@ import numpy as np
 from hil.dataset.store import Dataset
 from hil.model.features import (
     FeatureConfig,
-    input_band_energy,
+    band_sums,
     input_modes,
+    normalise_maps,
     power_map,
     to_model_space,
 )
@@ -77,16 +78,13 @@ class FeatureStore:
         cols = rows[:, None] - k  # (B, T)
         logp = np.asarray(self.log_power[:, :, cols.ravel()], dtype=np.float32)
         logp = logp.reshape(logp.shape[0], logp.shape[1], len(rows), cfg.n_columns)
-        maps = np.moveaxis(logp, 2, 0)  # (B, C, S, T)
-        energy = maps.mean(axis=(2, 3))
-        std = maps.std(axis=(2, 3), keepdims=True)
-        z = (maps - energy[:, :, None, None]) / np.maximum(std, 1e-6)
-        power = np.expm1(np.moveaxis(maps, 0, 2))  # (C, S, B, T) back to power for E_in
-        e_in = _band_energy_of_windows(power, cfg)
+        z, energy = normalise_maps(np.moveaxis(logp, 2, 0))  # (B, C, S, T)
+        # E_in from the same window, back in power: mean over its columns, summed by band.
+        e_in = np.log1p(band_sums(np.expm1(logp).mean(axis=-1), cfg)).astype(np.float32)
         target = to_model_space(np.asarray(self.dataset.targets[rows], dtype=np.float64))
         return Batch(
-            maps=z.astype(np.float32),
-            energy=energy.astype(np.float32),
+            maps=z,
+            energy=energy,
             speed_mps=self.speed_mps[rows],
             input_energy=e_in.reshape(len(rows), 12),
             target=target.reshape(len(rows), 12).astype(np.float32),
@@ -94,11 +92,4 @@ class FeatureStore:
         )
 
 
-def _band_energy_of_windows(power: np.ndarray, config: FeatureConfig) -> np.ndarray:
-    """(C, S, B, T) window power -> (B, 3, 4) mean band power in model space."""
-    bands = (config.cwt.band_matrix() > 0).astype(np.float64)
-    e = np.einsum("bs,csn->ncb", bands, power.mean(axis=-1))
-    return np.log1p(e).astype(np.float32)
-
-
-__all__ = ["Batch", "FeatureStore", "feature_cache_key", "input_band_energy"]
+__all__ = ["Batch", "FeatureStore", "feature_cache_key"]

@@ -20,6 +20,7 @@ import torch
 from hil.drive import DriveRecord
 from hil.model.features import (
     FeatureConfig,
+    band_sums,
     feature_maps,
     input_modes,
     power_map,
@@ -64,8 +65,7 @@ def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
     """Mean band power over the past ``window`` samples ending at each sample, from the
     causal power map (C, S, N): (N, 3, 4) in the model's output space. Like the model, it
     sees no sample after t (the columns carry the features' look-ahead delay)."""
-    bands = (config.cwt.band_matrix() > 0).astype(np.float64)  # (4, S)
-    band_power = np.einsum("bs,csn->ncb", bands, power.astype(np.float64))  # (N, C, 4)
+    band_power = band_sums(power.astype(np.float64), config)  # (N, C, 4)
     csum = np.concatenate([np.zeros((1, *band_power.shape[1:])), np.cumsum(band_power, 0)])
     idx = np.arange(1, band_power.shape[0] + 1)
     lo = np.maximum(idx - window, 0)

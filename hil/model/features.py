@@ -99,8 +99,12 @@ class FeatureConfig:
         return int(span + self.delays_samples.max() + longest_past + 1)
 
     def as_dict(self) -> dict:
-        d = asdict(self)
-        return d
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> FeatureConfig:
+        """The inverse of :meth:`as_dict` (e.g. a model card's ``features``)."""
+        return cls(**{**data, "cwt": CwtConfig(**data["cwt"])})
 
 
 def heave_from_imu(accel_z_mps2: np.ndarray, config: FeatureConfig) -> np.ndarray:
@@ -173,10 +177,13 @@ def input_band_energy(power: np.ndarray, t_index: np.ndarray, config: FeatureCon
     """Mean band power of the input over each sample's feature window, (B, 3, 4), in the
     network's output space: the E_in of the physics-consistency loss."""
     cols = window_columns(np.asarray(t_index), config)  # (B, T)
-    p = power[:, :, cols].mean(axis=-1)  # (C, S, B)
+    return np.log1p(band_sums(power[:, :, cols].mean(axis=-1), config)).astype(np.float32)
+
+
+def band_sums(power: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """Per-scale power (C, S, N) -> band power (N, C, 4): the sum over each band's scales."""
     bands = (config.cwt.band_matrix() > 0).astype(np.float64)  # (4, S)
-    e = np.einsum("bs,csn->ncb", bands, p)  # (B, C, 4), feature units²
-    return np.log1p(e).astype(np.float32)
+    return np.einsum("bs,csn->ncb", bands, power)
 
 
 def window_columns(t_index: int | np.ndarray, config: FeatureConfig) -> np.ndarray:
@@ -193,8 +200,11 @@ def feature_maps(power: np.ndarray, t_index: np.ndarray, config: FeatureConfig
     of log(1+P) over each map before the z-score, the gate's global input energy).
     """
     cols = window_columns(np.asarray(t_index), config)  # (B, T)
-    maps = np.log1p(power[:, :, cols])  # (C, S, B, T)
-    maps = np.moveaxis(maps, 2, 0)  # (B, C, S, T)
+    return normalise_maps(np.moveaxis(np.log1p(power[:, :, cols]), 2, 0))
+
+
+def normalise_maps(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """log(1+P) maps (B, C, S, T) -> (instance z-scored maps, per-channel mean energy)."""
     energy = maps.mean(axis=(2, 3))
     std = maps.std(axis=(2, 3), keepdims=True)
     z = (maps - energy[:, :, None, None]) / np.maximum(std, 1e-6)

@@ -34,17 +34,13 @@ def reference_predictions(card_path: str | Path) -> dict:
     from hil.model.train import load_model
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
-    from hil.spectral.cwt import CwtConfig
-
     model, card = load_model(card_path)
-    feat = dict(card["features"])
-    feat["cwt"] = CwtConfig(**feat["cwt"])
     run = REFERENCE_RUN
     scenario = load_scenario(run["track"]).with_overrides(
         speed_kmh=run["speed_kmh"], total_mass_kg=run["total_mass_kg"],
         duration_s=run["duration_s"])
-    result = evaluate_drive(simulate(scenario), {"model": (model, FeatureConfig(**feat))},
-                            stride=run["stride"])
+    models = {"model": (model, FeatureConfig.from_dict(card["features"]))}
+    result = evaluate_drive(simulate(scenario), models, stride=run["stride"])
     return {"run": run, "rows": result.rows.tolist(),
             "prediction": np.round(result.predictions["model"], 6).tolist(),
             "target": np.round(result.target, 6).tolist()}

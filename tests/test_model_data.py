@@ -1,0 +1,45 @@
+"""Training batches (from the float16 cache) equal the feature path evaluation and the
+daemon use, up to the cache's precision."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hil.dataset import Dataset
+from hil.model.data import FeatureStore
+from hil.model.features import (
+    FeatureConfig,
+    feature_maps,
+    input_band_energy,
+    input_modes,
+    power_map,
+    to_model_space,
+)
+
+
+def test_batch_equals_the_direct_feature_path(small_dataset_path) -> None:
+    dataset = Dataset.open(small_dataset_path)
+    config = FeatureConfig()
+    store = FeatureStore(dataset, config)
+    run = 1
+    sl = dataset.run_slice(run)
+    rows = np.asarray(dataset.train_index)
+    rows = rows[(rows >= sl.start) & (rows < sl.stop)][::97][:20]
+    if len(rows) == 0:  # run 1 is a validation run: use its kept rows instead
+        rows = np.asarray(dataset.val_index)
+        rows = rows[(rows >= sl.start) & (rows < sl.stop)][::97][:20]
+    batch = store.batch(rows)
+
+    sig = np.asarray(dataset.signals[sl], dtype=np.float64)
+    power = power_map(input_modes(sig[:, 0:3], sig[:, 3:6], config), config)
+    local = rows - sl.start
+    maps, energy = feature_maps(power, local, config)
+    # float16 log-power (about 3 significant digits) against float32.
+    np.testing.assert_allclose(batch.energy, energy, rtol=2e-3, atol=2e-4)
+    np.testing.assert_allclose(batch.maps, maps, atol=0.03)
+    e_in = input_band_energy(power, local, config).reshape(len(rows), 12)
+    np.testing.assert_allclose(batch.input_energy, e_in, rtol=5e-3, atol=1e-4)
+    target = to_model_space(np.asarray(dataset.targets[rows], dtype=np.float64))
+    np.testing.assert_allclose(batch.target, target.reshape(len(rows), 12), rtol=1e-6)
+    speed = np.asarray(dataset.signals[rows, 6:10]).mean(axis=1)
+    np.testing.assert_allclose(batch.speed_mps, speed, rtol=1e-6)
