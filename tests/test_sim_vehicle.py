@@ -129,14 +129,13 @@ def test_natural_frequencies_match_the_two_mass_solution() -> None:
 def test_undamped_free_vibration_oscillates_at_the_natural_frequency() -> None:
     p = symmetric_van(damper_ns_per_m=(0.0,) * 4, tyre_damping_ns_per_m=(0.0,) * 4)
     model = RideModel(p, substep_s=H_S)
-    ms, mu = p.sprung_mass_kg / 4, p.unsprung_mass_kg[0]
+    mu = p.unsprung_mass_kg[0]
     ks, kt = p.spring_n_per_m[0], p.tyre_stiffness_n_per_m[0]
     # Start in the body mode shape so only that mode rings.
     w2 = natural_frequencies_hz(p)[0] ** 2 * (2 * math.pi) ** 2
     wheel_ratio = ks / (ks + kt - mu * w2)
     model.x[0] = 0.01
     model.x[3:7] = 0.01 * wheel_ratio
-    del ms
     zero = np.zeros(4)
     n = int(10.0 / H_S)
     z = np.empty(n)
@@ -220,7 +219,7 @@ def test_tyre_lifts_off_and_never_pulls() -> None:
     airborne = loads[:, 0] == 0.0
     assert 0.02 < airborne.mean() * 1.5 < 0.5  # in the air for 20-500 ms
     assert loads[-1, 0] > 0.5 * p.static_tyre_load_n()[0]  # landed and carrying again
-    # Without lift-off the linear tyre would have pulled the wheel down: compare.
+    # And it stays on the road once it has landed.
     assert not airborne[-200:].any()
 
 

@@ -68,12 +68,6 @@ class StreamingLowpass:
         return out
 
 
-def _lowpass(signal: np.ndarray, rate_hz: float, bandwidth_hz: float) -> np.ndarray:
-    if bandwidth_hz <= 0:
-        return signal
-    return StreamingLowpass(rate_hz, bandwidth_hz)(signal)
-
-
 def _quantise(x: np.ndarray, lsb: float) -> np.ndarray:
     return np.round(x / lsb) * lsb if lsb > 0 else x
 
@@ -114,10 +108,10 @@ def imu_lowpass(
     force_mps2: np.ndarray, rate_radps: np.ndarray, rate_hz: float, config: SensorConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """The sensor's analogue/digital low-pass, applied at the simulator's internal rate."""
-    return (
-        _lowpass(force_mps2, rate_hz, config.bandwidth_hz),
-        _lowpass(rate_radps, rate_hz, config.bandwidth_hz),
-    )
+    if config.bandwidth_hz <= 0:
+        return force_mps2, rate_radps
+    return (StreamingLowpass(rate_hz, config.bandwidth_hz)(force_mps2),
+            StreamingLowpass(rate_hz, config.bandwidth_hz)(rate_radps))
 
 
 def imu_readout(

@@ -9,8 +9,9 @@ The model is linear (springs, passive dampers, anti-roll bars, tyre stiffness an
 plus three nonlinear forces: tyre lift-off (a tyre pulls no load), bump stops and rebound
 stops. The linear part is discretised exactly with the matrix exponential, the road taken
 as piecewise linear between substeps (first-order hold, so tyre damping sees the road's
-slope). The nonlinear forces and the external damper forces are held over one substep
-(zero-order hold). With no contact loss and no stop contact the result is exact up to
+slope). The external damper forces and the pitch moment are held over one substep
+(zero-order hold); the nonlinear contact forces are averaged over the step's start and its
+predicted end (Heun). With no contact loss and no stop contact the result is exact up to
 round-off; see ``docs/simulator.md`` for the measured accuracy.
 """
 
@@ -147,14 +148,7 @@ class RideModel:
         self._gamma_nl = self._gamma_w[:, _W_NL_SUSP.start:]
         self.x = np.zeros(N_STATE)
 
-    # -- the nonlinear forces, from the state at the start of a substep --------------
-    def nonlinear_forces(
-        self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(stop force per corner, extension positive; tyre lift-off correction per wheel)."""
-        nl = self._contact(x, zr_m, zr_dot_mps)
-        return nl[:4], nl[4:]
-
+    # -- the nonlinear forces -----------------------------------------------------------
     def _contact(self, x: np.ndarray, zr_m: np.ndarray, zr_dot_mps: np.ndarray) -> np.ndarray:
         """The 8 contact forces (4 stop forces, 4 lift-off corrections) for one state."""
         d = self._d @ x[:N_DOF]
