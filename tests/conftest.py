@@ -28,3 +28,14 @@ def small_dataset_path(tmp_path_factory):
     out = tmp_path_factory.mktemp("ds") / "small"
     build_dataset(out, DatasetPlan(runs=6, run_duration_s=12.0, seed=5), workers=1)
     return out
+
+
+@pytest.fixture(scope="module")
+def torch_one_thread():
+    """Tiny forwards: intra-op threads only contend with whatever else runs on the box."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -12,15 +12,7 @@ from hil.canbus.vectors import e2e_vectors
 from hil.cli import SUBCOMMANDS, main
 from hil.cli.options import positive_seconds
 from hil.errors import ContractError
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    try:
-        rc = main(list(argv))
-    except SystemExit as exc:  # argparse exits on --help and bad arguments
-        rc = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return rc, out, err
+from tests.cli_run import run_cli
 
 
 def test_help_lists_every_subcommand(capsys):

@@ -8,18 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from hil.cli import SUBCOMMANDS, main
+from hil.cli import SUBCOMMANDS
 from hil.drive import load_drive
 from hil.pvs import SyntheticBump, write_pvs_folder
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    try:
-        rc = main(list(argv))
-    except SystemExit as exc:
-        rc = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return rc, out, err
+from tests.cli_run import run_cli
 
 
 @pytest.fixture(scope="module")

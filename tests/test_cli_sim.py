@@ -13,17 +13,11 @@ import pytest
 from hil.cli import SUBCOMMANDS, main
 from hil.drive import load_drive
 from hil.errors import HilError
+from tests.cli_run import run_cli
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    try:
-        rc = main(list(argv))
-    except SystemExit as exc:  # argparse exits on --help and bad arguments
-        rc = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def test_sim_is_a_subcommand():

@@ -21,13 +21,7 @@ from hil.model.network import PIGCNN
 S, T = 60, 32
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny forwards: intra-op threads only contend with whatever else runs on the box."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def _randomised_model() -> PIGCNN:
