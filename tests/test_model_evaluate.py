@@ -6,7 +6,12 @@ import numpy as np
 import torch
 
 from hil.drive import DriveRecord
-from hil.model.evaluate import Condition, evaluate_conditions, evaluate_drive
+from hil.model.evaluate import (
+    Condition,
+    evaluate_conditions,
+    evaluate_drive,
+    pearson_by_condition,
+)
 from hil.model.features import FeatureConfig
 from hil.model.network import PIGCNN
 from hil.units import GRAVITY_MPS2
@@ -73,8 +78,18 @@ def test_conditions_give_one_r_row_each() -> None:
     torch.manual_seed(0)
     models = {"net": (PIGCNN(), FeatureConfig())}
     conds = [Condition("track_b", 60.0, 5500.0)]
-    r = evaluate_conditions(conds, models, stride=10, duration_s=8.0)
+    results = evaluate_conditions(conds, models, stride=10, duration_s=14.0)
+    assert results[0].smooth_road and results[0].drive.truth == "body"
+    # The bump at 100 m and the pothole at 200 m, each crossed by both axles.
+    assert [(e.kind, e.axle) for e in results[0].drive.events] == [
+        ("bump", "front"), ("bump", "rear"), ("pothole", "front"), ("pothole", "rear")]
+    r = pearson_by_condition(results)
     assert set(r) == {"net", "real-time baseline", "persistence"}
     assert r["persistence"].shape == (1, 12)
-    # Bilateral Track B: heave is excited, so its R values exist.
-    assert np.all(np.isfinite(r["persistence"][0, :4]))
+    # Bilateral Track B: heave and pitch are excited, so their R values exist; the body
+    # does not roll at all, and a correlation with a constant is NaN, not noise.
+    assert np.all(np.isfinite(r["persistence"][0, :8]))
+    assert np.all(np.isnan(r["persistence"][0, 8:]))
+    # The realised power peaks after the first contact (6 s in at 60 km/h).
+    d = results[0].drive
+    assert 6.0 < d.time_s[np.argmax(d.realised[:, 1])] < 7.0

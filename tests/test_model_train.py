@@ -96,7 +96,9 @@ def test_two_cpu_processes_under_torchrun_keep_identical_replicas(small_dataset_
 
 
 def test_the_ablation_configs_differ_from_the_full_model_only_where_the_seed_says() -> None:
-    full = load_train_config(ROOT / "configs/pigcnn-cpu.toml")
+    full = load_train_config(ROOT / "configs/ablation-full.toml")
+    assert full.network == load_train_config(ROOT / "configs/pigcnn.toml").network
+    assert full.loss == load_train_config(ROOT / "configs/pigcnn.toml").loss
     variants = {name: load_train_config(ROOT / f"configs/ablation-{name}.toml")
                 for name in ("m0", "m1", "m2")}
     expected = {  # (gate, sparsity, physics)
@@ -111,3 +113,10 @@ def test_the_ablation_configs_differ_from_the_full_model_only_where_the_seed_say
         assert cfg.train_samples_per_epoch == full.train_samples_per_epoch, name
     assert (full.network.use_gate, full.loss.lambda_sparse, full.loss.lambda_phys) == (
         True, 0.05, 0.1)
+    # The learned baselines: same schedule and data, raw windows, Huber only.
+    for kind in ("cnn1d", "bilstm"):
+        cfg = load_train_config(ROOT / f"configs/baseline-{kind}.toml")
+        assert cfg.network.kind == kind and cfg.network.input_kind == "raw"
+        assert (cfg.loss.lambda_sparse, cfg.loss.lambda_phys) == (0.0, 0.0)
+        assert cfg.optim == full.optim and cfg.features == full.features
+        assert cfg.train_samples_per_epoch == full.train_samples_per_epoch

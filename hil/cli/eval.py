@@ -1,80 +1,166 @@
-"""``hil eval``: Pearson R of the model and the baselines on the test tracks."""
+"""``hil eval``: the model against the baselines on Track A/B or a PVS folder."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from hil.cli.options import positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "eval", help="score a model against the baselines on Track A/B (out of distribution)",
+        "eval", help="score models against the baselines on Track A/B or a PVS folder",
         description="Simulate each track at every speed and mass of its [evaluation] grid "
         "(the seed's out-of-distribution boundary: 15-120 km/h, 3000-9000 kg), predict from "
-        "the IMU channels, and print Pearson R per channel (3 modes x 4 bands) in the "
-        "model's output space log(1+E), averaged over the conditions, for the model, the "
-        "real-time baseline (CWT energy of the past 0.14 s) and persistence (the past "
-        "0.5 s as the forecast); the baselines use the model's causal CWT.",
-        epilog="Example: hil eval --model runs/pigcnn-cpu/model.json --tracks track_a track_b",
+        "the IMU channels, and print the seed's tables: Pearson R per channel (3 modes x 4 "
+        "bands) in the output space log(1+E), averaged over the conditions; the phase lead "
+        "of each predictor's energy peak on the shocks of the --lead-speed-kmh runs; and, on "
+        "smooth-road tracks, the silent baseline (predicted energy and false-trigger rate on "
+        "flat stretches). Always compared: the real-time baseline (CWT energy of the past "
+        "0.14 s) and persistence (the past 0.5 s), from the first model's causal CWT. With "
+        "--pvs, a recorded PVS folder is scored instead (its own IMU motion is the truth and "
+        "its speed-bump labels are the shocks).",
+        epilog="Examples:\n  hil eval --model runs/pigcnn-cpu/model.json --plots eval-plots\n"
+        "  hil eval --model full=runs/ablation-full/model.json "
+        "--model M0=runs/ablation-m0/model.json\n  hil eval --pvs 'data/PVS 9'",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--model", action="append", default=[], metavar="CARD",
-                   help="model card (model.json); repeat to compare several "
-                   "(default: the bundled model)")
-    p.add_argument("--tracks", nargs="+", default=["track_a", "track_b"], metavar="TRACK")
+    p.add_argument("--model", action="append", default=[], metavar="[LABEL=]CARD",
+                   help="model card (model.json), optionally labelled; repeat to compare "
+                   "several (default: the bundled model). The label defaults to the card's "
+                   "folder name")
+    p.add_argument("--tracks", nargs="+", default=None, metavar="TRACK",
+                   help="scenarios to score (default: track_a track_b, none with --pvs)")
+    p.add_argument("--pvs", action="append", default=[], metavar="FOLDER",
+                   help="score a PVS folder (hil pvs layout); repeatable")
     p.add_argument("--speeds", nargs="+", type=float, default=None, metavar="KMH",
                    help="override the tracks' speed grid")
     p.add_argument("--masses", nargs="+", type=float, default=None, metavar="KG",
                    help="override the tracks' mass grid")
+    p.add_argument("--lead-speed-kmh", type=float, default=30.0,
+                   help="speed of the runs whose shocks give the phase lead (added to the "
+                   "grid if missing; default: %(default)s)")
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="cut each simulated run to this long (quick looks)")
     p.add_argument("--stride", type=positive_int, default=5,
                    help="evaluate every N-th valid sample (default: %(default)s, 100 Hz)")
-    p.add_argument("--json", metavar="FILE", help="also write the per-condition R values")
+    p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
+    p.add_argument("--json", metavar="FILE", help="also write every table as JSON")
     p.set_defaults(func=run)
+
+
+def _label(spec: str) -> tuple[str, str]:
+    if "=" in spec and not Path(spec).is_file():
+        label, card = spec.split("=", 1)
+        return label, card
+    path = Path(spec)
+    return (path.parent.name or spec), spec
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from hil.model.bundled import default_model_card
-    from hil.model.evaluate import Condition, evaluate_conditions
+    from hil.model.evaluate import Condition, ConditionResult, evaluate_conditions, evaluate_drive
     from hil.model.features import FeatureConfig
+    from hil.model.plots import plot_prediction_run, plot_r_per_channel
+    from hil.model.report import json_safe, track_report
     from hil.model.train import load_model
     from hil.sim.scenario import load_scenario
-    from hil.spectral.bands import BAND_NAMES
 
-    cards = args.model or [str(default_model_card())]
+    specs = args.model or [f"PI-GCNN (bundled)={default_model_card()}"]
     models = {}
-    for card_path in cards:
+    for spec in specs:
+        label, card_path = _label(spec)
         model, card = load_model(card_path)
-        models[card.get("label") or card_path] = (model,
-                                                  FeatureConfig.from_dict(card["features"]))
-    tables = {}
-    for track in args.tracks:
+        models[label] = (model, FeatureConfig.from_dict(card["features"]))
+    plots = Path(args.plots) if args.plots else None
+    if plots:
+        plots.mkdir(parents=True, exist_ok=True)
+    tracks = args.tracks if args.tracks is not None else (
+        [] if args.pvs else ["track_a", "track_b"])
+    report: dict = {}
+    for track in tracks:
         sc = load_scenario(track)
         speeds = args.speeds or list(sc.eval_speeds_kmh) or [sc.speed.range_kmh()[0]]
         masses = args.masses or list(sc.eval_total_mass_kg) or [sc.total_mass_kg or 5500.0]
-        conditions = [Condition(track, v, m) for v in speeds for m in masses]
-        print(f"{track}: {len(conditions)} conditions ({speeds} km/h x {masses} kg)",
+        grid = [Condition(track, v, m) for v in speeds for m in masses]
+        extra = [] if any(abs(v - args.lead_speed_kmh) < 1e-6 for v in speeds) else [
+            Condition(track, args.lead_speed_kmh, sc.total_mass_kg or 5500.0)]
+        print(f"{track}: {len(grid)} conditions ({speeds} km/h x {masses} kg)"
+              + (f" + {args.lead_speed_kmh:g} km/h for the phase lead" if extra else ""),
               flush=True)
-        r = evaluate_conditions(conditions, models, stride=args.stride,
-                                progress=lambda c: print(f"  done {c.speed_kmh:g} km/h "
-                                                         f"{c.mass_kg:g} kg", flush=True))
-        tables[track] = {name: np.nanmean(v, axis=0) for name, v in r.items()}
-        _print_table(track, tables[track], BAND_NAMES)
+        results = evaluate_conditions(
+            grid + extra, models, stride=args.stride, duration_s=args.duration_s,
+            progress=lambda c: print(f"  done {c.speed_kmh:g} km/h {c.mass_kg:g} kg",
+                                     flush=True))
+        lead_runs = [r for r in results if abs(r.condition.speed_kmh - args.lead_speed_kmh) < 1e-6]
+        rep, timings = track_report(results[:len(grid)], args.lead_speed_kmh,
+                                    lead_drives=[r.drive for r in lead_runs])
+        report[track] = rep
+        _print_track(track, rep)
+        if plots:
+            _track_plots(plots, track, lead_runs, timings, args.lead_speed_kmh)
+    for folder in args.pvs:
+        from hil.pvs.loader import load_pvs
+
+        name = Path(folder).name
+        drive = evaluate_drive(load_pvs(folder), models, stride=args.stride)
+        res = ConditionResult(Condition(name, float("nan"), float("nan")), drive,
+                              smooth_road=False)
+        rep, _ = track_report([res], None, lead_drives=[drive])
+        rep["phase_lead"]["shocks"] = "the folder's speed-bump labels"
+        report[name] = rep
+        _print_track(f"{name} (PVS; the truth is its own IMU motion)", rep)
+        if plots:
+            plot_prediction_run(drive, plots / f"{_slug(name)}-prediction.png",
+                                f"{name}: next-0.5 s energy, truth (IMU) vs predictors")
+    if plots and report:
+        plot_r_per_channel({t: {n: np.array(v, dtype=float) for n, v in rep["pearson_r"].items()}
+                            for t, rep in report.items()}, plots / "pearson-r.png")
+        print(f"plots written to {plots}/")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({t: {n: v.tolist() for n, v in tab.items()} for t, tab in tables.items()},
-                      fh, indent=1)
+        Path(args.json).write_text(json.dumps(json_safe(report), indent=1) + "\n")
     return 0
 
 
-def _print_table(track: str, table: dict, band_names) -> None:  # type: ignore[no-untyped-def]
-    head = " | ".join(f"{m[0].upper()} {b}" for m in ("heave", "pitch", "roll")
-                      for b in band_names)
-    print(f"\n{track}: Pearson R (mean over conditions)\n| model | {head} | mean |")
-    print("|---" * 14 + "|")
-    for name, r in table.items():
-        cells = " | ".join(f"{x:.3f}" for x in r)
-        print(f"| {name} | {cells} | {float(r.mean()):.3f} |")
-    print()
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "-" for c in name).strip("-").lower()
+
+
+def _print_track(title: str, rep: dict) -> None:
+    from hil.model.report import flat_table, lead_table, r_table
+
+    print(f"\n{title}: Pearson R per channel (mean over conditions)\n")
+    print(r_table(rep["pearson_r"]))
+    lead = rep["phase_lead"]
+    where = f"at {lead['speed_kmh']:g} km/h" if lead.get("speed_kmh") else "at the labels"
+    print(f"\n{title}: phase lead of the energy peak on shocks {where} "
+          "(+: the prediction peaks before the realised energy)\n")
+    print(lead_table(lead))
+    print(f"\n{title}: silent baseline on flat road (mean E in SI units², false-trigger "
+          "rate)\n")
+    print(flat_table(rep["flat_road"]))
+    print(flush=True)
+
+
+def _track_plots(plots: Path, track: str, lead_runs: list, timings: dict,
+                 lead_speed_kmh: float) -> None:
+    from hil.model.plots import plot_lead_distribution, plot_prediction_run, plot_shock
+    from hil.model.shock_timing import shock_timings
+
+    if not lead_runs:
+        return
+    show = lead_runs[len(lead_runs) // 2]
+    c = show.condition
+    plot_prediction_run(show.drive, plots / f"{track}-prediction.png",
+                        f"{track}, {c.speed_kmh:g} km/h, {c.mass_kg:g} kg: next-0.5 s energy")
+    own = shock_timings(show.drive, 1)
+    if own:
+        plot_shock(show.drive, own[0], plots / f"{track}-shock.png",
+                   f"{track}, {c.speed_kmh:g} km/h, {c.mass_kg:g} kg: "
+                   f"the first {own[0].shock.kind}")
+    plot_lead_distribution(timings, plots / f"{track}-lead.png",
+                           f"{track}: phase lead at {lead_speed_kmh:g} km/h")

@@ -22,6 +22,8 @@ from hil.model.features import (
     input_modes,
     normalise_maps,
     power_map,
+    raw_windows,
+    smoothed_modes,
     to_model_space,
 )
 
@@ -34,6 +36,15 @@ class Batch:
     input_energy: np.ndarray  # (B, 12) float32, E_in in model space
     target: np.ndarray  # (B, 12) float32, model space
     rows: np.ndarray  # (B,) dataset rows
+    raw: np.ndarray | None = None  # (B, 3, L) float32, the baselines' raw window
+
+    def model_input(self, input_kind: str) -> np.ndarray:
+        """``x`` for a network of this input kind (``NetworkConfig.input_kind``)."""
+        if input_kind == "raw":
+            if self.raw is None:
+                raise ValueError("this batch was built without raw windows")
+            return self.raw
+        return self.maps
 
 
 def feature_cache_key(config: FeatureConfig) -> str:
@@ -53,6 +64,19 @@ class FeatureStore:
             self._build(path, progress)
         self.log_power = np.load(path, mmap_mode="r")
         self.speed_mps = np.asarray(dataset.signals[:, 6:10], dtype=np.float32).mean(axis=1)
+        self._smoothed: dict[int, np.ndarray] = {}
+
+    def smoothed(self, step: int) -> np.ndarray:
+        """(3, rows) :func:`smoothed_modes` of every run (each run on its own), cached."""
+        if step not in self._smoothed:
+            ds, cfg = self.dataset, self.config
+            out = np.empty((3, int(ds.run_offsets[-1])), dtype=np.float32)
+            for r in range(ds.n_runs):
+                sl = ds.run_slice(r)
+                sig = np.asarray(ds.signals[sl], dtype=np.float64)
+                out[:, sl] = smoothed_modes(input_modes(sig[:, 0:3], sig[:, 3:6], cfg), step)
+            self._smoothed[step] = out
+        return self._smoothed[step]
 
     def _build(self, path: Path, progress: Callable[[int, int], None] | None) -> None:
         ds, cfg = self.dataset, self.config
@@ -71,7 +95,8 @@ class FeatureStore:
         del out
         tmp.replace(path)
 
-    def batch(self, rows: np.ndarray) -> Batch:
+    def batch(self, rows: np.ndarray, raw: tuple[int, int] | None = None) -> Batch:
+        """The batch of dataset ``rows``; ``raw = (samples, step)`` adds raw windows."""
         rows = np.asarray(rows)
         cfg = self.config
         k = np.arange(cfg.n_columns)[::-1] * cfg.column_step
@@ -89,6 +114,7 @@ class FeatureStore:
             input_energy=e_in.reshape(len(rows), 12),
             target=target.reshape(len(rows), 12).astype(np.float32),
             rows=rows,
+            raw=None if raw is None else raw_windows(self.smoothed(raw[1]), rows, *raw),
         )
 
 

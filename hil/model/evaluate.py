@@ -16,19 +16,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from torch import nn
 
-from hil.drive import DriveRecord
+from hil.drive import DriveEvent, DriveRecord
 from hil.model.features import (
     FeatureConfig,
     band_sums,
     feature_maps,
     input_modes,
     power_map,
+    raw_windows,
+    smoothed_modes,
     to_model_space,
 )
-from hil.model.network import PIGCNN
 from hil.model.train import pearson_per_channel
-from hil.spectral.targets import future_band_energy
+from hil.spectral.targets import current_band_power, future_band_energy
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
 REALTIME_WINDOW_S = 0.14
@@ -38,15 +40,25 @@ PERSISTENCE_WINDOW_S = 0.5
 @dataclass
 class DrivePredictions:
     rows: np.ndarray  # evaluated sample indices
-    target: np.ndarray  # (R, 12) model space
+    target: np.ndarray  # (R, 12) model space: the truth's energy over the next 0.5 s
     predictions: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (R, 12)
+    #: Time of each row, and the truth's instantaneous band power there (model space):
+    #: the "realised" energy whose peak the phase lead is measured against.
+    time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    realised: np.ndarray = field(default_factory=lambda: np.zeros((0, 12), np.float32))
+    events: list[DriveEvent] = field(default_factory=list)
+    #: Body truth: simulated centre-of-mass motion, or the IMU itself for a PVS drive.
+    truth: str = "body"
 
 
-def predict(model: PIGCNN, features: FeatureConfig, record: DriveRecord, rows: np.ndarray,
+def predict(model: nn.Module, features: FeatureConfig, record: DriveRecord, rows: np.ndarray,
             batch_size: int = 1024) -> np.ndarray:
-    """The model's (R, 12) model-space predictions at ``rows`` of a drive."""
+    """The model's (R, 12) model-space predictions at ``rows`` of a drive (any network of
+    :func:`hil.model.network.build_network`: CWT maps or raw windows, by its config)."""
     modes = input_modes(record.imu_accel_mps2, record.imu_rate_radps, features)
     power = power_map(modes, features)
+    net = model.config
+    smoothed = smoothed_modes(modes, net.raw_step) if net.input_kind == "raw" else None
     speed = record.wheel_speed_mps.mean(axis=1).astype(np.float32)
     out = []
     model.eval()
@@ -54,6 +66,8 @@ def predict(model: PIGCNN, features: FeatureConfig, record: DriveRecord, rows: n
         for i in range(0, len(rows), batch_size):
             r = rows[i:i + batch_size]
             maps, energy = feature_maps(power, r, features)
+            if smoothed is not None:
+                maps = raw_windows(smoothed, r, net.raw_samples, net.raw_step)
             pred = model(torch.from_numpy(maps), torch.from_numpy(speed[r]),
                          torch.from_numpy(energy))
             out.append(pred.numpy())
@@ -73,15 +87,22 @@ def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
     return np.log1p(np.maximum(mean, 0.0)).astype(np.float32)
 
 
-def evaluate_drive(record: DriveRecord, models: dict[str, tuple[PIGCNN, FeatureConfig]],
+def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, FeatureConfig]],
                    stride: int = 5) -> DrivePredictions:
     target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
     first = max(f.history_samples for _, f in models.values()) if models else 0
     valid = target.valid.copy()
     valid[:first] = False
     rows = np.nonzero(valid)[0][::stride]
-    result = DrivePredictions(rows=rows, target=to_model_space(target.energy[rows]).reshape(
-        len(rows), 12))
+    realised = current_band_power(record.modes(), sample_rate_hz=record.sample_rate_hz)
+    result = DrivePredictions(
+        rows=rows,
+        target=to_model_space(target.energy[rows]).reshape(len(rows), 12),
+        time_s=np.asarray(record.time_s)[rows],
+        realised=to_model_space(realised.energy[rows]).reshape(len(rows), 12),
+        events=list(record.events),
+        truth="body" if "truth_channels" in record.meta else "imu",
+    )
     for name, (model, features) in models.items():
         result.predictions[name] = predict(model, features, record, rows)
     # The baselines look at the same causal power map the model does (the first model's
@@ -104,24 +125,43 @@ class Condition:
     mass_kg: float
 
 
+@dataclass
+class ConditionResult:
+    condition: Condition
+    drive: DrivePredictions
+    #: The track's road has no random profile: its obstacle-free stretches are flat.
+    smooth_road: bool
+
+
 def evaluate_conditions(
     conditions: Sequence[Condition],
-    models: dict[str, tuple[PIGCNN, FeatureConfig]],
+    models: dict[str, tuple[nn.Module, FeatureConfig]],
     stride: int = 5,
     progress: Callable[[Condition], None] | None = None,
     duration_s: float | None = None,
-) -> dict[str, np.ndarray]:
-    """Pearson R (conditions, 12) per predictor; ``duration_s`` cuts each run short."""
+) -> list[ConditionResult]:
+    """Simulate and predict every condition; ``duration_s`` cuts each run short."""
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
 
-    per: dict[str, list[np.ndarray]] = {}
+    out = []
     for cond in conditions:
         scenario = load_scenario(cond.track).with_overrides(
             speed_kmh=cond.speed_kmh, total_mass_kg=cond.mass_kg, duration_s=duration_s)
-        preds = evaluate_drive(simulate(scenario), models, stride=stride)
-        for name, pred in preds.predictions.items():
-            per.setdefault(name, []).append(pearson_per_channel(pred, preds.target))
+        drive = evaluate_drive(simulate(scenario), models, stride=stride)
+        out.append(ConditionResult(cond, drive, smooth_road=scenario.road_class is None))
         if progress is not None:
             progress(cond)
+    return out
+
+
+def pearson_by_condition(results: Sequence[ConditionResult]) -> dict[str, np.ndarray]:
+    """Pearson R (conditions, 12) per predictor. A channel whose truth does not vary in a
+    condition (roll on a bilateral track) is NaN there, not a correlation with noise."""
+    per: dict[str, list[np.ndarray]] = {}
+    for res in results:
+        flat_truth = res.drive.target.std(axis=0) < 1e-6
+        for name, pred in res.drive.predictions.items():
+            r = pearson_per_channel(pred, res.drive.target)
+            per.setdefault(name, []).append(np.where(flat_truth, np.nan, r))
     return {name: np.array(rs) for name, rs in per.items()}

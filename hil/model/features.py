@@ -159,6 +159,31 @@ def power_now(recent: np.ndarray, config: FeatureConfig) -> np.ndarray:
     return out
 
 
+def smoothed_modes(modes: np.ndarray, step: int) -> np.ndarray:
+    """Causal mean of each channel over its last ``step`` samples (C, N), float32: the
+    anti-alias filter of the baselines' raw window (a boxcar before keeping every
+    ``step``-th sample). Samples before the record count as absent, not as zero."""
+    modes = np.asarray(modes, dtype=np.float64)
+    csum = np.concatenate([np.zeros((modes.shape[0], 1)), np.cumsum(modes, axis=1)], axis=1)
+    idx = np.arange(1, modes.shape[1] + 1)
+    lo = np.maximum(idx - step, 0)
+    return ((csum[:, idx] - csum[:, lo]) / (idx - lo)).astype(np.float32)
+
+
+def raw_windows(smoothed: np.ndarray, t_index: np.ndarray, samples: int, step: int
+                ) -> np.ndarray:
+    """The baselines' input at samples ``t_index``: (B, C, samples) of
+    :func:`smoothed_modes`, one point per ``step`` samples, the newest at t."""
+    k = np.arange(samples)[::-1] * step
+    cols = np.asarray(t_index)[:, None] - k  # (B, L)
+    return np.moveaxis(smoothed[:, cols], 1, 0).astype(np.float32)
+
+
+def raw_history_samples(samples: int, step: int) -> int:
+    """Samples before "now" a raw window needs."""
+    return (samples - 1) * step + step
+
+
 def to_model_space(energy_si: np.ndarray) -> np.ndarray:
     """Band energies (..., 3, 4) in SI units² -> the network's output space,
     ``log(1 + E)`` with E in feature units² (heave m²/s⁴, pitch and roll deg²/s²)."""

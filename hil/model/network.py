@@ -1,5 +1,10 @@
 """The PI-GCNN (seed section 2.3): three conv blocks, global average pooling, the scaled
-vehicle speed before the regressor, and a parallel physics gate that starts closed."""
+vehicle speed before the regressor, and a parallel physics gate that starts closed.
+
+Every network here (the PI-GCNN and the learned baselines of :mod:`hil.model.baselines`)
+has the same call, ``forward(x, speed_mps, energy) -> (B, 12)``; ``x`` is the CWT map
+(B, 3, S, T) or, for ``input_kind == "raw"``, the time-domain window (B, 3, L).
+"""
 
 from __future__ import annotations
 
@@ -11,8 +16,14 @@ from torch import nn
 N_OUTPUTS = 12  # 3 modes × 4 bands, mode-major (heave 0-3 Hz, heave 3-8 Hz, ...)
 
 
+#: Network kinds and the input each consumes.
+INPUT_KINDS = {"pigcnn": "cwt", "cnn1d": "raw", "bilstm": "raw"}
+
+
 @dataclass(frozen=True)
 class NetworkConfig:
+    #: "pigcnn", or one of the learned baselines "cnn1d" and "bilstm".
+    kind: str = "pigcnn"
     in_channels: int = 3
     widths: tuple[int, ...] = (32, 64, 96)
     regressor_hidden: int = 128
@@ -22,9 +33,33 @@ class NetworkConfig:
     use_gate: bool = True
     #: Vehicle speed is divided by this before it joins the features.
     speed_scale_mps: float = 30.0
+    #: Baselines only: the raw window is ``raw_samples`` points, one per ``raw_step``
+    #: samples (each the mean of those samples), ending at "now": 160 x 4 = 1.28 s at 125 Hz.
+    raw_samples: int = 160
+    raw_step: int = 4
+    cnn1d_widths: tuple[int, ...] = (32, 48, 64, 96, 96)
+    cnn1d_kernel: int = 5
+    lstm_hidden: int = 96
+
+    def __post_init__(self) -> None:
+        if self.kind not in INPUT_KINDS:
+            raise ValueError(f"unknown network kind {self.kind!r} "
+                             f"(choose from {', '.join(INPUT_KINDS)})")
+        if self.raw_samples < 8 or self.raw_step < 1:
+            raise ValueError("need raw_samples >= 8 and raw_step >= 1")
+
+    @property
+    def input_kind(self) -> str:
+        return INPUT_KINDS[self.kind]
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> NetworkConfig:
+        """The inverse of :meth:`as_dict` (a model card's ``network``; JSON lists back to
+        tuples). Cards written before ``kind`` existed are PI-GCNNs."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
 
 def _block(c_in: int, c_out: int, pool: bool) -> nn.Sequential:
@@ -82,6 +117,22 @@ class PIGCNN(nn.Module):
                 ) -> torch.Tensor:
         g, y = self.parts(maps, speed_mps, energy)
         return g * y
+
+
+def build_network(config: NetworkConfig) -> nn.Module:
+    """The network ``config.kind`` names."""
+    if config.kind == "pigcnn":
+        return PIGCNN(config)
+    from hil.model.baselines import CNN1D, BiLSTM
+
+    return {"cnn1d": CNN1D, "bilstm": BiLSTM}[config.kind](config)
+
+
+def input_shape(config: NetworkConfig, n_scales: int, n_columns: int) -> tuple[int, ...]:
+    """Shape of one input ``x`` (no batch axis)."""
+    if config.input_kind == "raw":
+        return (config.in_channels, config.raw_samples)
+    return (config.in_channels, n_scales, n_columns)
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -28,7 +28,7 @@ from hil.errors import InputFileError
 from hil.model.data import Batch, FeatureStore
 from hil.model.features import FeatureConfig
 from hil.model.loss import LossConfig, pigcnn_loss
-from hil.model.network import PIGCNN, NetworkConfig, parameter_count
+from hil.model.network import NetworkConfig, build_network, parameter_count
 from hil.spectral.cwt import CwtConfig
 from hil.tomlfile import read_toml
 
@@ -121,9 +121,16 @@ def pick_device(name: str) -> torch.device:
 
 
 # ----------------------------------------------------------------------------- training
-def _tensors(batch: Batch, device: torch.device) -> tuple[torch.Tensor, ...]:
+def _raw_spec(network: NetworkConfig) -> tuple[int, int] | None:
+    return (network.raw_samples, network.raw_step) if network.input_kind == "raw" else None
+
+
+def _tensors(batch: Batch, network: NetworkConfig, device: torch.device
+             ) -> tuple[torch.Tensor, ...]:
+    """(x, speed, gate energy, E_in, target) on ``device``; x as the network consumes it."""
     return tuple(torch.from_numpy(a).to(device) for a in
-                 (batch.maps, batch.speed_mps, batch.energy, batch.input_energy, batch.target))
+                 (batch.model_input(network.input_kind), batch.speed_mps, batch.energy,
+                  batch.input_energy, batch.target))
 
 
 def pearson_per_channel(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -140,9 +147,9 @@ def evaluate(model: nn.Module, store: FeatureStore, rows: np.ndarray, config: Tr
     preds, targets, losses = [], [], []
     with torch.no_grad():
         for i in range(0, len(rows), batch_size):
-            b = store.batch(rows[i:i + batch_size])
-            maps, speed, energy, e_in, target = _tensors(b, device)
-            pred = model(maps, speed, energy)
+            b = store.batch(rows[i:i + batch_size], raw=_raw_spec(config.network))
+            x, speed, energy, e_in, target = _tensors(b, config.network, device)
+            pred = model(x, speed, energy)
             losses.append(float(pigcnn_loss(pred, target, e_in, config.loss).total) * len(b.rows))
             preds.append(pred.cpu().numpy())
             targets.append(b.target)
@@ -173,7 +180,7 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
         val_rows = np.sort(np.random.default_rng([config.seed, 77]).choice(
             val_rows, config.val_samples, replace=False))
 
-    model = PIGCNN(config.network).to(device)
+    model = build_network(config.network).to(device)
     module: nn.Module = model
     if dist.world > 1:
         module = nn.parallel.DistributedDataParallel(
@@ -203,9 +210,9 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
         started = time.perf_counter()
         totals = np.zeros(4)
         for step in range(steps):
-            b = store.batch(train_rows[np.sort(order[step])])
-            maps, speed, energy, e_in, target = _tensors(b, device)
-            pred = module(maps, speed, energy)
+            b = store.batch(train_rows[np.sort(order[step])], raw=_raw_spec(config.network))
+            x, speed, energy, e_in, target = _tensors(b, config.network, device)
+            pred = module(x, speed, energy)
             terms = pigcnn_loss(pred, target, e_in, config.loss)
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
@@ -260,14 +267,14 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
     return result
 
 
-def save_model(model: PIGCNN, config: TrainConfig, out: Path, history: list[dict],
+def save_model(model: nn.Module, config: TrainConfig, out: Path, history: list[dict],
                manifest: dict[str, Any]) -> Path:
     """``model.pt`` (state dict) and ``model.json`` (the model card)."""
     weights = out / "model.pt"
     torch.save(model.state_dict(), weights)
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
     card = {
-        "name": "pigcnn",
+        "name": config.network.kind,
         "weights": weights.name,
         "weights_sha256": digest,
         "parameters": parameter_count(model),
@@ -292,17 +299,25 @@ def save_model(model: PIGCNN, config: TrainConfig, out: Path, history: list[dict
     return weights
 
 
-def load_model(card_path: str | Path, device: str = "cpu") -> tuple[PIGCNN, dict[str, Any]]:
+def load_model(card_path: str | Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any]]:
     """A model from its card; the weights load with ``weights_only=True`` (no code runs)."""
     card_path = Path(card_path)
-    card = json.loads(card_path.read_text())
-    weights = card_path.parent / card["weights"]
+    try:
+        card = json.loads(card_path.read_text(encoding="utf-8"))
+        weights = card_path.parent / card["weights"]
+        network = NetworkConfig.from_dict(card["network"])
+    except FileNotFoundError:
+        raise InputFileError(f"{card_path}: no such model card (a model.json written by "
+                             "hil train)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError,
+            ValueError) as exc:
+        raise InputFileError(f"{card_path}: not a model card ({exc})") from None
+    if not weights.is_file():
+        raise InputFileError(f"{weights}: weights named by {card_path.name} are missing")
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
     if digest != card["weights_sha256"]:
         raise InputFileError(f"{weights}: SHA-256 {digest[:12]}… does not match its card")
-    net = card["network"]
-    net["widths"] = tuple(net["widths"])
-    model = PIGCNN(NetworkConfig(**net))
+    model = build_network(network)
     model.load_state_dict(torch.load(weights, map_location=device, weights_only=True))
     model.eval()
     return model, card

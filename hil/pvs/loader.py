@@ -229,6 +229,7 @@ def _bump_events(labels: np.ndarray) -> list[DriveEvent]:
         for start, stop in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1),
                                strict=True):
             events.append(DriveEvent(time_s=float(start / SOURCE_RATE_HZ), kind=name, side="both",
+                                     axle="unknown",
                                      duration_s=float((stop - start) / SOURCE_RATE_HZ)))
     return sorted(events, key=lambda e: (e.time_s, e.kind))
 

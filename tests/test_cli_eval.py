@@ -1,0 +1,73 @@
+"""``hil eval`` end to end: the tables, the JSON report, the figures, a PVS folder."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil.pvs.layout import SyntheticBump, write_pvs_folder
+from tests.cli_run import run_cli
+
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
+
+
+def test_track_tables_json_and_plots(capsys, tmp_path) -> None:
+    plots, report = tmp_path / "plots", tmp_path / "eval.json"
+    rc, out, err = run_cli(capsys, "eval", "--tracks", "track_b", "--speeds", "60",
+                           "--masses", "5500", "--lead-speed-kmh", "30", "--duration-s", "40",
+                           "--stride", "10", "--plots", str(plots), "--json", str(report))
+    assert rc == 0, err
+    # 60 km/h is the R grid; 30 km/h is added for the phase lead.
+    assert "+ 30 km/h for the phase lead" in out
+    for heading in ("Pearson R per channel", "phase lead", "silent baseline"):
+        assert heading in out
+    data = json.loads(report.read_text())["track_b"]
+    assert [c["speed_kmh"] for c in data["conditions"]] == [60.0]
+    r = data["pearson_r"]
+    assert set(r) == {"PI-GCNN (bundled)", "real-time baseline", "persistence"}
+    assert all(-1 <= x <= 1 for x in r["PI-GCNN (bundled)"][:8])
+    assert r["persistence"][8:] == [None] * 4  # no roll on bilateral Track B
+    lead = data["phase_lead"]
+    assert lead["speed_kmh"] == 30.0
+    by_axle = lead["by_channel"]["heave 3–8Hz"]
+    assert set(by_axle) == {"front", "rear"}
+    assert by_axle["rear"]["oracle"]["shocks"] >= 1
+    # A perfect forecaster of the next 0.5 s peaks before the realised energy does.
+    assert by_axle["rear"]["oracle"]["median_s"] > 0.05
+    # Nothing causal sees the front-axle hit coming: the real-time baseline lags it.
+    assert by_axle["front"]["real-time baseline"]["median_s"] < 0
+    flat = data["flat_road"]
+    assert flat["rows"] > 100
+    assert flat["any_false_trigger_rate"]["real-time baseline"] < 0.05
+    for name in ("pearson-r", "track_b-prediction", "track_b-shock", "track_b-lead"):
+        png = plots / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_a_pvs_folder_is_scored_with_its_bump_labels_as_shocks(capsys, tmp_path) -> None:
+    folder = write_pvs_folder(tmp_path / "PVS 9", duration_s=30.0, seed=4, speed_mps=8.0,
+                              bumps=(SyntheticBump(10.0), SyntheticBump(20.0)))
+    report = tmp_path / "pvs.json"
+    rc, out, err = run_cli(capsys, "eval", "--pvs", str(folder), "--json", str(report),
+                           "--stride", "10")
+    assert rc == 0, err
+    assert "PVS 9 (PVS; the truth is its own IMU motion)" in out
+    assert "track_a" not in out  # --pvs alone scores only the folder
+    data = json.loads(report.read_text())["PVS 9"]
+    assert data["flat_road"] is None
+    by_axle = data["phase_lead"]["by_channel"]["heave 0–3Hz"]
+    assert set(by_axle) == {"unknown"}
+    assert by_axle["unknown"]["oracle"]["shocks"] + by_axle["unknown"]["oracle"]["no_peak"] == 2
+
+
+def test_a_labelled_model_and_a_missing_card(capsys, tmp_path) -> None:
+    rc, _, err = run_cli(capsys, "eval", "--model", str(tmp_path / "nope" / "model.json"))
+    assert rc != 0 and "model.json" in err and "Traceback" not in err
+
+
+def test_a_card_that_is_not_json_names_the_file(capsys, tmp_path) -> None:
+    card = tmp_path / "model.json"
+    card.write_text("{not json")
+    rc, _, err = run_cli(capsys, "eval", "--model", f"mine={card}")
+    assert rc != 0 and str(card) in err and "not a model card" in err
