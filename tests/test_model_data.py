@@ -43,3 +43,15 @@ def test_batch_equals_the_direct_feature_path(small_dataset_path) -> None:
     np.testing.assert_allclose(batch.target, target.reshape(len(rows), 12), rtol=1e-6)
     speed = np.asarray(dataset.signals[rows, 6:10]).mean(axis=1)
     np.testing.assert_allclose(batch.speed_mps, speed, rtol=1e-6)
+
+
+def test_configs_that_only_slice_the_map_differently_share_a_cache() -> None:
+    import dataclasses
+
+    from hil.model.data import feature_cache_key
+
+    base = FeatureConfig()
+    wider = dataclasses.replace(base, n_columns=64, column_step=4)
+    assert feature_cache_key(wider) == feature_cache_key(base)
+    for change in ({"lookahead_s": 0.0}, {"history_s": 3.0}, {"support_sigmas": 4.0}):
+        assert feature_cache_key(dataclasses.replace(base, **change)) != feature_cache_key(base)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,8 +48,14 @@ class Batch:
         return self.maps
 
 
+#: The feature settings that shape the power map; the window (columns and their spacing)
+#: only slices it, so configs that differ only there share one cache.
+POWER_MAP_FIELDS = ("cwt", "lookahead_s", "support_sigmas", "history_s", "gravity_window_s")
+
+
 def feature_cache_key(config: FeatureConfig) -> str:
-    text = json.dumps(config.as_dict(), sort_keys=True, default=str)
+    fields = {k: v for k, v in config.as_dict().items() if k in POWER_MAP_FIELDS}
+    text = json.dumps(fields, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -81,7 +88,8 @@ class FeatureStore:
     def _build(self, path: Path, progress: Callable[[int, int], None] | None) -> None:
         ds, cfg = self.dataset, self.config
         total = int(ds.run_offsets[-1])
-        tmp = path.with_name(path.name + ".tmp")
+        # A per-process name: two trainings starting at once each build their own.
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16,
                                         shape=(3, cfg.n_scales, total))
         for r in range(ds.n_runs):
