@@ -55,3 +55,24 @@ def test_configs_that_only_slice_the_map_differently_share_a_cache() -> None:
     assert feature_cache_key(wider) == feature_cache_key(base)
     for change in ({"lookahead_s": 0.0}, {"history_s": 3.0}, {"support_sigmas": 4.0}):
         assert feature_cache_key(dataclasses.replace(base, **change)) != feature_cache_key(base)
+
+
+def test_a_road_gain_scales_signals_by_g_and_every_energy_by_g_squared(small_dataset_path
+                                                                        ) -> None:
+    dataset = Dataset.open(small_dataset_path)
+    store = FeatureStore(dataset, FeatureConfig())
+    rows = np.asarray(dataset.train_index)[::500][:6]
+    gain = np.array([1.0, 0.5, 0.1, 1.0, 0.25, 0.05])
+    plain = store.batch(rows, raw=(160, 4))
+    scaled = store.batch(rows, raw=(160, 4), gain=gain)
+    energy_si = np.asarray(dataset.targets[rows], dtype=np.float64)
+    want = to_model_space(energy_si * gain[:, None, None] ** 2).reshape(len(rows), 12)
+    np.testing.assert_allclose(scaled.target, want, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(scaled.raw, plain.raw * gain[:, None, None].astype(np.float32),
+                               rtol=1e-6)
+    # E_in is the input's band power: it scales by g² too (checked back in power units).
+    e_plain, e_scaled = np.expm1(plain.input_energy), np.expm1(scaled.input_energy)
+    np.testing.assert_allclose(e_scaled, e_plain * gain[:, None] ** 2, rtol=5e-3, atol=1e-6)
+    # The gain-1 rows are untouched, the others are quieter to the gate.
+    np.testing.assert_allclose(scaled.maps[[0, 3]], plain.maps[[0, 3]], atol=1e-5)
+    assert np.all(scaled.energy[[2, 5]] < plain.energy[[2, 5]])

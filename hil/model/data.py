@@ -103,18 +103,33 @@ class FeatureStore:
         del out
         tmp.replace(path)
 
-    def batch(self, rows: np.ndarray, raw: tuple[int, int] | None = None) -> Batch:
-        """The batch of dataset ``rows``; ``raw = (samples, step)`` adds raw windows."""
+    def batch(self, rows: np.ndarray, raw: tuple[int, int] | None = None,
+              gain: np.ndarray | None = None) -> Batch:
+        """The batch of dataset ``rows``; ``raw = (samples, step)`` adds raw windows.
+
+        ``gain`` (B,) scales each sample's road, as if it were that much smoother or
+        rougher: the ride model is linear away from lift-off and the stops, and the CWT
+        is linear, so the signals scale by g and every power and target energy by g²
+        (the IMU's noise floor scales with them, which a real smooth road would not do).
+        """
         rows = np.asarray(rows)
         cfg = self.config
         k = np.arange(cfg.n_columns)[::-1] * cfg.column_step
         cols = rows[:, None] - k  # (B, T)
         logp = np.asarray(self.log_power[:, :, cols.ravel()], dtype=np.float32)
         logp = logp.reshape(logp.shape[0], logp.shape[1], len(rows), cfg.n_columns)
+        energy_si = np.asarray(self.dataset.targets[rows], dtype=np.float64)
+        if gain is not None:
+            g2 = np.asarray(gain, dtype=np.float64) ** 2
+            logp = np.log1p(np.expm1(logp) * g2[None, None, :, None].astype(np.float32))
+            energy_si = energy_si * g2[:, None, None]
         z, energy = normalise_maps(np.moveaxis(logp, 2, 0))  # (B, C, S, T)
         # E_in from the same window, back in power: mean over its columns, summed by band.
         e_in = np.log1p(band_sums(np.expm1(logp).mean(axis=-1), cfg)).astype(np.float32)
-        target = to_model_space(np.asarray(self.dataset.targets[rows], dtype=np.float64))
+        target = to_model_space(energy_si)
+        raw_x = None if raw is None else raw_windows(self.smoothed(raw[1]), rows, *raw)
+        if raw_x is not None and gain is not None:
+            raw_x = raw_x * np.asarray(gain, dtype=np.float32)[:, None, None]
         return Batch(
             maps=z,
             energy=energy,
@@ -122,7 +137,7 @@ class FeatureStore:
             input_energy=e_in.reshape(len(rows), 12),
             target=target.reshape(len(rows), 12).astype(np.float32),
             rows=rows,
-            raw=None if raw is None else raw_windows(self.smoothed(raw[1]), rows, *raw),
+            raw=raw_x,
         )
 
 

@@ -50,6 +50,11 @@ class TrainConfig:
     #: Subsample the balanced training rows per epoch (None: all of them).
     train_samples_per_epoch: int | None = None
     val_samples: int | None = 20_000
+    #: Road-gain augmentation (not in the seed): this share of each training batch gets
+    #: a gain drawn log-uniformly from [augment_gain_min, 1] (see ``FeatureStore.batch``),
+    #: so the network sees roads smoother than any in the dataset. 0 turns it off.
+    augment_share: float = 0.0
+    augment_gain_min: float = 0.05
     device: str = "auto"
     features: FeatureConfig = field(default_factory=FeatureConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -133,6 +138,13 @@ def _tensors(batch: Batch, network: NetworkConfig, device: torch.device
                   batch.input_energy, batch.target))
 
 
+def _gains(rng: np.random.Generator, n: int, config: TrainConfig) -> np.ndarray | None:
+    if config.augment_share <= 0:
+        return None
+    log_g = rng.uniform(np.log(config.augment_gain_min), 0.0, size=n)
+    return np.where(rng.random(n) < config.augment_share, np.exp(log_g), 1.0)
+
+
 def pearson_per_channel(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Pearson R of each of the 12 channels (columns)."""
     p = pred - pred.mean(axis=0)
@@ -210,7 +222,8 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
         started = time.perf_counter()
         totals = np.zeros(4)
         for step in range(steps):
-            b = store.batch(train_rows[np.sort(order[step])], raw=_raw_spec(config.network))
+            b = store.batch(train_rows[np.sort(order[step])], raw=_raw_spec(config.network),
+                            gain=_gains(rng, opt.batch_size, config))
             x, speed, energy, e_in, target = _tensors(b, config.network, device)
             pred = module(x, speed, energy)
             terms = pigcnn_loss(pred, target, e_in, config.loss)
