@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 from pathlib import Path
 
-from hil.cli.options import positive_int
+from hil.cli.options import positive_int, positive_seconds
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "eval", help="score models against the baselines on Track A/B or a PVS folder",
-        description="Simulate each track at every speed and mass of its [evaluation] grid "
+        description=textwrap.fill(
+            "Simulate each track at every speed and mass of its [evaluation] grid "
         "(the seed's out-of-distribution boundary: 15-120 km/h, 3000-9000 kg), predict from "
         "the IMU channels, and print the seed's tables: Pearson R per channel (3 modes x 4 "
         "bands) in the output space log(1+E), averaged over the conditions; the phase lead "
@@ -21,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "flat stretches). Always compared: the real-time baseline (CWT energy of the past "
         "0.14 s) and persistence (the past 0.5 s), from the first model's causal CWT. With "
         "--pvs, a recorded PVS folder is scored instead (its own IMU motion is the truth and "
-        "its speed-bump labels are the shocks).",
+        "its speed-bump labels are the shocks).", width=88, break_on_hyphens=False),
         epilog="Examples:\n  hil eval --model runs/pigcnn-cpu/model.json --plots eval-plots\n"
         "  hil eval --model full=runs/ablation-full/model.json "
         "--model M0=runs/ablation-m0/model.json\n  hil eval --pvs 'data/PVS 9'",
@@ -42,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lead-speed-kmh", type=float, default=30.0,
                    help="speed of the runs whose shocks give the phase lead (added to the "
                    "grid if missing; default: %(default)s)")
-    p.add_argument("--duration-s", type=float, default=None,
+    p.add_argument("--duration-s", type=positive_seconds, default=None,
                    help="cut each simulated run to this long (quick looks)")
     p.add_argument("--stride", type=positive_int, default=5,
                    help="evaluate every N-th valid sample (default: %(default)s, 100 Hz)")
