@@ -120,3 +120,13 @@ def test_the_ablation_configs_differ_from_the_full_model_only_where_the_seed_say
         assert (cfg.loss.lambda_sparse, cfg.loss.lambda_phys) == (0.0, 0.0)
         assert cfg.optim == full.optim and cfg.features == full.features
         assert cfg.train_samples_per_epoch == full.train_samples_per_epoch
+
+
+def test_a_window_longer_than_the_dataset_edges_is_refused(small_dataset_path, tmp_path
+                                                           ) -> None:
+    from hil.model.features import FeatureConfig
+
+    config = dataclasses.replace(tiny(small_dataset_path, tmp_path / "long"),
+                                 features=FeatureConfig(history_s=3.0))
+    with pytest.raises(ValueError, match="samples of history"):
+        train(config)

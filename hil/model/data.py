@@ -59,6 +59,20 @@ def feature_cache_key(config: FeatureConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
+def check_history(dataset: Dataset, rows: np.ndarray, needed_samples: int) -> None:
+    """Refuse rows whose input window would start before their own run: it would
+    silently read the previous run's signals."""
+    rows = np.asarray(rows)
+    if len(rows) == 0:
+        return
+    first = rows - dataset.run_offsets[dataset.run_of(rows)]
+    if int(first.min()) < needed_samples:
+        raise ValueError(
+            f"{dataset.path}: an input needs {needed_samples} samples of history but the "
+            f"dataset keeps rows from {int(first.min())} samples into a run; shorten the "
+            "window or history, or rebuild the dataset with wider edges")
+
+
 class FeatureStore:
     """log(1+P) of every dataset row, (C, S, T) float16, memory-mapped from a cache file."""
 
@@ -141,4 +155,4 @@ class FeatureStore:
         )
 
 
-__all__ = ["Batch", "FeatureStore", "feature_cache_key"]
+__all__ = ["Batch", "FeatureStore", "check_history", "feature_cache_key"]

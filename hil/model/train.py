@@ -25,8 +25,8 @@ import torch
 from torch import nn
 
 from hil.errors import InputFileError
-from hil.model.data import Batch, FeatureStore
-from hil.model.features import FeatureConfig
+from hil.model.data import Batch, FeatureStore, check_history
+from hil.model.features import FeatureConfig, raw_history_samples
 from hil.model.loss import LossConfig, pigcnn_loss
 from hil.model.network import NetworkConfig, build_network, parameter_count
 from hil.spectral.cwt import CwtConfig
@@ -185,9 +185,14 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
     out.mkdir(parents=True, exist_ok=True)
 
     dataset = Dataset.open(config.dataset)
-    store = FeatureStore(dataset, config.features)
     train_rows = np.asarray(dataset.train_index)
     val_rows = np.asarray(dataset.val_index)
+    needed = config.features.history_samples
+    if config.network.input_kind == "raw":
+        needed = raw_history_samples(config.network.raw_samples, config.network.raw_step)
+    for rows in (train_rows, val_rows):
+        check_history(dataset, rows, needed)
+    store = FeatureStore(dataset, config.features)
     if config.val_samples and len(val_rows) > config.val_samples:
         val_rows = np.sort(np.random.default_rng([config.seed, 77]).choice(
             val_rows, config.val_samples, replace=False))
