@@ -306,6 +306,8 @@ def save_model(model: nn.Module, config: TrainConfig, out: Path, history: list[d
             "plan": manifest.get("plan"),
             "kept_samples": manifest.get("kept_samples"),
             "train_samples_per_epoch": config.train_samples_per_epoch,
+            "augmentation": {"share": config.augment_share,
+                             "gain_min": config.augment_gain_min},
         },
         "epochs_trained": len(history),
         "best_epoch": min(history, key=lambda h: h["val_loss"])["epoch"] if history else None,
