@@ -76,3 +76,13 @@ def test_hits_too_close_to_the_record_ends_are_skipped() -> None:
     d = drive(forecaster=lambda t: bumps(t, [2.95, 3.45]))
     d.events.insert(0, DriveEvent(0.1, "bump", "both", axle="front"))
     assert [tm.shock.start_s for tm in shock_timings(d, channel=1)] == [3.0, 3.6]
+
+
+def test_a_ripple_on_a_series_that_only_rises_is_not_its_peak() -> None:
+    # Quiet with a tiny ripple before contact, then rising to the end of the front span.
+    def riser(t: np.ndarray) -> np.ndarray:
+        return 1e-3 * bumps(t, [2.7]) + np.clip(t - 3.0, 0, None) * 5.0
+
+    timings = shock_timings(drive(riser=riser), channel=1)
+    front = next(tm for tm in timings if tm.shock.axle == "front")
+    assert np.isnan(front.lead_s["riser"])

@@ -13,9 +13,11 @@ one, cut to ``lookback_s`` before its first contact and ``settle_s`` after its l
 (Halfway, because the truth's centred wavelet spreads a hit's energy a little before
 it: the rear hit's flank would otherwise outrank the front hit's peak.) Inside that
 span the realised peak is the highest local maximum of the truth's instantaneous band
-power and a predictor's peak is its own highest local maximum; a series that only
-rises or falls across the span (the tail of the previous hit) has no peak there and
-is counted as such, not timed at the span's edge. Lead = realised peak time - predicted peak time:
+power and a predictor's peak is its own highest local maximum. A series whose highest
+local maximum does not reach halfway from the span's minimum to its maximum (one that
+only rises or falls across the span, like the tail of the previous hit, with at most a
+ripple on top) has no peak there and is counted as such, not timed at a ripple or at
+the span's edge. Lead = realised peak time - predicted peak time:
 positive means the prediction peaked first (a forecast), negative that it lagged.
 
 Leads are summarised per axle: from the cab's IMU no causal predictor can see a
@@ -104,15 +106,21 @@ def shock_timings(drive: DrivePredictions, channel: int, *, lookback_s: float = 
     return out
 
 
-def _peak_time(t: np.ndarray, y: np.ndarray) -> float:
-    """Time of the highest interior local maximum of y, NaN if y has none."""
+def _peak_time(t: np.ndarray, y: np.ndarray, prominence: float = 0.5) -> float:
+    """Time of the highest interior local maximum of y; NaN if y has none that reaches
+    ``prominence`` of the way from the span's minimum to its maximum (a ripple on a
+    quiet series, or a series that only rises to the span's end, has no peak)."""
     if len(y) < 3:
         return float("nan")
     inner = (y[1:-1] >= y[:-2]) & (y[1:-1] > y[2:])
     if not inner.any():
         return float("nan")
     idx = np.flatnonzero(inner) + 1
-    return float(t[idx[np.argmax(y[idx])]])
+    best = idx[np.argmax(y[idx])]
+    lo, hi = float(y.min()), float(y.max())
+    if y[best] < lo + prominence * (hi - lo):
+        return float("nan")
+    return float(t[best])
 
 
 def lead_summary(timings: Sequence[ShockTiming]) -> dict[str, dict[str, dict[str, float]]]:
