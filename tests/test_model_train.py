@@ -72,6 +72,12 @@ def test_config_file_errors_name_the_file(tmp_path) -> None:
         load_train_config(bad)
     with pytest.raises(InputFileError, match="no such"):
         load_train_config(tmp_path / "missing.toml")
+    bad.write_text('augment_share = 1.5\n')
+    with pytest.raises(InputFileError, match=r"bad\.toml.*augment_share"):
+        load_train_config(bad)
+    bad.write_text('[network]\nkind = "transformer"\n')
+    with pytest.raises(InputFileError, match=r"bad\.toml.*cnn1d"):
+        load_train_config(bad)
     config = load_train_config(ROOT / "configs/pigcnn.toml")
     assert config.optim.epochs == 100 and config.optim.batch_size == 64
     assert config.loss.lambda_sparse == 0.05 and config.loss.lambda_phys == 0.1

@@ -61,6 +61,12 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.augment_share <= 1.0:
+            raise ValueError(f"augment_share must be in [0, 1] (got {self.augment_share})")
+        if not 0.0 < self.augment_gain_min <= 1.0:
+            raise ValueError(f"augment_gain_min must be in (0, 1] (got {self.augment_gain_min})")
+
     def as_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
 
