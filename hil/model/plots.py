@@ -96,8 +96,8 @@ def plot_shock(drive: DrivePredictions, timing: ShockTiming, path: str | Path, t
     for i, (name, p) in enumerate(drive.predictions.items()):
         style = _style(name, i)
         lead = timing.lead_s.get(name, np.nan)
-        timing = f"lead {1000 * lead:+.0f} ms" if np.isfinite(lead) else "no peak"
-        ax.plot(t, p[sel, ch], label=f"{name} ({timing})", **style)
+        lead_text = f"lead {1000 * lead:+.0f} ms" if np.isfinite(lead) else "no peak"
+        ax.plot(t, p[sel, ch], label=f"{name} ({lead_text})", **style)
         if np.isfinite(lead):
             ax.axvline(peak - lead, color=style["color"], lw=0.8, ls=style.get("ls", "-"))
     ax.axvspan(0, timing.shock.end_s - t0, color="0.93", zorder=0, label="tyres on the obstacle")
