@@ -1,0 +1,90 @@
+"""Inference for the daemon: one model card, ONNX Runtime on the CPU by default, PyTorch
+as the fallback backend. ``predict`` takes the model inputs of one or more instants and
+returns the 12 band energies in the output space (``features.from_model_space`` turns
+them into SI units).
+
+ONNX Runtime is asked for ``threads`` intra-op threads and one inter-op thread, and
+sequential execution: a control cycle runs one small graph, where more threads only
+add wake-up jitter. The ONNX file's SHA-256 is checked against the card on load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.errors import InputFileError
+from hil.model.features import FeatureConfig
+from hil.model.network import NetworkConfig
+
+BACKENDS = ("onnxruntime", "torch")
+
+
+class ModelRunner:
+    def __init__(self, card_path: str | Path, backend: str = "onnxruntime",
+                 threads: int = 1) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
+        if threads < 1:
+            raise ValueError(f"threads must be at least 1 (got {threads})")
+        self.card_path = Path(card_path)
+        self.backend = backend
+        self.threads = threads
+        if backend == "torch":
+            from hil.model.train import load_model
+
+            self._model, self.card = load_model(self.card_path)
+            self._session = None
+        else:
+            self.card = _read_card(self.card_path)
+            self._session = self._onnx_session()
+            self._inputs = [i.name for i in self._session.get_inputs()]
+        self.features = FeatureConfig.from_dict(self.card["features"])
+        self.input_kind = NetworkConfig.from_dict(self.card["network"]).input_kind
+
+    def _onnx_session(self) -> Any:
+        import onnxruntime as ort
+
+        onnx = self.card.get("onnx")
+        if not onnx:
+            raise InputFileError(f"{self.card_path}: the card names no ONNX file (run hil "
+                                 "export, or use the torch backend)")
+        path = self.card_path.parent / onnx["file"]
+        if not path.is_file():
+            raise InputFileError(f"{path}: ONNX file named by {self.card_path.name} is missing")
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        if digest != onnx["sha256"]:
+            raise InputFileError(f"{path}: SHA-256 {digest[:12]}… does not match its card")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = self.threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    def predict(self, x: np.ndarray, speed_mps: np.ndarray, energy: np.ndarray) -> np.ndarray:
+        """(B, 12) float32 from x (B, 3, S, T) maps or (B, 3, L) raw windows, speed (B,)
+        and the gate's input energy (B, 3)."""
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        speed = np.ascontiguousarray(np.reshape(speed_mps, (-1,)), dtype=np.float32)
+        energy = np.ascontiguousarray(energy, dtype=np.float32)
+        if self._session is None:
+            import torch
+
+            with torch.no_grad():
+                return self._model(torch.from_numpy(x), torch.from_numpy(speed),
+                                   torch.from_numpy(energy)).numpy()
+        feeds = {"maps": x, "raw": x, "speed_mps": speed, "energy": energy}
+        return self._session.run(None, {n: feeds[n] for n in self._inputs})[0]
+
+
+def _read_card(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: no such model card") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputFileError(f"{path}: not a model card ({exc})") from None
