@@ -118,3 +118,16 @@ def test_batch_rows_are_independent_in_eval_mode():
         single = torch.cat([model(maps[i : i + 1], speed[i : i + 1], energy[i : i + 1])
                             for i in range(7)])
     torch.testing.assert_close(single, batch, rtol=1e-5, atol=1e-6)
+
+
+def test_energy_reaches_the_regressor_only_when_asked() -> None:
+    torch.manual_seed(0)
+    maps, speed = torch.randn(4, 3, 60, 32), torch.full((4,), 15.0)
+    low, high = torch.zeros(4, 3), torch.full((4, 3), 3.0)
+    plain = _model(use_gate=False)
+    with torch.no_grad():
+        assert torch.equal(plain(maps, speed, low), plain(maps, speed, high))
+    levelled = _model(use_gate=False, energy_to_regressor=True)
+    assert parameter_count(levelled) == parameter_count(plain) + 3 * 128
+    with torch.no_grad():
+        assert not torch.allclose(levelled(maps, speed, low), levelled(maps, speed, high))

@@ -31,6 +31,9 @@ class NetworkConfig:
     #: Initial bias of the gate's output unit: sigmoid(-4) = 0.018, the gate starts closed.
     gate_bias: float = -4.0
     use_gate: bool = True
+    #: Not in the seed: also join the gate's input energy (the maps' levels, which the
+    #: instance z-score removes) to the regressor's input.
+    energy_to_regressor: bool = False
     #: Vehicle speed is divided by this before it joins the features.
     speed_scale_mps: float = 30.0
     #: Baselines only: the raw window is ``raw_samples`` points, one per ``raw_step``
@@ -91,7 +94,8 @@ class PIGCNN(nn.Module):
         ])
         self.pool = nn.AdaptiveAvgPool2d(1)
         self.regressor = nn.Sequential(
-            nn.Linear(config.widths[-1] + 1, config.regressor_hidden),
+            nn.Linear(config.widths[-1] + 1 + (config.in_channels if config.energy_to_regressor
+                                                else 0), config.regressor_hidden),
             nn.ReLU(inplace=True),
             nn.Linear(config.regressor_hidden, N_OUTPUTS),
             nn.Softplus(),
@@ -107,7 +111,10 @@ class PIGCNN(nn.Module):
               ) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.pool(self.backbone(maps)).flatten(1)
         speed = (speed_mps / self.config.speed_scale_mps).reshape(-1, 1)
-        y = self.regressor(torch.cat([features, speed], dim=1))
+        joined = [features, speed]
+        if self.config.energy_to_regressor:
+            joined.append(energy)
+        y = self.regressor(torch.cat(joined, dim=1))
         if not self.config.use_gate:
             return torch.ones_like(y[:, :1]), y
         g = torch.sigmoid(self.gate(energy))
