@@ -15,8 +15,8 @@ from hil.model.features import (
     heave_from_imu,
     input_band_energy,
     input_modes,
+    power_columns,
     power_map,
-    power_now,
     to_model_space,
     window_columns,
 )
@@ -102,7 +102,7 @@ def test_feature_maps_at_t_ignore_every_sample_after_t():
                                    atol=1e-6 * p.max())
 
 
-def test_power_now_is_the_last_column_of_power_map():
+def test_power_columns_are_the_last_columns_of_power_map():
     """The daemon's incremental path equals the offline path, column by column."""
     rng = np.random.default_rng(3)
     n = 3000
@@ -110,12 +110,15 @@ def test_power_now_is_the_last_column_of_power_map():
     p = power_map(x, CFG)
     longest = max(len(k) for k, _ in CFG.kernels)
     for t in (longest - 1, 1000, 1777, n - 1):
-        now = power_now(x[:, : t + 1], CFG)
+        now = power_columns(x[:, : t + 1], 1, CFG)[:, :, 0]
         assert now.shape == (3, CFG.n_scales)
         np.testing.assert_allclose(now, p[:, :, t], rtol=1e-5, atol=1e-12 * p.max())
         # Only the most recent `longest` samples matter.
-        np.testing.assert_allclose(power_now(x[:, t + 1 - longest : t + 1], CFG), now,
-                                   rtol=1e-12, atol=0)
+        np.testing.assert_allclose(power_columns(x[:, t + 1 - longest : t + 1], 1, CFG)[:, :, 0],
+                                   now, rtol=1e-12, atol=0)
+    # Several columns at once are those columns.
+    np.testing.assert_allclose(power_columns(x[:, : 1778], 7, CFG), p[:, :, 1771:1778],
+                               rtol=1e-5, atol=1e-12 * p.max())
 
 
 def test_history_samples_is_exactly_the_support_of_the_newest_map():
@@ -160,7 +163,7 @@ def test_constant_input_gives_no_power(bias):
     p = power_map(x, CFG)[:, :, CFG.history_samples :]
     ref = _unit_tone_power(CFG)  # ~0.094 per scale
     assert (p / ref[None, :, None]).max() < 1e-10
-    assert (power_now(x, CFG) / ref).max() < 1e-10
+    assert (power_columns(x, 1, CFG)[:, :, 0] / ref).max() < 1e-10
     # Meaningful: without the DC removal the truncated low-scale kernels would see it.
     a, b, c = CFG.cwt.scales()[0], CFG.cwt.bandwidth_b, CFG.cwt.center_c
     kernel, future = CFG.kernels[0]
@@ -201,6 +204,17 @@ def test_one_second_history_blurs_the_lowest_scales():
     longer = FeatureConfig(history_s=3.0)
     for f in (0.6, 1.0):
         assert abs(_peak_offset(f, longer)) <= 1
+
+
+def test_heave_from_imu_in_pieces_equals_it_whole():
+    from hil.model.features import gravity_window_samples
+
+    z = GRAVITY_MPS2 + np.random.default_rng(7).normal(size=2600)
+    whole = heave_from_imu(z, CFG)
+    keep = gravity_window_samples(CFG)
+    for cut in (1, 400, 1000, 2500):
+        part = heave_from_imu(z[cut:], CFG, past_z_mps2=z[max(cut - keep, 0):cut])
+        np.testing.assert_allclose(part, whole[cut:], rtol=0, atol=1e-12)
 
 
 def test_heave_from_imu_removes_gravity_and_bias_causally():

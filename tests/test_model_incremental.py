@@ -35,7 +35,7 @@ def test_pushing_in_random_chunks_equals_the_offline_power_map(config) -> None:
     rng = np.random.default_rng(1)
     i, checked = 0, 0
     while i < n:
-        k = int(rng.integers(1, 23))
+        k = 700 if i == 0 else int(rng.integers(1, 23))  # one push longer than the ring
         inc.push(accel[i:i + k], rate[i:i + k])
         i = min(i + k, n)
         assert inc.ready == (i >= config.history_samples)

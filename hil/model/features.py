@@ -107,22 +107,38 @@ class FeatureConfig:
         return cls(**{**data, "cwt": CwtConfig(**data["cwt"])})
 
 
-def heave_from_imu(accel_z_mps2: np.ndarray, config: FeatureConfig) -> np.ndarray:
+def gravity_window_samples(config: FeatureConfig) -> int:
+    return round(config.gravity_window_s * config.sample_rate_hz)
+
+
+def heave_from_imu(accel_z_mps2: np.ndarray, config: FeatureConfig,
+                   past_z_mps2: np.ndarray | None = None) -> np.ndarray:
     """Heave acceleration from the IMU's specific force: minus the causal mean of the past
-    ``gravity_window_s`` (gravity plus any bias), so the daemon can do the same."""
-    n = round(config.gravity_window_s * config.sample_rate_hz)
-    csum = np.concatenate([[0.0], np.cumsum(accel_z_mps2 - GRAVITY_MPS2)])
-    idx = np.arange(1, len(accel_z_mps2) + 1)
+    ``gravity_window_s`` (gravity plus any bias), the sample itself included.
+
+    ``past_z_mps2`` are the samples just before these (the daemon passes the last
+    :func:`gravity_window_samples` of them), so a record processed in pieces gives the
+    heave it would give whole."""
+    past = np.zeros(0) if past_z_mps2 is None else np.asarray(past_z_mps2, dtype=np.float64)
+    x = np.concatenate([past, accel_z_mps2]) - GRAVITY_MPS2
+    n = gravity_window_samples(config)
+    csum = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(len(past) + 1, len(x) + 1)
     lo = np.maximum(idx - n, 0)
     mean = (csum[idx] - csum[lo]) / (idx - lo)
-    return accel_z_mps2 - GRAVITY_MPS2 - mean
+    return x[len(past):] - mean
+
+
+def stack_modes(heave_mps2: np.ndarray, imu_rate_radps: np.ndarray) -> np.ndarray:
+    """(3, N) model channels in feature units: heave [m/s²], pitch and roll rate [deg/s]."""
+    return np.stack([heave_mps2, imu_rate_radps[:, 1] * DEG_PER_RAD,
+                     imu_rate_radps[:, 0] * DEG_PER_RAD])
 
 
 def input_modes(imu_accel_mps2: np.ndarray, imu_rate_radps: np.ndarray,
                 config: FeatureConfig) -> np.ndarray:
     """(3, N) model channels from the raw IMU, in feature units (m/s², deg/s)."""
-    heave = heave_from_imu(imu_accel_mps2[:, 2], config)
-    return np.stack([heave, imu_rate_radps[:, 1] * DEG_PER_RAD, imu_rate_radps[:, 0] * DEG_PER_RAD])
+    return stack_modes(heave_from_imu(imu_accel_mps2[:, 2], config), imu_rate_radps)
 
 
 def power_map(modes: np.ndarray, config: FeatureConfig) -> np.ndarray:
@@ -146,16 +162,24 @@ def power_map(modes: np.ndarray, config: FeatureConfig) -> np.ndarray:
     return out
 
 
-def power_now(recent: np.ndarray, config: FeatureConfig) -> np.ndarray:
-    """P[c, s] of the newest column from the most recent samples (C, >= longest kernel),
-    by direct dot products: no sample after the last one is touched, by construction.
-    The daemon's incremental path; equal to :func:`power_map`'s last column."""
+def longest_kernel(config: FeatureConfig) -> int:
+    return max(len(k) for k, _ in config.kernels)
+
+
+def power_columns(recent: np.ndarray, n: int, config: FeatureConfig) -> np.ndarray:
+    """P[c, s, j] (float64) of the newest ``n`` columns, from the most recent samples
+    (C, >= n + longest kernel - 1), by direct dot products: no sample after the last one
+    is touched, by construction. The daemon's incremental path; equal to the last ``n``
+    columns of :func:`power_map`."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
     recent = np.asarray(recent, dtype=np.float64)
     weights = config.cwt.scale_weights()
-    out = np.empty((recent.shape[0], config.n_scales))
+    out = np.empty((recent.shape[0], config.n_scales, n))
     for s, (kernel, _) in enumerate(config.kernels):
-        w = recent[:, recent.shape[1] - len(kernel):] @ kernel
-        out[:, s] = weights[s] * (w.real**2 + w.imag**2)
+        seg = recent[:, recent.shape[1] - (n + len(kernel) - 1):]
+        w = sliding_window_view(seg, len(kernel), axis=1) @ kernel  # (C, n)
+        out[:, s, :] = weights[s] * (w.real**2 + w.imag**2)
     return out
 
 
