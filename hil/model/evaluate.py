@@ -51,24 +51,40 @@ class DrivePredictions:
     truth: str = "body"
 
 
-def predict(model: nn.Module, features: FeatureConfig, record: DriveRecord, rows: np.ndarray,
+@dataclass(frozen=True)
+class DriveInputs:
+    """What every predictor of one feature config reads from a drive, computed once."""
+
+    features: FeatureConfig
+    modes: np.ndarray  # (3, N) feature units
+    power: np.ndarray  # (3, S, N) causal power map
+    speed_mps: np.ndarray  # (N,) float32, mean wheel speed
+
+    @classmethod
+    def of(cls, record: DriveRecord, features: FeatureConfig) -> DriveInputs:
+        modes = input_modes(record.imu_accel_mps2, record.imu_rate_radps, features)
+        return cls(features, modes, power_map(modes, features),
+                   record.wheel_speed_mps.mean(axis=1).astype(np.float32))
+
+
+def predict(model: nn.Module, inputs: DriveInputs, rows: np.ndarray,
             batch_size: int = 1024) -> np.ndarray:
     """The model's (R, 12) model-space predictions at ``rows`` of a drive (any network of
     :func:`hil.model.network.build_network`: CWT maps or raw windows, by its config)."""
-    modes = input_modes(record.imu_accel_mps2, record.imu_rate_radps, features)
-    power = power_map(modes, features)
     net = model.config
-    smoothed = smoothed_modes(modes, net.raw_step) if net.input_kind == "raw" else None
-    speed = record.wheel_speed_mps.mean(axis=1).astype(np.float32)
+    raw = net.input_kind == "raw"
+    smoothed = smoothed_modes(inputs.modes, net.raw_step) if raw else None
     out = []
     model.eval()
     with torch.no_grad():
         for i in range(0, len(rows), batch_size):
             r = rows[i:i + batch_size]
-            maps, energy = feature_maps(power, r, features)
             if smoothed is not None:
-                maps = raw_windows(smoothed, r, net.raw_samples, net.raw_step)
-            pred = model(torch.from_numpy(maps), torch.from_numpy(speed[r]),
+                x = raw_windows(smoothed, r, net.raw_samples, net.raw_step)
+                energy = np.zeros((len(r), 3), np.float32)  # raw networks have no gate
+            else:
+                x, energy = feature_maps(inputs.power, r, inputs.features)
+            pred = model(torch.from_numpy(x), torch.from_numpy(inputs.speed_mps[r]),
                          torch.from_numpy(energy))
             out.append(pred.numpy())
     return np.concatenate(out) if out else np.zeros((0, 12), np.float32)
@@ -103,17 +119,19 @@ def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, Featu
         events=list(record.events),
         truth="body" if "truth_channels" in record.meta else "imu",
     )
+    inputs: dict[FeatureConfig, DriveInputs] = {}  # one power map per feature config
     for name, (model, features) in models.items():
-        result.predictions[name] = predict(model, features, record, rows)
+        if features not in inputs:
+            inputs[features] = DriveInputs.of(record, features)
+        result.predictions[name] = predict(model, inputs[features], rows)
     # The baselines look at the same causal power map the model does (the first model's
     # feature config), so none of them sees the future.
     features = next(iter(models.values()))[1] if models else FeatureConfig()
-    power = power_map(input_modes(record.imu_accel_mps2, record.imu_rate_radps, features),
-                      features)
+    base = inputs.get(features) or DriveInputs.of(record, features)
     fs = record.sample_rate_hz
     for name, window_s in (("real-time baseline", REALTIME_WINDOW_S),
                            ("persistence", PERSISTENCE_WINDOW_S)):
-        energy = causal_band_energy(power, round(window_s * fs), features)
+        energy = causal_band_energy(base.power, round(window_s * fs), features)
         result.predictions[name] = energy[rows].reshape(len(rows), 12)
     return result
 
