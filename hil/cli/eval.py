@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
             progress=lambda c: print(f"  done {c.speed_kmh:g} km/h {c.mass_kg:g} kg",
                                      flush=True))
         lead_runs = [r for r in results if abs(r.condition.speed_kmh - args.lead_speed_kmh) < 1e-6]
-        rep, timings = track_report(results[:len(grid)], args.lead_speed_kmh,
-                                    lead_drives=[r.drive for r in lead_runs])
+        rep, timings = track_report(results[:len(grid)], [r.drive for r in lead_runs],
+                                    args.lead_speed_kmh)
         report[track] = rep
         _print_track(track, rep)
         if plots:
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         drive = evaluate_drive(load_pvs(folder), models, stride=args.stride)
         res = ConditionResult(Condition(name, float("nan"), float("nan")), drive,
                               smooth_road=False)
-        rep, _ = track_report([res], None, lead_drives=[drive])
+        rep, _ = track_report([res], [drive], None)
         rep["phase_lead"]["shocks"] = "the folder's speed-bump labels"
         report[name] = rep
         _print_track(f"{name} (PVS; the truth is its own IMU motion)", rep)

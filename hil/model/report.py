@@ -17,22 +17,17 @@ from hil.model.shock_timing import ORACLE, ShockTiming, lead_summary, shock_timi
 LEAD_CHANNELS = (0, 1, 2, 3)
 
 
-def track_report(results: Sequence[ConditionResult], lead_speed_kmh: float | None,
-                 lead_drives: Sequence[DrivePredictions] | None = None
+def track_report(results: Sequence[ConditionResult], lead_drives: Sequence[DrivePredictions],
+                 lead_speed_kmh: float | None
                  ) -> tuple[dict[str, Any], dict[int, list[ShockTiming]]]:
-    """The tables of one track's conditions, and the shock timings behind the leads.
-
-    The leads come from ``lead_drives`` (default: the conditions at ``lead_speed_kmh``)."""
+    """The tables of one track's conditions, and the shock timings behind the leads,
+    which come from ``lead_drives`` (driven at ``lead_speed_kmh``, None for a recording)."""
     r = pearson_by_condition(results)
     report: dict[str, Any] = {
         "conditions": [vars(res.condition) for res in results],
         "pearson_r": {n: _nanmean_columns(v).tolist() for n, v in r.items()},
         "pearson_r_by_condition": {n: v.tolist() for n, v in r.items()},
     }
-    if lead_drives is None:
-        lead_drives = [res.drive for res in results
-                       if lead_speed_kmh is not None
-                       and abs(res.condition.speed_kmh - lead_speed_kmh) < 1e-6]
     timings = lead_timings(lead_drives)
     report["phase_lead"] = {
         "speed_kmh": lead_speed_kmh,

@@ -10,14 +10,13 @@ add wake-up jitter. The ONNX file's SHA-256 is checked against the card on load.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hil.errors import InputFileError
+from hil.model.card import checked_file, read_card
 from hil.model.features import FeatureConfig
 from hil.model.network import NetworkConfig
 
@@ -40,7 +39,7 @@ class ModelRunner:
             self._model, self.card = load_model(self.card_path)
             self._session = None
         else:
-            self.card = _read_card(self.card_path)
+            self.card = read_card(self.card_path)
             self._session = self._onnx_session()
             self._inputs = [i.name for i in self._session.get_inputs()]
         self.features = FeatureConfig.from_dict(self.card["features"])
@@ -53,12 +52,7 @@ class ModelRunner:
         if not onnx:
             raise InputFileError(f"{self.card_path}: the card names no ONNX file (run hil "
                                  "export, or use the torch backend)")
-        path = self.card_path.parent / onnx["file"]
-        if not path.is_file():
-            raise InputFileError(f"{path}: ONNX file named by {self.card_path.name} is missing")
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        if digest != onnx["sha256"]:
-            raise InputFileError(f"{path}: SHA-256 {digest[:12]}… does not match its card")
+        path = checked_file(self.card_path, onnx["file"], onnx["sha256"])
         options = ort.SessionOptions()
         options.intra_op_num_threads = self.threads
         options.inter_op_num_threads = 1
@@ -80,11 +74,3 @@ class ModelRunner:
         feeds = {"maps": x, "raw": x, "speed_mps": speed, "energy": energy}
         return self._session.run(None, {n: feeds[n] for n in self._inputs})[0]
 
-
-def _read_card(path: Path) -> dict[str, Any]:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(f"{path}: no such model card") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputFileError(f"{path}: not a model card ({exc})") from None

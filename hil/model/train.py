@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from hil.errors import InputFileError
+from hil.model.card import checked_file, read_card
 from hil.model.data import Batch, FeatureStore, check_history
 from hil.model.features import FeatureConfig, raw_history_samples
 from hil.model.loss import LossConfig, pigcnn_loss
@@ -327,22 +328,12 @@ def save_model(model: nn.Module, config: TrainConfig, out: Path, history: list[d
 
 def load_model(card_path: str | Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any]]:
     """A model from its card; the weights load with ``weights_only=True`` (no code runs)."""
-    card_path = Path(card_path)
+    card = read_card(card_path)
     try:
-        card = json.loads(card_path.read_text(encoding="utf-8"))
-        weights = card_path.parent / card["weights"]
         network = NetworkConfig.from_dict(card["network"])
-    except FileNotFoundError:
-        raise InputFileError(f"{card_path}: no such model card (a model.json written by "
-                             "hil train)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError,
-            ValueError) as exc:
-        raise InputFileError(f"{card_path}: not a model card ({exc})") from None
-    if not weights.is_file():
-        raise InputFileError(f"{weights}: weights named by {card_path.name} are missing")
-    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
-    if digest != card["weights_sha256"]:
-        raise InputFileError(f"{weights}: SHA-256 {digest[:12]}… does not match its card")
+        weights = checked_file(card_path, card["weights"], card["weights_sha256"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputFileError(f"{card_path}: not a model card ({exc!r})") from None
     model = build_network(network)
     model.load_state_dict(torch.load(weights, map_location=device, weights_only=True))
     model.eval()
