@@ -26,7 +26,11 @@ def test_track_tables_json_and_plots(capsys, tmp_path) -> None:
     assert [c["speed_kmh"] for c in data["conditions"]] == [60.0]
     r = data["pearson_r"]
     assert set(r) == {"PI-GCNN (bundled)", "real-time baseline", "persistence"}
-    assert all(-1 <= x <= 1 for x in r["PI-GCNN (bundled)"][:8])
+    # The bundled model follows the truth on this run (0.75 in heave 0-3 Hz when written)
+    # and is ahead of persistence on every heave and pitch band.
+    assert r["PI-GCNN (bundled)"][0] > 0.6
+    assert all(m > p for m, p in zip(r["PI-GCNN (bundled)"][:8], r["persistence"][:8],
+                                     strict=True))
     assert r["persistence"][8:] == [None] * 4  # no roll on bilateral Track B
     lead = data["phase_lead"]
     assert lead["speed_kmh"] == 30.0

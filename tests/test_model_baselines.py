@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 import torch
 
+from hil.dataset.store import Dataset
 from hil.model.data import FeatureStore
 from hil.model.export import export_onnx, onnx_matches_torch
 from hil.model.features import (
     FeatureConfig,
+    input_modes,
     raw_history_samples,
     raw_windows,
     smoothed_modes,
@@ -80,23 +82,16 @@ def test_trains_saves_and_loads_through_the_common_path(kind, small_dataset_path
     assert card["name"] == kind and card["network"]["kind"] == kind
     model, _ = load_model(out / "model.json")
     assert type(model).__name__ == {"cnn1d": "CNN1D", "bilstm": "BiLSTM"}[kind]
-    # The loaded weights reproduce the training-time validation predictions' raw window
-    # path: the batch's raw window is the direct feature path on the same run.
-    from hil.dataset.store import Dataset
-
+    # The training batch's raw window is the direct feature path on the row's own run.
     ds = Dataset.open(small_dataset_path)
     store = FeatureStore(ds, FeatureConfig())
     rows = np.asarray(ds.val_index)[:8]
     batch = store.batch(rows, raw=(model.config.raw_samples, model.config.raw_step))
-    r = 0
-    while not (ds.run_offsets[r] <= rows[0] < ds.run_offsets[r + 1]):
-        r += 1
-    sig = np.asarray(ds.signals[ds.run_slice(r)], dtype=np.float64)
-    from hil.model.features import input_modes
-
+    run = int(ds.run_of(rows[:1])[0])
+    sig = np.asarray(ds.signals[ds.run_slice(run)], dtype=np.float64)
     direct = raw_windows(smoothed_modes(input_modes(sig[:, 0:3], sig[:, 3:6], FeatureConfig()),
                                         model.config.raw_step),
-                         rows[:1] - ds.run_offsets[r], model.config.raw_samples,
+                         rows[:1] - ds.run_offsets[run], model.config.raw_samples,
                          model.config.raw_step)
     np.testing.assert_allclose(batch.raw[:1], direct, rtol=1e-6, atol=1e-6)
 

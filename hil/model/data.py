@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,14 +90,19 @@ class FeatureStore:
     def smoothed(self, step: int) -> np.ndarray:
         """(3, rows) :func:`smoothed_modes` of every run (each run on its own), cached."""
         if step not in self._smoothed:
-            ds, cfg = self.dataset, self.config
-            out = np.empty((3, int(ds.run_offsets[-1])), dtype=np.float32)
-            for r in range(ds.n_runs):
-                sl = ds.run_slice(r)
-                sig = np.asarray(ds.signals[sl], dtype=np.float64)
-                out[:, sl] = smoothed_modes(input_modes(sig[:, 0:3], sig[:, 3:6], cfg), step)
+            out = np.empty((3, int(self.dataset.run_offsets[-1])), dtype=np.float32)
+            for sl, modes in self._run_modes():
+                out[:, sl] = smoothed_modes(modes, step)
             self._smoothed[step] = out
         return self._smoothed[step]
+
+    def _run_modes(self) -> Iterator[tuple[slice, np.ndarray]]:
+        """Each run's rows and its (3, n) model channels, one run at a time."""
+        ds = self.dataset
+        for r in range(ds.n_runs):
+            sl = ds.run_slice(r)
+            sig = np.asarray(ds.signals[sl], dtype=np.float64)
+            yield sl, input_modes(sig[:, 0:3], sig[:, 3:6], self.config)
 
     def _build(self, path: Path, progress: Callable[[int, int], None] | None) -> None:
         ds, cfg = self.dataset, self.config
@@ -106,10 +111,7 @@ class FeatureStore:
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16,
                                         shape=(3, cfg.n_scales, total))
-        for r in range(ds.n_runs):
-            sl = ds.run_slice(r)
-            sig = np.asarray(ds.signals[sl], dtype=np.float64)
-            modes = input_modes(sig[:, 0:3], sig[:, 3:6], cfg)
+        for r, (sl, modes) in enumerate(self._run_modes()):
             out[:, :, sl] = np.log1p(power_map(modes, cfg)).astype(np.float16)
             if progress is not None:
                 progress(r + 1, ds.n_runs)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.model.evaluate import ConditionResult, DrivePredictions
-from hil.model.features import to_model_space
+from hil.model.features import from_model_space, to_model_space
 from hil.units import DEG_PER_RAD
 
 HORIZON_S = 0.5
@@ -55,8 +55,6 @@ class FlatRoadStats:
 
 def flat_road_stats(results: Sequence[ConditionResult]) -> FlatRoadStats | None:
     """Pool the flat rows of every smooth-road condition; None when there are none."""
-    from hil.model.features import from_model_space
-
     levels = trigger_levels()
     preds: dict[str, list[np.ndarray]] = {}
     truths = []
