@@ -1,17 +1,14 @@
-"""The daemon's loop: one thread owns the bus, receives until each deadline, then runs the
-cycle and sends its frames.
-
-Why one thread and not a ``can.Notifier``: on one core, a receive thread and a cycle thread
-hand the GIL back and forth at every frame, and the cycle's deadlines and latencies inherit
-that jitter; one loop that calls the listener between deadlines needs no locks, and with a
-:class:`~hil.clock.ManualClock` and a recorded bus it replays deterministically. The
-listener still only decodes and stores; the cycle (``Predictor.step``) does no I/O.
+"""The daemon's loop: one thread owns the bus (:class:`~hil.canbus.link.BusLink`, which says
+why one thread and not a ``can.Notifier``), receives until each deadline, then runs the cycle
+and sends its frames. The listener only decodes and stores; the cycle (``Predictor.step``)
+does no I/O; with a :class:`~hil.clock.ManualClock` and a recorded bus it replays
+deterministically.
 
 Deadlines come from a :class:`~hil.ratekeeper.RateKeeper` (``start + k·period``); a cycle
 that overruns the next deadline makes the keeper skip, and count, every deadline already
-passed. A failing bus (interface down, send or receive errors) is reported and counted; the
-loop keeps cycling (its inputs go stale, so its status frames say so once sends work again)
-and reopens the bus every ``reconnect_interval_s`` until it works.
+passed. A failing bus is reported and counted; the loop keeps cycling (its inputs go stale,
+so its status frames say so once sends work again) and the link reopens the bus every
+``reconnect_interval_s`` until it works.
 """
 
 from __future__ import annotations
@@ -23,7 +20,6 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -32,9 +28,10 @@ from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.drive_frames import IMU_MESSAGES, WHEEL_MESSAGE
 from hil.canbus.factory import kernel_filters, make_bus
+from hil.canbus.link import BusLink
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
-from hil.errors import BusOpenError, HilError
+from hil.errors import HilError
 from hil.model.runner import ModelRunner
 from hil.ratekeeper import RateKeeper
 from service.config import DaemonConfig
@@ -50,9 +47,6 @@ HORIZON_S = 0.5  # the targets' horizon (hil.spectral.targets.future_band_energy
 #: Phase lock: cycles whose input age is looked at, and the slack before a re-anchor.
 PHASE_WINDOW_CYCLES = 10
 PHASE_HYSTERESIS_S = 0.2e-3
-#: Frames already queued that a late cycle still takes before it runs (a bound, so a flood
-#: cannot keep the loop from cycling).
-MAX_LATE_FRAMES = 256
 
 
 def open_runner(config: DaemonConfig) -> ModelRunner:
@@ -76,16 +70,6 @@ def model_version(runner: ModelRunner) -> int:
 def bus_factory(config: DaemonConfig, contract: BusContract) -> Callable[[], can.BusABC]:
     filters = kernel_filters(contract, INPUT_MESSAGES) if config.kernel_filters else None
     return lambda: make_bus(config.interface, config.channel, can_filters=filters)
-
-
-@dataclass
-class BusHealth:
-    up: bool = True
-    down_since_s: float | None = None
-    errors: Counter[str] = field(default_factory=Counter)  # "send", "receive", "open"
-    reopens: int = 0
-    outages: int = 0
-    last_error: str = ""
 
 
 class Daemon:
@@ -115,81 +99,69 @@ class Daemon:
             wheel_timeout_s=config.wheel_timeout_ms * 1e-3,
             degraded=runner.backend != "onnxruntime"), timer=timer)
         self.encoder = OutputEncoder(self.codec, model_version(runner), HORIZON_S * 1e3)
-        self.open_bus = open_bus or bus_factory(config, self.contract)
+        self.link = BusLink(open_bus or bus_factory(config, self.contract), self.clock,
+                            self.listener.on_message_received, self.contract,
+                            channel=config.channel,
+                            reconnect_interval_s=config.reconnect_interval_s)
+        self.bus_health = self.link.health
+        self.frames_sent = self.link.sent
         self.latency = StageLatencies()
-        self.bus_health = BusHealth()
         self.recent: deque[CycleOutput] = deque(maxlen=history)
-        self.frames_sent: Counter[str] = Counter()
         self.keeper: RateKeeper | None = None
         self.started = threading.Event()
-        self._bus: can.BusABC | None = None
         self._heartbeat_every = max(1, round(
             self.contract.message(HEARTBEAT_MESSAGE).cycle_time_s / config.cycle_s))
         self._start_s = 0.0
-        self._last_reopen_s = -math.inf
         self._newest_frame_s: float | None = None  # the newest input sample used so far
         self._ever_valid = False
         self._ages_s: deque[float] = deque(maxlen=PHASE_WINDOW_CYCLES)
         self.phase_shifts = 0
 
     # ------------------------------------------------------------------ loop
-    def run(self, stop: threading.Event | None = None) -> int:
-        """Cycle until ``stop`` is set or ``duration_s`` has passed; return 0."""
-        stop = stop or threading.Event()
-        self._bus = self.open_bus()  # a bus that cannot open at start is the user's error
+    def start(self) -> None:
+        """Open the bus and start the deadline grid (``run`` does this; a lockstep driver
+        calls it, then :meth:`cycle` at each deadline, then :meth:`finish`)."""
+        self.link.open()  # a bus that cannot open at start is the user's error
         # Everything allocated so far (modules, the DBC, the model) lives as long as the
         # process: keep it out of the garbage collector's full passes, which otherwise
         # scan it all and stall a cycle for tens of milliseconds.
         gc.collect()
         gc.freeze()
         self._start_s = self.clock.now()
-        keeper = self.keeper = RateKeeper(self.config.cycle_s, self.clock)
+        self.keeper = RateKeeper(self.config.cycle_s, self.clock)
+        self.started.set()
+
+    def run(self, stop: threading.Event | None = None) -> int:
+        """Cycle until ``stop`` is set or ``duration_s`` has passed; return 0."""
+        stop = stop or threading.Event()
+        self.start()
+        keeper = self.keeper
+        assert keeper is not None
         end_s = math.inf if self.config.duration_s is None else (
             self._start_s + self.config.duration_s)
         next_status_s = self._start_s + (self.config.status_every_s or math.inf)
-        self.started.set()
         try:
             while not stop.is_set() and keeper.deadline_s < end_s:
-                self._receive_until(keeper.deadline_s)
-                self._cycle()
+                self.link.receive_until(keeper.deadline_s)
+                self.cycle()
                 if self.clock.now() >= next_status_s:
                     log.info(self.status_line())
                     next_status_s += self.config.status_every_s
                 keeper.advance()
             self._send_final()
         finally:
-            if self._bus is not None:
-                self._bus.shutdown()
-                self._bus = None
+            self.link.close()
         return 0
 
-    def _receive_until(self, deadline_s: float) -> None:
-        """Hand frames to the listener until the deadline; past it (a late cycle), still
-        take what is already queued, up to :data:`MAX_LATE_FRAMES`, so a cycle never
-        runs on older inputs than the bus holds."""
-        late = 0
-        while late < MAX_LATE_FRAMES:
-            remaining_s = deadline_s - self.clock.now()
-            if remaining_s <= 0:
-                late += 1
-            if self._bus is None:
-                self._try_reopen()
-                if self._bus is None:
-                    self.clock.sleep_until(deadline_s)
-                    return
-            try:
-                msg = self._bus.recv(timeout=max(remaining_s, 0.0))
-            except (can.CanError, OSError) as exc:
-                self._bus_error("receive", exc)
-                self.clock.sleep_until(deadline_s)
-                return
-            if msg is None:
-                if self.clock.now() >= deadline_s:
-                    return
-                continue
-            self.listener.on_message_received(msg)
+    def finish(self) -> None:
+        """The final invalid prediction and the Stopping heartbeat; close the bus."""
+        try:
+            self._send_final()
+        finally:
+            self.link.close()
 
-    def _cycle(self) -> None:
+    def cycle(self) -> None:
+        """One control cycle at the clock's now: step, encode, send."""
         start_s = self.clock.now()
         out = self.predictor.step(start_s, self.store.take())
         self.recent.append(out)
@@ -203,7 +175,7 @@ class Daemon:
         if cycles % self._heartbeat_every == 1 or self._heartbeat_every == 1:
             frames.append(self.encoder.heartbeat(self._state(out), start_s - self._start_s))
         t1 = self.timer()
-        sent = self._send(frames)
+        sent = self.link.send(frames)
         t2 = self.timer()
         end_s = self.clock.now()
         stages = {"feature": out.feature_s, "encode": t1 - t0, "send": t2 - t1}
@@ -238,62 +210,11 @@ class Daemon:
                 else PredictorState.RUNNING
         return PredictorState.DEGRADED if self._ever_valid else PredictorState.STARTING
 
-    def _send(self, frames: list[can.Message]) -> bool:
-        if self._bus is None:
-            return False
-        for msg in frames:
-            try:
-                self._bus.send(msg)
-            except (can.CanError, OSError) as exc:
-                self._bus_error("send", exc)
-                return False
-            self.frames_sent[self.contract.by_id(msg.arbitration_id).name] += 1
-        if not self.bus_health.up:
-            down_s = self.clock.now() - (self.bus_health.down_since_s or 0.0)
-            log.warning("bus %s: sending again after %.1f s", self.config.channel, down_s)
-            self.bus_health.up, self.bus_health.down_since_s = True, None
-        return True
-
     def _send_final(self) -> None:
         frames = self.encoder.cycle_frames(False, frozenset(), None, None)
         frames.append(self.encoder.heartbeat(PredictorState.STOPPING,
                                              self.clock.now() - self._start_s))
-        self._send(frames)
-
-    # ----------------------------------------------------------- bus faults
-    def _bus_error(self, where: str, exc: BaseException) -> None:
-        health = self.bus_health
-        health.errors[where] += 1
-        health.last_error = f"{where}: {exc}"
-        if health.up:
-            health.up, health.down_since_s = False, self.clock.now()
-            health.outages += 1
-            self._last_reopen_s = self.clock.now()
-            log.warning("bus %s: %s failed (%s); still cycling, reopening every %g s",
-                        self.config.channel, where, exc, self.config.reconnect_interval_s)
-        elif self.clock.now() - self._last_reopen_s >= self.config.reconnect_interval_s:
-            self._reopen()
-
-    def _try_reopen(self) -> None:
-        if self.clock.now() - self._last_reopen_s >= self.config.reconnect_interval_s:
-            self._reopen()
-
-    def _reopen(self) -> None:
-        self._last_reopen_s = self.clock.now()
-        if self._bus is not None:
-            try:
-                self._bus.shutdown()
-            except Exception as exc:  # a broken bus may fail to close; it is dropped anyway
-                log.debug("closing the failed bus: %s", exc)
-            self._bus = None
-        try:
-            self._bus = self.open_bus()
-        except BusOpenError as exc:
-            self.bus_health.errors["open"] += 1
-            self.bus_health.last_error = f"open: {exc}"
-            return
-        self.bus_health.reopens += 1
-        log.info("bus %s reopened", self.config.channel)
+        self.link.send(frames)
 
     # -------------------------------------------------------------- reports
     def status_line(self) -> str:
