@@ -10,10 +10,14 @@ loaded tyre (smaller effective radius) reads a little fast, as a real one does.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hil.units import DEG_PER_RAD, GRAVITY_MPS2
+
+if TYPE_CHECKING:
+    from hil.sim.params import VehicleParams
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,14 @@ class SensorConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"sensors.{name} = {value!r} must be a non-negative number")
+
+
+def imu_offset_from_cg_m(params: VehicleParams, imu_position_m: tuple[float, float, float]
+                         ) -> np.ndarray:
+    """The IMU mount (forward of the front axle, left, above ground) from the sprung centre
+    of mass (forward, left, up)."""
+    x, y, z = imu_position_m
+    return np.array([x + params.cg_behind_front_axle_m, y, z - params.cg_height_m])
 
 
 class StreamingLowpass:
