@@ -176,8 +176,10 @@ def test_nominal_load_total(contract) -> None:
         expected_fraction += (1000.0 / cycle_ms) * worst / 500_000
     assert report.bitrate_bps == 500_000
     assert report.load_pct == pytest.approx(100.0 * expected_fraction, rel=1e-12)
-    assert report.load_pct < 50.0
-    assert report.load_pct == pytest.approx(46.64, abs=0.01)
+    # Above 50 % worst case since SuspensionTravel (8 bytes every 5 ms, 5.40 %) joined the bus;
+    # docs/bus-contract.md states the headroom. A further message must raise this on purpose.
+    assert report.load_pct < 55.0
+    assert report.load_pct == pytest.approx(52.04, abs=0.01)
 
 
 def test_nominal_load_default_bitrate_and_scaling(contract) -> None:

@@ -78,8 +78,8 @@ def test_a_demo_too_short_for_its_faults_is_refused(capsys):
 def test_dbc_table_shows_the_worst_case_bus_load(capsys):
     rc, out, _ = run_cli(capsys, "dbc")
     assert rc == 0
-    assert "ImuAccel       0x0A0   8      2ms IMU" in out
-    assert out.rstrip().splitlines()[-2].endswith("233200 bit/s = 46.64%")
+    assert "ImuAccel         0x0A0   8      2ms IMU" in out
+    assert out.rstrip().splitlines()[-2].endswith("260200 bit/s = 52.04%")
 
 
 def test_dbc_json_and_bitrate(capsys):
@@ -87,7 +87,7 @@ def test_dbc_json_and_bitrate(capsys):
     assert rc == 0
     doc = json.loads(out)
     assert doc["bitrate_bps"] == 1_000_000
-    assert doc["load_pct"] == pytest.approx(23.32)
+    assert doc["load_pct"] == pytest.approx(26.02)
     assert {m["name"] for m in doc["messages"]} >= {"ImuAccel", "PredStatus", "DamperCmd"}
 
 

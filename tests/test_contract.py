@@ -22,6 +22,7 @@ EXPECTED_MESSAGES = {
     "ImuAccel": (0x0A0, 2, "IMU"),
     "ImuRate": (0x0A1, 2, "IMU"),
     "WheelSpeeds": (0x0B0, 10, "WheelSpeed"),
+    "SuspensionTravel": (0x0C0, 5, "Dampers"),
     "PredHeave": (0x200, 10, "Predictor"),
     "PredPitch": (0x201, 10, "Predictor"),
     "PredRoll": (0x202, 10, "Predictor"),
@@ -60,7 +61,7 @@ def test_bundled_dbc_loads(contract: BusContract) -> None:
 
 def test_nodes(contract: BusContract) -> None:
     nodes = {n.name for n in contract.db.nodes}
-    assert {"IMU", "WheelSpeed", "Predictor", "DamperECU"} <= nodes
+    assert {"IMU", "WheelSpeed", "Predictor", "DamperECU", "Dampers"} <= nodes
 
 
 def test_exactly_the_expected_messages(contract: BusContract) -> None:
@@ -186,6 +187,29 @@ def test_energy_signal_range_resolution_and_sna(
     assert sna_raw not in range(round(lo_raw), round(hi_raw) + 1)
 
 
+TRAVEL_SIGNALS = [f"Travel{corner}_mm" for corner in ("FL", "FR", "RL", "RR")]
+
+
+@pytest.mark.parametrize("signal_name", TRAVEL_SIGNALS)
+def test_suspension_travel_range_resolution_and_sna(
+    contract: BusContract, signal_name: str
+) -> None:
+    assert set(contract.message("SuspensionTravel").payload_signals) == set(TRAVEL_SIGNALS)
+    assert contract.message("SuspensionTravel").receivers == ("DamperECU",)
+    sig = contract.cantools_message("SuspensionTravel").get_signal_by_name(signal_name)
+    assert sig.unit == "mm"
+    assert (sig.start, sig.length, sig.byte_order, sig.is_signed) == (
+        12 + 13 * TRAVEL_SIGNALS.index(signal_name), 13, "little_endian", False)
+    assert (sig.scale, sig.offset) == (0.05, -204.8)
+    # rebound positive; beyond the van's 120 mm bump-stop clearance
+    assert sig.minimum == -204.8 and sig.maximum == pytest.approx(204.7)
+    sna = [int(raw) for raw, label in (sig.choices or {}).items() if str(label) == "SNA"]
+    assert sna == [8191]
+    # raw 8190 is the largest value; the SNA raw value is not a valid in-range value
+    assert not sig.minimum <= 8191 * sig.scale + sig.offset <= sig.maximum
+    assert round((sig.maximum - sig.offset) / sig.scale) == 8190
+
+
 def test_pred_status_signals(contract: BusContract) -> None:
     message = contract.cantools_message("PredStatus")
     names = {s.name for s in message.signals}
@@ -249,6 +273,7 @@ def test_sent_by(contract: BusContract) -> None:
     assert sorted(m.name for m in contract.sent_by("IMU")) == ["ImuAccel", "ImuRate"]
     assert sorted(m.name for m in contract.sent_by("DamperECU")) == ["DamperCmd", "DamperStatus"]
     assert [m.name for m in contract.sent_by("WheelSpeed")] == ["WheelSpeeds"]
+    assert [m.name for m in contract.sent_by("Dampers")] == ["SuspensionTravel"]
     assert contract.sent_by("Nobody") == []
 
 

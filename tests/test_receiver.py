@@ -359,7 +359,7 @@ def _unprotected_receiver(tmp_path: Path) -> FrameReceiver:
 def test_unprotected_message_has_no_stream(tmp_path: Path) -> None:
     rx = _unprotected_receiver(tmp_path)
     assert "PredHeartbeat" not in rx.stream_names()
-    assert len(rx.stream_names()) == 9
+    assert len(rx.stream_names()) == 10
     for _ in range(3):  # the same bytes again are no REPEATED: nothing checks a counter
         result = rx.receive(can.Message(arbitration_id=0x3F0, data=bytes([0, 1, 5, 0]),
                                         is_extended_id=False), now_s=1.0)

@@ -20,6 +20,8 @@ EXAMPLES: dict[str, tuple[int, dict[str, float]]] = {
     "ImuRate": (2, {"RateX_dps": 1.5, "RateY_dps": -3.0, "RateZ_dps": 0.25}),
     "WheelSpeeds": (3, {"WheelSpeedFL_mps": 13.89, "WheelSpeedFR_mps": 13.9,
                         "WheelSpeedRL_mps": 13.88, "WheelSpeedRR_mps": 13.91}),
+    "SuspensionTravel": (9, {"TravelFL_mm": 12.5, "TravelFR_mm": -30.25, "TravelRL_mm": 0.0,
+                             "TravelRR_mm": 101.0}),
     "PredHeave": (4, {"Heave_0_3Hz_dB": -12.5, "Heave_3_8Hz_dB": -20.0,
                       "Heave_8_15Hz_dB": -31.25, "Heave_15_20Hz_dB": -40.0}),
     "PredPitch": (5, {"Pitch_0_3Hz_dB": -30.0, "Pitch_3_8Hz_dB": -35.5,

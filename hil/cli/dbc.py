@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps([v.as_dict() for v in vectors], indent=2))
         else:
             for v in vectors:
-                print(f"{v.name:<14} counter {v.counter:>2}  data ID 0x{v.data_id:02X}  "
+                print(f"{v.name:<16} counter {v.counter:>2}  data ID 0x{v.data_id:02X}  "
                       f"{v.frame_id:03X}#{v.data.hex().upper()}")
         return 0
     report = nominal_load(contract, args.bitrate)
@@ -54,17 +54,17 @@ def run(args: argparse.Namespace) -> int:
         }, indent=2))
         return 0
     print(f"{contract.path}  ({report.bitrate_bps // 1000} kbit/s classic CAN)")
-    header = (f"{'message':<14} {'id':>5} {'dlc':>3} {'period':>8} {'sender':<11} {'e2e':<4} "
+    header = (f"{'message':<16} {'id':>5} {'dlc':>3} {'period':>8} {'sender':<11} {'e2e':<4} "
               f"{'bits*':>5} {'load':>7}")
     print(header)
     print("-" * len(header))
     for row in report.rows:
         spec = contract.message(row.name)
-        print(f"{row.name:<14} 0x{row.frame_id:03X} {row.data_bytes:>3} "
+        print(f"{row.name:<16} 0x{row.frame_id:03X} {row.data_bytes:>3} "
               f"{row.cycle_time_ms:>6g}ms {','.join(spec.senders):<11} {spec.e2e_profile:<4} "
               f"{row.worst_case_bits:>5} {row.load_pct:>6.2f}%")
     print("-" * len(header))
-    print(f"{'total':<14} {report.frames_per_s:>8.0f} frames/s {'':>18}"
+    print(f"{'total':<16} {report.frames_per_s:>8.0f} frames/s {'':>18}"
           f"{report.bits_per_s:>8.0f} bit/s = {report.load_pct:.2f}%")
     print("* worst-case bit stuffing, interframe space included")
     return 0
