@@ -6,11 +6,14 @@ protected stream's CRC and alive counter. IMU and wheel-speed frames go to time-
 rings through the daemon's own input listener (:mod:`service.inputs`). A prediction is the
 set PredHeave, PredPitch, PredRoll and PredStatus of one daemon cycle (one alive counter);
 it counts as valid only when all four arrived intact and PredStatus says PredValid = 1.
+SuspensionTravel keeps its two newest frames, from which the controller takes the dampers'
+relative velocity.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -20,12 +23,22 @@ import numpy as np
 from hil.canbus.codec import Decoded, Rejected
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
+from hil.drive import WHEELS
 from service.frames import PREDICTION_MESSAGES, STATUS_MESSAGE, band_signal
-from service.inputs import InputListener, InputStore, rejected_message
+from service.inputs import InputListener, InputSnapshot, InputStore, rejected_message
 from sim_ecu.modes import InputHealth
 
 PREDICTOR_MESSAGES = (*PREDICTION_MESSAGES, STATUS_MESSAGE)
 IMU_MESSAGES = ("ImuAccel", "ImuRate")
+TRAVEL_MESSAGE = "SuspensionTravel"
+TRAVEL_SIGNALS = tuple(f"Travel{w}_mm" for w in WHEELS)
+
+
+@dataclass(frozen=True, slots=True)
+class TravelSample:
+    frame_time_s: float  # the frame's timestamp (the kernel's receive time on SocketCAN)
+    received_s: float  # on the ECU's clock
+    travel_m: np.ndarray  # (4,) FL, FR, RL, RR, extension positive; NaN = not available
 
 
 @dataclass(frozen=True)
@@ -36,18 +49,31 @@ class Prediction:
     horizon_ms: float
 
 
+@dataclass(frozen=True)
+class EcuInputs:
+    """One control cycle's inputs (:meth:`EcuListener.take`)."""
+
+    imu: InputSnapshot  # the IMU and wheel frames since the previous cycle
+    health: InputHealth
+    prediction: Prediction | None  # the newest valid one
+    travel: tuple[TravelSample, ...]  # the newest two, oldest first
+
+
 class EcuListener(can.Listener):
     def __init__(self, receiver: FrameReceiver, clock: Clock, store: InputStore | None = None,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time, frame_timestamps: bool = True) -> None:
         self.receiver = receiver
         self.clock = clock
         # The daemon's input listener stores the IMU and wheel frames and records faults.
-        self.inputs = InputListener(receiver, store or InputStore(), clock, wall=wall)
+        self.inputs = InputListener(receiver, store or InputStore(), clock, wall=wall,
+                                    frame_timestamps=frame_timestamps)
         self.store = self.inputs.store
         self.latest: Prediction | None = None
         self.last_prediction_e2e_error_s: float | None = None
         self.last_imu_e2e_error_s: float | None = None
         self.prediction_says_invalid = True
+        self.travel: deque[TravelSample] = deque(maxlen=2)
+        self.last_travel_e2e_error_s: float | None = None
         self.predictions_valid = 0
         self.predictions_invalid = 0
         self._cycle: dict[str, Decoded] = {}  # this counter's prediction frames so far
@@ -62,8 +88,13 @@ class EcuListener(can.Listener):
                 self._cycle.clear()  # this cycle's prediction is incomplete
             elif name in IMU_MESSAGES:
                 self.last_imu_e2e_error_s = now_s
+            elif name == TRAVEL_MESSAGE:
+                self.last_travel_e2e_error_s = now_s
         elif result.name in PREDICTOR_MESSAGES:
             self._prediction_frame(result, now_s)
+        elif result.name == TRAVEL_MESSAGE:
+            mm = [result.values.get(s, float("nan")) for s in TRAVEL_SIGNALS]
+            self.travel.append(TravelSample(result.timestamp, now_s, np.array(mm) * 1e-3))
 
     def _prediction_frame(self, frame: Decoded, now_s: float) -> None:
         if any(f.counter != frame.counter for f in self._cycle.values()):
@@ -90,6 +121,10 @@ class EcuListener(can.Listener):
                                  status.values.get("Horizon_ms", float("nan")))
         self.predictions_valid += 1
 
+    def take(self) -> EcuInputs:
+        """Everything the controller needs for the cycle that starts now."""
+        return EcuInputs(self.store.take(), self.health(), self.latest, tuple(self.travel))
+
     def health(self) -> InputHealth:
         """The inputs' health as of now, for :meth:`sim_ecu.modes.ModeManager.step`."""
         imu = [self.store.rings[n].latest() for n in IMU_MESSAGES]
@@ -101,4 +136,6 @@ class EcuListener(can.Listener):
             last_imu_s=None if None in imu else min(t for t, _ in imu),
             last_imu_e2e_error_s=self.last_imu_e2e_error_s,
             last_wheel_s=None if wheel is None else wheel[0],
+            last_travel_s=self.travel[-1].received_s if self.travel else None,
+            last_travel_e2e_error_s=self.last_travel_e2e_error_s,
         )

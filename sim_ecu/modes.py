@@ -6,8 +6,11 @@ severe down:
 
 * **HardFault** (0 A on every corner): an internal fault of the ECU itself. Latched.
 * **FailSafe** (a fixed medium current on every corner): the IMU is lost (no valid frame
-  within ``imu_timeout_s``) or its frames fail their E2E check. An MR damper at 0 A is at its
-  softest, so "current off" is not a safe state while the ECU is alive.
+  within ``imu_timeout_s``) or its frames fail their E2E check; or the dampers' travel
+  sensors are (``FaultActuator``: no valid SuspensionTravel within ``travel_timeout_s``, or
+  one failing its E2E check), without which no semi-active law knows which way a damper
+  can push. An MR damper at 0 A is at its softest, so "current off" is not a safe state
+  while the ECU is alive.
 * **Passive** or **Skyhook** when that is the configured mode.
 * **Preview** (skyhook plus the feed-forward from the predicted energies) when configured
   and the predictions are healthy: a valid prediction (PredValid = 1, frames passing CRC and
@@ -49,13 +52,14 @@ class ModeConfig:
     preview_recovery_s: float = 0.5
     imu_timeout_s: float = 0.020
     wheel_timeout_s: float = 0.050
+    travel_timeout_s: float = 0.020
 
     def __post_init__(self) -> None:
         if self.requested not in CONFIGURABLE:
             raise ValueError(f"the requested mode must be one of "
                              f"{', '.join(m.name.lower() for m in CONFIGURABLE)}")
         for name in ("prediction_timeout_s", "preview_recovery_s", "imu_timeout_s",
-                     "wheel_timeout_s"):
+                     "wheel_timeout_s", "travel_timeout_s"):
             value = getattr(self, name)
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
@@ -71,6 +75,8 @@ class InputHealth:
     last_imu_s: float | None = None
     last_imu_e2e_error_s: float | None = None
     last_wheel_s: float | None = None
+    last_travel_s: float | None = None
+    last_travel_e2e_error_s: float | None = None
     internal_fault: bool = False
     actuator_fault: bool = False
 
@@ -126,7 +132,8 @@ class ModeManager:
             faults.add("FaultImuE2E")
         if stale(health.last_wheel_s, cfg.wheel_timeout_s):
             faults.add("FaultWheelSpeedLost")
-        if health.actuator_fault:
+        if (health.actuator_fault or stale(health.last_travel_s, cfg.travel_timeout_s)
+                or recent(health.last_travel_e2e_error_s, cfg.travel_timeout_s)):
             faults.add("FaultActuator")
         if health.internal_fault:
             faults.add("FaultInternal")
@@ -134,7 +141,7 @@ class ModeManager:
 
         if self._hard_fault:
             new = DamperMode.HARD_FAULT
-        elif faults & {"FaultImuLost", "FaultImuE2E"}:
+        elif faults & {"FaultImuLost", "FaultImuE2E", "FaultActuator"}:
             new = DamperMode.FAILSAFE
         elif cfg.requested is not DamperMode.PREVIEW:
             new = cfg.requested

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hil.sim.mr_damper import MRDamperParams
 from sim_ecu.control import (
     ControlConfig,
     currents_for,
@@ -14,19 +15,29 @@ from sim_ecu.control import (
 from sim_ecu.modes import DamperMode
 
 CFG = ControlConfig()
+DAMPER = MRDamperParams()
 QUIET = np.full((3, 4), -60.0)
+STILL = np.zeros(4)
 
 
 def test_fixed_modes():
     v = np.array([0.3, -0.2, 0.1, 0.0])
-    np.testing.assert_array_equal(currents_for(DamperMode.HARD_FAULT, CFG, v, None), 0.0)
-    np.testing.assert_array_equal(currents_for(DamperMode.FAILSAFE, CFG, v, None), 1.0)
-    np.testing.assert_array_equal(currents_for(DamperMode.PASSIVE, CFG, v, None), 0.6)
+    for mode, want in ((DamperMode.HARD_FAULT, 0.0), (DamperMode.FAILSAFE, 1.0),
+                       (DamperMode.PASSIVE, 0.25)):
+        np.testing.assert_array_equal(currents_for(mode, CFG, DAMPER, v, v, None), want)
 
 
-def test_skyhook_firms_with_body_speed_either_way_and_clips():
-    i = skyhook_currents(np.array([0.0, 0.1, -0.1, 1.0]), CFG)
-    np.testing.assert_allclose(i, [0.0, 0.8, 0.8, 2.0])
+def test_skyhook_gives_the_sky_force_where_the_damper_can_and_the_minimum_where_not():
+    v_body = np.array([0.2, 0.2, -0.1, 0.8])
+    v_rel = np.array([0.3, -0.3, -0.2, 0.01])  # FR pushes the wrong way: minimum current
+    i = skyhook_currents(v_body, v_rel, CFG, DAMPER)
+    assert i[1] == pytest.approx(0.0, abs=1e-4)
+    force = DAMPER.force_at_n(v_rel, i)
+    # FL and RL: the damper force is the skyhook force -c_sky * v_body (2 kN and 1 kN), to
+    # within what 16 halvings of the current range leave (under 1 N here).
+    np.testing.assert_allclose(force[[0, 2]], -CFG.skyhook_ns_per_m * v_body[[0, 2]], atol=1)
+    # RR: 8 kN demanded at 1 cm/s is beyond the firmest damper (2.7 kN): it saturates at 2 A.
+    assert i[3] == pytest.approx(2.0, abs=1e-3)
 
 
 def test_preview_maps_the_loudest_mode_band_onto_all_corners():
@@ -42,19 +53,22 @@ def test_preview_maps_the_loudest_mode_band_onto_all_corners():
 
 
 def test_preview_is_at_least_skyhook_and_falls_back_without_energies():
-    v = np.array([0.2, 0.0, 0.0, 0.05])
+    v_body = np.array([0.4, 0.0, 0.0, 0.05])
+    v_rel = np.array([0.05, 0.1, -0.1, -0.2])
+    sky = skyhook_currents(v_body, v_rel, CFG, DAMPER)
+    assert sky[0] > 0.5 and sky[3] == pytest.approx(0.0, abs=1e-4)
     energy = QUIET.copy()
     energy[0, 0] = -5.0  # a quarter: 0.5 A
-    got = currents_for(DamperMode.PREVIEW, CFG, v, energy)
-    np.testing.assert_allclose(got, [1.6, 0.5, 0.5, 0.5])
-    np.testing.assert_allclose(currents_for(DamperMode.PREVIEW, CFG, v, None),
-                               skyhook_currents(v, CFG))
-    np.testing.assert_allclose(currents_for(DamperMode.SKYHOOK, CFG, v, energy),
-                               skyhook_currents(v, CFG))
+    got = currents_for(DamperMode.PREVIEW, CFG, DAMPER, v_body, v_rel, energy)
+    np.testing.assert_allclose(got, np.maximum(sky, 0.5))
+    np.testing.assert_allclose(currents_for(DamperMode.PREVIEW, CFG, DAMPER, v_body, v_rel,
+                                            None), sky)
+    np.testing.assert_allclose(currents_for(DamperMode.SKYHOOK, CFG, DAMPER, v_body, v_rel,
+                                            energy), sky)
 
 
 @pytest.mark.parametrize("bad", [dict(current_max_a=0.0), dict(passive_current_a=3.0),
-                                 dict(preview_full_db=-20.0), dict(skyhook_gain_a_per_mps=-1.0),
+                                 dict(preview_full_db=-20.0), dict(skyhook_ns_per_m=-1.0),
                                  dict(failsafe_current_a=float("nan"))])
 def test_configuration_is_checked(bad):
     with pytest.raises(ValueError):

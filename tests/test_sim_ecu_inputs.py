@@ -7,49 +7,14 @@ import can
 import numpy as np
 import pytest
 
-from hil.canbus.codec import Codec, Packer
-from hil.canbus.contract import load_contract
-from hil.canbus.drive_frames import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
+from hil.canbus.codec import Packer
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import ManualClock
-from service.frames import OutputEncoder
-from sim_ecu.inputs import EcuListener
+from sim_ecu.inputs import TRAVEL_SIGNALS, EcuListener
 from sim_ecu.modes import DamperMode, ModeManager
+from tests.ecu_traffic import CODEC, ENERGY_DB, traffic
 
-CODEC = Codec(load_contract())
-ENERGY_DB = np.array([[-20.0, -30.0, -40.0, -50.0]] * 3)
 ECU_CYCLE_S = 0.005
-
-
-def traffic(t_end_s: float, *, predictions_until_s: float = 1e9, imu_until_s: float = 1e9,
-            invalid_from_s: float = 1e9, corrupt_at_s: float | None = None) -> list[can.Message]:
-    """IMU every 2 ms, wheels every 10 ms, the daemon's four frames every 10 ms (at +1 ms)."""
-    sensors, daemon = Packer(CODEC), OutputEncoder(CODEC, 7, 500.0)
-    out = []
-    for k in range(round(t_end_s / 0.002)):
-        t = k * 0.002
-        if t < imu_until_s:
-            out.append(sensors.pack("ImuAccel", dict.fromkeys(ACCEL_SIGNALS, 0.0) | {
-                "AccelZ_mps2": 9.81}, timestamp=t).message)
-            out.append(sensors.pack("ImuRate", dict.fromkeys(RATE_SIGNALS, 0.0),
-                                    timestamp=t).message)
-        if k % 5 == 0:
-            out.append(sensors.pack("WheelSpeeds", dict.fromkeys(WHEEL_SIGNALS, 15.0),
-                                    timestamp=t).message)
-            if t < predictions_until_s:
-                valid = t < invalid_from_s
-                frames = daemon.cycle_frames(valid, frozenset(), ENERGY_DB if valid else None,
-                                             0.5)
-                for msg in frames:
-                    msg.timestamp = t + 0.001
-                if corrupt_at_s is not None and abs(t - corrupt_at_s) < 1e-9:
-                    data = bytearray(frames[0].data)
-                    data[3] ^= 0x10  # PredHeave's payload changes, its CRC does not
-                    frames[0] = can.Message(timestamp=frames[0].timestamp,
-                                            arbitration_id=frames[0].arbitration_id,
-                                            is_extended_id=False, data=bytes(data))
-                out.extend(frames)
-    return sorted(out, key=lambda m: m.timestamp)
 
 
 def run(messages: list[can.Message], t_end_s: float):
@@ -115,3 +80,18 @@ def test_a_lost_imu_goes_to_the_fail_safe_current():
     failsafe = first(decisions, DamperMode.FAILSAFE, after_s=0.9)
     assert 0.998 + 0.020 <= failsafe <= 0.998 + 0.020 + ECU_CYCLE_S + 1e-9
     assert [tr.new for tr in modes.transitions][-1] is DamperMode.FAILSAFE
+
+
+def test_travel_frames_are_kept_two_deep_in_metres():
+    clock = ManualClock(0.0)
+    listener = EcuListener(FrameReceiver(CODEC), clock, wall=clock.now)
+    packer = Packer(CODEC)
+    for k, mm in enumerate((5.0, 7.5, -12.25)):
+        clock.sleep_until(k * 0.005)
+        values = dict(zip(TRAVEL_SIGNALS, (mm, -mm, 0.0, 100.0), strict=True))
+        listener.on_message_received(packer.pack("SuspensionTravel", values,
+                                                 timestamp=k * 0.005).message)
+    old, new = listener.take().travel
+    assert (old.frame_time_s, new.frame_time_s) == pytest.approx((0.005, 0.010))
+    np.testing.assert_allclose(old.travel_m, [0.0075, -0.0075, 0.0, 0.1], atol=2.5e-5)
+    np.testing.assert_allclose(new.travel_m, [-0.01225, 0.01225, 0.0, 0.1], atol=2.5e-5)

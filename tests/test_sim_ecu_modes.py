@@ -13,7 +13,7 @@ CYCLE_S = 0.005
 
 def healthy(now_s: float, **changes) -> InputHealth:
     base = dict(last_valid_prediction_s=now_s, prediction_says_invalid=False,
-                last_imu_s=now_s, last_wheel_s=now_s)
+                last_imu_s=now_s, last_wheel_s=now_s, last_travel_s=now_s)
     return InputHealth(**{**base, **changes})
 
 
@@ -33,9 +33,10 @@ def first_time(decisions, mode: DamperMode) -> float:
 
 def test_preview_needs_a_healthy_period_after_start():
     m = ModeManager()
-    assert m.step(0.0, InputHealth(last_imu_s=0.0, last_wheel_s=0.0)).mode is DamperMode.SKYHOOK
+    start = InputHealth(last_imu_s=0.0, last_wheel_s=0.0, last_travel_s=0.0)
+    assert m.step(0.0, start).mode is DamperMode.SKYHOOK
     decisions = run(m, 0.005, 2.0, lambda t: healthy(t) if t >= 1.0 else
-                    InputHealth(last_imu_s=t, last_wheel_s=t))
+                    InputHealth(last_imu_s=t, last_wheel_s=t, last_travel_s=t))
     assert first_time(decisions, DamperMode.PREVIEW) == pytest.approx(1.5)
     assert all(d.mode is DamperMode.SKYHOOK for t, d in decisions if t < 1.5 - 1e-9)
     assert all(d.mode is DamperMode.PREVIEW and not d.faults for t, d in decisions if t >= 1.5)
@@ -88,6 +89,17 @@ def test_a_lost_or_corrupt_imu_goes_to_the_fail_safe_current(fault):
     assert ("FaultImuLost" if fault == "lost" else "FaultImuE2E") in decision.faults
     # The IMU back and predictions healthy throughout: preview again.
     assert m.step(1.1, healthy(1.1)).mode is DamperMode.PREVIEW
+
+
+@pytest.mark.parametrize("fault", ["lost", "e2e"])
+def test_lost_or_corrupt_travel_sensors_go_to_the_fail_safe_current(fault):
+    # Without the dampers' travel no semi-active law knows which way a damper can push.
+    m = _in_preview()
+    changes = ({"last_travel_s": 0.97} if fault == "lost" else
+               {"last_travel_e2e_error_s": 1.0})
+    decision = m.step(1.0, healthy(1.0, **changes))
+    assert decision.mode is DamperMode.FAILSAFE and "FaultActuator" in decision.faults
+    assert m.step(1.005, healthy(1.005, last_travel_s=0.985)).mode is DamperMode.PREVIEW
 
 
 def test_an_internal_fault_is_a_latched_hard_fault():

@@ -95,7 +95,9 @@ class BusLink:
 
     def drain(self) -> int:
         """Hand every frame already queued to ``on_frame`` without waiting (lockstep time,
-        where the other nodes have finished their cycles); return how many."""
+        where the other nodes have finished their cycles); return how many. Not for a bus
+        with software filters: python-can applies those in ``recv``, and a zero-timeout
+        ``recv`` that meets a filtered frame returns None with frames still queued."""
         n = 0
         while self.bus is not None:
             try:

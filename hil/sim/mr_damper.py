@@ -139,13 +139,15 @@ class MRDamperParams:
         )
 
     def current_for_force_a(
-        self, velocity_mps: np.ndarray | float, force_n: np.ndarray | float
+        self, velocity_mps: np.ndarray | float, force_n: np.ndarray | float,
+        iterations: int = 50,
     ) -> np.ndarray:
         """The steady-state current giving the force closest to ``force_n`` at a velocity.
 
         Saturates: a demand softer than the softest force, or of the sign no passive damper
         can give, yields ``current_min_a``; one firmer than the firmest ``current_max_a``.
-        Bisection on the characteristic, which is monotonic in current.
+        Bisection on the characteristic, which is monotonic in current; ``iterations``
+        halvings of the current range (16 resolve 2 A to 31 µA, below the DBC's 2 mA).
         """
         v = np.asarray(velocity_mps, dtype=float)
         want = np.abs(np.asarray(force_n, dtype=float)) * (
@@ -154,7 +156,7 @@ class MRDamperParams:
         v, want = np.broadcast_arrays(v, want)
         lo = np.full(v.shape, float(self.current_min_a))
         hi = np.full(v.shape, float(self.current_max_a))
-        for _ in range(50):
+        for _ in range(iterations):
             mid = 0.5 * (lo + hi)
             firmer = np.abs(self.force_at_n(v, mid)) >= want
             hi = np.where(firmer, mid, hi)

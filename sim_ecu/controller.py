@@ -1,0 +1,75 @@
+"""The ECU's control cycle: ``EcuController.step(now_s, inputs) -> EcuCycle``, no I/O.
+
+Per cycle: the IMU frames that arrived are placed on the IMU's sample grid by their alive
+counter (the daemon's :class:`~service.align.ImuAligner`) and integrated to corner body
+velocities; the two newest SuspensionTravel frames give the dampers' relative velocity; the
+mode logic decides from the inputs' health what may run; the control law turns all that into
+four coil currents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.sim.mr_damper import MRDamperParams
+from service.align import ImuAligner
+from sim_ecu.control import N_CORNERS, ControlConfig, currents_for
+from sim_ecu.estimator import BodyVelocityEstimator, EstimatorConfig
+from sim_ecu.inputs import EcuInputs
+from sim_ecu.modes import DamperMode, ModeConfig, ModeManager
+
+#: A lost IMU sample the alive counter allows is interpolated (as the daemon does).
+MAX_IMU_FILL = 1
+
+
+@dataclass(frozen=True)
+class EcuCycle:
+    time_s: float
+    mode: DamperMode
+    faults: frozenset[str]
+    changed: bool
+    currents_a: np.ndarray  # (4,) FL, FR, RL, RR
+    body_velocity_mps: np.ndarray  # (4,)
+    relative_velocity_mps: np.ndarray  # (4,), extension positive
+    preview_db: np.ndarray | None  # the energies the law used (preview only)
+
+
+class EcuController:
+    def __init__(self, control: ControlConfig, modes: ModeConfig, damper: MRDamperParams,
+                 estimator: EstimatorConfig) -> None:
+        self.control = control
+        self.damper = damper
+        self.modes = ModeManager(modes)
+        self.aligner = ImuAligner(MAX_IMU_FILL)
+        self.estimator = BodyVelocityEstimator(estimator)
+        self.body_velocity_mps = np.zeros(N_CORNERS)
+        self.relative_velocity_mps = np.zeros(N_CORNERS)
+        self.cycles = 0
+        self.imu_restarts = 0
+
+    def step(self, now_s: float, inputs: EcuInputs) -> EcuCycle:
+        self.cycles += 1
+        samples = self.aligner.feed(inputs.imu.imu_accel, inputs.imu.imu_rate)
+        if samples.discontinuity:  # the integral's history is gone: start it again
+            self.estimator.reset()
+            self.imu_restarts += 1
+        if len(samples.accel_mps2):
+            self.body_velocity_mps = self.estimator.push(samples.accel_mps2,
+                                                         samples.rate_radps)[-1]
+        if len(inputs.travel) == 2:
+            old, new = inputs.travel
+            dt_s = new.frame_time_s - old.frame_time_s
+            if dt_s > 0:
+                v = (new.travel_m - old.travel_m) / dt_s
+                self.relative_velocity_mps = np.where(np.isfinite(v), v, 0.0)
+        decision = self.modes.step(now_s, inputs.health)
+        energy = None
+        if decision.mode is DamperMode.PREVIEW and inputs.prediction is not None:
+            energy = inputs.prediction.energy_db
+        currents = currents_for(decision.mode, self.control, self.damper,
+                                self.body_velocity_mps, self.relative_velocity_mps, energy)
+        return EcuCycle(now_s, decision.mode, decision.faults, decision.changed, currents,
+                        self.body_velocity_mps.copy(), self.relative_velocity_mps.copy(),
+                        energy)
