@@ -1,0 +1,140 @@
+"""``hil loop``: the closed hardware-in-the-loop (plant, predictor, damper ECU) and the
+comparison of passive, skyhook and preview control."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from hil.cli.options import positive_int, positive_seconds
+from hil.errors import HilError
+
+
+def _numbers(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}"
+                                         ) from None
+    if not values or any(not v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"need one or more numbers >= 0: {text!r}")
+    return values
+
+
+def _controllers(text: str) -> tuple[str, ...]:
+    from hil.loop.closed_loop import CONTROLLERS
+
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    bad = [n for n in names if n not in CONTROLLERS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"controllers are {', '.join(CONTROLLERS)}; got "
+                                         f"{text!r}")
+    return names
+
+
+def _fault(text: str):  # type: ignore[no-untyped-def]
+    from hil.loop.closed_loop import FAULT_KINDS, FaultInjection
+
+    try:
+        kind, span = text.split("@", 1)
+        start, end = (float(v.rstrip("s")) for v in span.split("-", 1))
+        return FaultInjection(kind, start, end)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a fault: {text!r} (KIND@START-END in seconds of track time, KIND one of "
+            f"{', '.join(FAULT_KINDS)}; e.g. stale@10-10.5)") from None
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "loop", help="the closed loop: simulator, predictor daemon and damper ECU on one bus; "
+        "compares passive, skyhook and preview ride",
+        description="Close the loop through the simulator: the plant sends the IMU, "
+        "wheel-speed and suspension-travel frames, the daemon (hil run) predicts, the ECU "
+        "(hil ecu) commands the four MR dampers, and the commanded currents become damper "
+        "forces in the plant's next steps. Runs in one process on python-can virtual buses in "
+        "lockstep virtual time (deterministic, as fast as the machine allows). Every track, "
+        "speed and load runs with each controller (and skyhook and preview at each coil lag); "
+        "the ISO 2631-1 Wk-weighted RMS, VDV, obstacle peaks, suspension travel and dynamic "
+        "tyre load are printed and saved with plots, preview's change against skyhook per "
+        "case. docs/ecu.md describes the laws and holds the measured table.",
+        epilog="Examples: hil loop (the full comparison, some 40 runs: use --jobs 2) | "
+        "hil loop track_b --speeds 60 --loads 5500 --lags 25 | "
+        "hil loop track_a --controllers preview --speeds 60 --loads 5500 --lags 25 "
+        "--duration 20s --inject stale@10-10.5",
+    )
+    p.add_argument("scenarios", nargs="*", metavar="SCENARIO", default=None,
+                   help="built-in track or scenario file (default: track_a track_b)")
+    p.add_argument("--controllers", type=_controllers, default=None,
+                   help="comma-separated (default: passive,skyhook,preview)")
+    p.add_argument("--speeds", type=_numbers, default=None, metavar="KMH,...",
+                   help="constant speeds in km/h (default: 30,60)")
+    p.add_argument("--loads", type=_numbers, default=None, metavar="KG,...",
+                   help="total vehicle masses in kg (default: 3500,5500)")
+    p.add_argument("--lags", type=_numbers, default=None, metavar="MS,...",
+                   help="the dampers' coil time constants in ms (default: 20,40)")
+    p.add_argument("--delay-ms", type=float, default=0.0,
+                   help="an extra pure delay of every damper command, ms (default: 0)")
+    p.add_argument("--duration", dest="duration_s", type=positive_seconds, default=None,
+                   help="only this much of each track (default: the whole track)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="another road and sensor-noise seed than the track's own")
+    p.add_argument("--ecu-config", metavar="FILE",
+                   help="the ECU's TOML configuration (laws, timeouts); default: built-in")
+    p.add_argument("--inject", type=_fault, action="append", default=[], metavar="FAULT",
+                   help="a predictor fault in preview runs: stale@T0-T1, corrupt@T0-T1 or "
+                   "invalid@T0-T1 (track seconds); repeatable")
+    p.add_argument("--jobs", type=positive_int, default=1,
+                   help="runs in parallel processes (default: 1)")
+    p.add_argument("--out", default="runs/loop", metavar="DIR",
+                   help="where comparison.md, comparison.json and the plots go "
+                   "(default: runs/loop)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from hil.loop.compare import Matrix, markdown_table, rows_with_change, run_matrix, save
+    from sim_ecu.config import load_config
+
+    if args.delay_ms < 0:
+        raise HilError("--delay-ms must not be negative")
+    matrix = Matrix()
+    changes = {"tracks": tuple(args.scenarios) if args.scenarios else None,
+               "speeds_kmh": args.speeds, "loads_kg": args.loads, "lags_ms": args.lags,
+               "controllers": args.controllers, "duration_s": args.duration_s,
+               "seed": args.seed, "delay_ms": args.delay_ms}
+    matrix = dataclasses.replace(matrix, **{k: v for k, v in changes.items() if v is not None})
+    cases = matrix.cases()
+    if args.inject:
+        cases = [dataclasses.replace(c, faults=tuple(args.inject))
+                 if c.controller == "preview" else c for c in cases]
+    ecu_config = load_config(args.ecu_config)
+    command = "hil loop " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+        if sys.argv[1:2] == ["loop"] else "hil loop"
+    print(f"hil loop: {len(cases)} runs ({', '.join(matrix.tracks)}; "
+          f"{', '.join(matrix.controllers)}), {args.jobs} process(es)", file=sys.stderr)
+    with tqdm(total=len(cases), desc="loop", unit="run", disable=None) as bar:
+        def done(result) -> None:  # type: ignore[no-untyped-def]
+            bar.set_postfix_str(result.case.label, refresh=False)
+            bar.update(1)
+
+        results = run_matrix(cases, jobs=args.jobs, on_result=done, ecu_config=ecu_config)
+    rows = rows_with_change(results)
+    print(markdown_table(rows))
+    paths = save(results, Path(args.out), command)
+    from hil.loop.compare import summary_lines
+
+    for line in summary_lines(rows):
+        print(line)
+    for r in results:
+        if r.case.faults:
+            print(f"{r.case.label}: injected {dict(r.injected)}; ECU transitions "
+                  + "; ".join(f"{t['to']}@{t['time_s']:.3f}s" for t in r.ecu["transitions"]))
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0

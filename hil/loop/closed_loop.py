@@ -1,0 +1,292 @@
+"""The closed hardware-in-the-loop in one process: plant, predictor daemon and damper ECU, each
+a node with its own python-can ``virtual`` bus on one shared channel, in lockstep virtual
+time.
+
+Lockstep: one :class:`~hil.clock.ManualClock` for all; the node whose next deadline is the
+earliest takes every frame already on its bus, runs its cycle and sends, then the clock moves
+to the next deadline. Ties go plant, daemon, ECU (a sensor sample is on the bus before the
+cycles of that instant). Nothing waits on real time, so a run is as fast as the machine
+allows and gives the same numbers every time: the frames carry the virtual time as their
+timestamp, and the only nondeterminism left would be the model's arithmetic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import can
+from can.interfaces.virtual import VirtualBus
+
+from hil.canbus.codec import Codec, Decoded
+from hil.canbus.contract import BusContract, load_contract
+from hil.canbus.link import BusLink
+from hil.clock import Clock, ManualClock
+from hil.drive import DriveRecord
+from hil.loop.plant import PlantNode
+from hil.metrics.ride import RideMetrics, ride_metrics
+from hil.model.runner import ModelRunner
+from hil.ratekeeper import RateKeeper
+from hil.sim.mr_damper import MRDamperParams
+from hil.sim.scenario import Scenario
+from service.config import DaemonConfig
+from sim_ecu.config import EcuConfig
+from sim_ecu.controller import EcuCycle
+from sim_ecu.node import EcuNode
+
+CONTROLLERS = ("passive", "skyhook", "preview")
+_channels = itertools.count()
+
+
+class LockstepNode(Protocol):
+    keeper: RateKeeper | None
+    link: BusLink
+
+    def start(self) -> None: ...
+    def cycle(self) -> Any: ...
+    def finish(self) -> None: ...
+
+
+class StampedVirtualBus(VirtualBus):
+    """A python-can virtual bus whose sent frames carry the (virtual) clock's time."""
+
+    def __init__(self, clock: Clock, **kwargs: Any) -> None:
+        super().__init__(preserve_timestamps=True, **kwargs)
+        self._clock = clock
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        msg.timestamp = self._clock.now()
+        super().send(msg, timeout)
+
+
+FAULT_KINDS = ("stale", "corrupt", "invalid")
+PREDICTOR_FRAMES = frozenset({"PredHeave", "PredPitch", "PredRoll", "PredStatus",
+                              "PredHeartbeat"})
+
+
+@dataclass(frozen=True)
+class FaultInjection:
+    """A fault in the predictor's transmissions between ``start_s`` and ``end_s`` (bus time):
+    ``stale`` drops them, ``corrupt`` flips a payload bit of PredHeave (its CRC no longer
+    matches), ``invalid`` re-encodes PredStatus with PredValid = 0 (CRC and counter intact)."""
+
+    kind: str
+    start_s: float
+    end_s: float
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"fault {self.kind!r} is not one of {', '.join(FAULT_KINDS)}")
+        if not self.end_s > self.start_s:
+            raise ValueError("a fault must end after it starts")
+
+
+class InjectingVirtualBus(StampedVirtualBus):
+    """The daemon's bus in a fault-injection run: its predictor frames are faulted on the way
+    out, as a failing transmitter would; everything else passes."""
+
+    def __init__(self, clock: Clock, codec: Codec, faults: Sequence[FaultInjection],
+                 **kwargs: Any) -> None:
+        super().__init__(clock, **kwargs)
+        self._codec = codec
+        self._faults = tuple(faults)
+        self.injected: Counter[str] = Counter()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        now_s = self._clock.now()
+        spec = self._codec.contract.by_id(msg.arbitration_id)
+        for fault in self._faults:
+            if not (fault.start_s <= now_s < fault.end_s) or spec is None \
+                    or spec.name not in PREDICTOR_FRAMES:
+                continue
+            if fault.kind == "stale":
+                self.injected["stale"] += 1
+                return
+            if fault.kind == "corrupt" and spec.name == "PredHeave":
+                data = bytearray(msg.data)
+                data[3] ^= 0x10
+                msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                  data=bytes(data))
+                self.injected["corrupt"] += 1
+            if fault.kind == "invalid" and spec.name == "PredStatus":
+                decoded = self._codec.decode(msg)
+                assert isinstance(decoded, Decoded)
+                values = dict(decoded.values) | dict.fromkeys(decoded.not_available, math.nan)
+                values["PredValid"] = 0.0
+                msg = self._codec.encode(spec.name, values, decoded.counter,
+                                         saturate=True).message
+                self.injected["invalid"] += 1
+        super().send(msg, timeout)
+
+
+def run_lockstep(clock: ManualClock, nodes: Sequence[LockstepNode],
+                 until: Callable[[], bool],
+                 progress: Callable[[], None] | None = None) -> int:
+    """Start the nodes, cycle them in deadline order until ``until()``, finish them; return
+    the number of cycles run."""
+    started: list[LockstepNode] = []
+    cycles = 0
+    try:
+        for node in nodes:
+            node.start()
+            started.append(node)
+        rank = {id(n): i for i, n in enumerate(nodes)}
+
+        def due(node: LockstepNode) -> tuple[float, int]:
+            assert node.keeper is not None
+            return round(node.keeper.deadline_s, 9), rank[id(node)]
+
+        while not until():
+            node = min(nodes, key=due)
+            assert node.keeper is not None
+            clock.sleep_until(node.keeper.deadline_s)
+            node.link.drain()
+            node.cycle()
+            node.keeper.advance()
+            cycles += 1
+            if progress is not None:
+                progress()
+    finally:
+        for node in reversed(started):
+            node.finish()
+    return cycles
+
+
+@dataclass(frozen=True)
+class LoopCase:
+    scenario: Scenario
+    controller: str  # passive | skyhook | preview
+    damper: MRDamperParams  # the plant's dampers (lag, delay)
+    faults: tuple[FaultInjection, ...] = ()
+
+    @property
+    def label(self) -> str:
+        s = self.scenario
+        lag = self.damper.lag_s * 1e3 + self.damper.delay_s * 1e3
+        return (f"{s.name} {speed_kmh(s):g} km/h {total_mass(s)} {self.controller} "
+                f"{lag:g} ms")
+
+
+@dataclass
+class LoopResult:
+    case: LoopCase
+    record: DriveRecord
+    metrics: RideMetrics
+    ecu: dict[str, Any]
+    daemon: dict[str, Any] | None
+    wall_s: float
+    cycles: int
+    history: list[EcuCycle] = dataclasses.field(default_factory=list, repr=False)
+    injected: Counter[str] = dataclasses.field(default_factory=Counter)
+
+    def row(self) -> dict[str, Any]:
+        """One flat row for the comparison table and its JSON."""
+        m, s, d = self.metrics, self.case.scenario, self.case.damper
+        tyre = m.tyre_load_rms_ratio or (math.nan,) * 4
+        travel = m.travel_peak_m or (math.nan,) * 4
+        peaks = m.obstacle_peaks_mps2
+        modes = self.ecu["mode_cycles"]
+        total = sum(modes.values()) or 1
+        return {
+            "track": s.name, "speed_kmh": speed_kmh(s), "load": total_mass(s),
+            "controller": self.case.controller, "lag_ms": d.lag_s * 1e3,
+            "delay_ms": d.delay_s * 1e3,
+            "wk_rms_mps2": m.wk_rms_mps2, "vdv_mps175": m.vdv_mps175,
+            "peak_accel_mps2": m.peak_accel_mps2,
+            "obstacle_peak_mean_mps2": float(sum(peaks) / len(peaks)) if peaks else math.nan,
+            "tyre_load_rms_ratio": max(tyre), "travel_peak_m": max(travel),
+            "travel_limit_hits": sum(m.travel_limit_hits or (0,)),
+            "preview_share": modes.get("PREVIEW", 0) / total,
+            "wall_s": self.wall_s,
+        }
+
+
+def speed_kmh(scenario: Scenario) -> float:
+    v = float(scenario.speed.speed_mps([0.0])[0]) * 3.6
+    return round(v, 3)
+
+
+def total_mass(scenario: Scenario) -> str:
+    if scenario.total_mass_kg is not None:
+        return f"{scenario.total_mass_kg:g} kg"
+    return "nominal" if scenario.payload_kg is None else f"+{scenario.payload_kg:g} kg payload"
+
+
+def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
+             daemon_config: DaemonConfig | None = None, runner: ModelRunner | None = None,
+             contract: BusContract | None = None,
+             progress: Callable[[float], None] | None = None) -> LoopResult:
+    """One closed-loop run in lockstep. The daemon runs only for ``preview`` (the other
+    controllers do not read it); ``runner`` is required then."""
+    from service.daemon import Daemon
+
+    if case.controller not in CONTROLLERS:
+        raise ValueError(f"controller {case.controller!r} is not one of {CONTROLLERS}")
+    contract = contract or load_contract()
+    plant_start = -case.scenario.lead_in_s
+    clock = ManualClock(plant_start)
+    channel = f"hil-loop-{next(_channels)}"
+
+    def bus() -> can.BusABC:
+        # No filters: python-can filters a virtual bus in recv(), and a zero-timeout recv
+        # that meets a filtered frame returns None with frames still queued behind it. The
+        # nodes count and ignore frames they do not read.
+        return StampedVirtualBus(clock, channel=channel)
+
+    plant = PlantNode(case.scenario, case.damper, open_bus=bus, clock=clock,
+                      contract=contract)
+    ecu_cfg = dataclasses.replace(
+        ecu_config or EcuConfig(), interface="virtual", channel=channel,
+        vehicle=case.scenario.vehicle, total_mass_kg=case.scenario.total_mass_kg,
+        imu_position_m=case.scenario.sensors.imu_position_m, status_every_s=0.0,
+        duration_s=None)
+    ecu_cfg = ecu_cfg.with_overrides({"mode": case.controller})
+    ecu = EcuNode(ecu_cfg, open_bus=bus, clock=clock, contract=contract,
+                  wall=clock.now, keep_history=True)
+    nodes: list[Any] = [plant]
+    daemon = None
+    injectors: list[InjectingVirtualBus] = []
+    if case.controller == "preview":
+        if runner is None:
+            raise ValueError("the preview controller needs the predictor's model (runner)")
+        d_cfg = dataclasses.replace(daemon_config or DaemonConfig(), interface="virtual",
+                                    channel=channel, status_every_s=0.0, duration_s=None)
+        daemon_bus: Callable[[], can.BusABC] = bus
+        if case.faults:
+            def daemon_bus() -> can.BusABC:
+                injector = InjectingVirtualBus(clock, Codec(contract), case.faults,
+                                               channel=channel)
+                injectors.append(injector)
+                return injector
+        daemon = Daemon(d_cfg, runner, open_bus=daemon_bus, clock=clock,
+                        contract=contract, wall=clock.now)
+        nodes.append(daemon)
+    nodes.append(ecu)
+    total = plant.setup.n_steps
+    last = [0.0]
+
+    def tick() -> None:
+        if progress is not None:
+            done = plant.k / total
+            if done - last[0] >= 0.01:
+                last[0] = done
+                progress(done)
+
+    t0 = time.perf_counter()
+    cycles = run_lockstep(clock, nodes, lambda: plant.done, tick)
+    wall_s = time.perf_counter() - t0
+    record = plant.record(meta={"closed_loop": {
+        "controller": case.controller, "damper": dataclasses.asdict(case.damper),
+        "ecu_control": dataclasses.asdict(ecu_cfg.control)}})
+    from service.report import summary_dict
+
+    return LoopResult(case, record, ride_metrics(record), ecu.summary_dict(),
+                      summary_dict(daemon) if daemon is not None else None, wall_s, cycles,
+                      history=ecu.history,
+                      injected=sum((i.injected for i in injectors), Counter()))

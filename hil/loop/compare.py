@@ -1,0 +1,202 @@
+"""The closed-loop comparison: passive, skyhook and preview over tracks, speeds, loads and
+actuator lags; a table, its JSON and plots.
+
+Passive runs once per track, speed and load (a fixed current does not care about the coil's
+lag); skyhook and preview run at every lag. Each row's change is against skyhook at the same
+track, speed, load and lag (passive's against skyhook at the first lag).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.jsonsafe import json_safe
+from hil.loop.closed_loop import LoopCase, LoopResult, run_case
+from hil.sim.mr_damper import MRDamperParams
+from hil.sim.scenario import load_scenario
+
+#: The columns of the table, with their headings and formats.
+COLUMNS = (
+    ("wk_rms_mps2", "Wk RMS m/s²", "{:.3f}"),
+    ("vdv_mps175", "VDV m/s^1.75", "{:.2f}"),
+    ("obstacle_peak_mean_mps2", "obstacle peak m/s²", "{:.2f}"),
+    ("tyre_load_rms_ratio", "tyre load RMS (worst)", "{:.3f}"),
+    ("travel_peak_m", "travel peak mm", "{:.0f}"),
+    ("travel_limit_hits", "stop hits", "{:d}"),
+)
+
+
+@dataclass(frozen=True)
+class Matrix:
+    tracks: tuple[str, ...] = ("track_a", "track_b")
+    speeds_kmh: tuple[float, ...] = (30.0, 60.0)
+    loads_kg: tuple[float, ...] = (3500.0, 5500.0)
+    lags_ms: tuple[float, ...] = (20.0, 40.0)
+    controllers: tuple[str, ...] = ("passive", "skyhook", "preview")
+    delay_ms: float = 0.0
+    duration_s: float | None = None
+    seed: int | None = None
+
+    def cases(self, damper: MRDamperParams | None = None) -> list[LoopCase]:
+        base = damper or MRDamperParams()
+        out = []
+        for track in self.tracks:
+            for speed in self.speeds_kmh:
+                for load in self.loads_kg:
+                    scenario = load_scenario(track).with_overrides(
+                        speed_kmh=speed, total_mass_kg=load, duration_s=self.duration_s,
+                        seed=self.seed)
+                    for controller in self.controllers:
+                        lags = self.lags_ms[:1] if controller == "passive" else self.lags_ms
+                        for lag in lags:
+                            d = dataclasses.replace(base, lag_s=lag * 1e-3,
+                                                    delay_s=self.delay_ms * 1e-3)
+                            out.append(LoopCase(scenario, controller, d))
+        return out
+
+
+def run_matrix(cases: Sequence[LoopCase], *, jobs: int = 1,
+               on_result: Callable[[LoopResult], None] | None = None,
+               **run_kwargs: Any) -> list[LoopResult]:
+    """Run every case (in ``jobs`` processes when more than one); results in case order."""
+    if jobs <= 1:
+        results = []
+        runner = _runner() if any(c.controller == "preview" for c in cases) else None
+        for case in cases:
+            result = run_case(case, runner=runner, **run_kwargs)
+            results.append(result)
+            if on_result is not None:
+                on_result(result)
+        return results
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    out: dict[int, LoopResult] = {}
+    with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+        futures = {pool.submit(_worker_run, case, run_kwargs): i for i, case in enumerate(cases)}
+        for future in as_completed(futures):
+            result = future.result()
+            out[futures[future]] = result
+            if on_result is not None:
+                on_result(result)
+    return [out[i] for i in range(len(cases))]
+
+
+_WORKER_RUNNER = None
+
+
+def _runner() -> Any:
+    from service.config import DaemonConfig
+    from service.daemon import open_runner
+
+    return open_runner(DaemonConfig())
+
+
+def _worker_init() -> None:
+    global _WORKER_RUNNER
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _WORKER_RUNNER = _runner()
+
+
+def _worker_run(case: LoopCase, kwargs: dict[str, Any]) -> LoopResult:
+    result = run_case(case, runner=_WORKER_RUNNER, **kwargs)
+    result.history = []  # not needed across the process boundary, and large
+    return result
+
+
+# ------------------------------------------------------------------ report
+def group_key(row: dict[str, Any]) -> tuple[Any, ...]:
+    return row["track"], row["speed_kmh"], row["load"]
+
+
+def rows_with_change(results: Iterable[LoopResult]) -> list[dict[str, Any]]:
+    """Each result's row, plus ``wk_change_pct``/``peak_change_pct``/``tyre_change_pct``
+    against skyhook at the same track, speed, load and lag."""
+    rows = [r.row() for r in results]
+    sky = {(group_key(r), r["lag_ms"]): r for r in rows if r["controller"] == "skyhook"}
+    first_lag = {group_key(r): r["lag_ms"] for r in reversed(rows)
+                 if r["controller"] == "skyhook"}
+    for row in rows:
+        lag = row["lag_ms"] if row["controller"] != "passive" else first_lag.get(group_key(row))
+        base = sky.get((group_key(row), lag))
+        for key, name in (("wk_rms_mps2", "wk"), ("obstacle_peak_mean_mps2", "peak"),
+                          ("tyre_load_rms_ratio", "tyre")):
+            row[f"{name}_change_pct"] = (_pct(row[key], base[key]) if base is not None
+                                         and row["controller"] != "skyhook" else None)
+    return rows
+
+
+def _pct(value: float, base: float) -> float | None:
+    if not (math.isfinite(value) and math.isfinite(base)) or base == 0:
+        return None
+    return 100.0 * (value - base) / base
+
+
+def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
+    head = ["track", "km/h", "load", "controller", "lag ms"] + [h for _, h, _ in COLUMNS] + [
+        "Wk vs skyhook", "peak vs skyhook", "tyre vs skyhook"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["track"], f"{r['speed_kmh']:g}", r["load"], r["controller"],
+                 "–" if r["controller"] == "passive" else f"{r['lag_ms']:g}"]
+        for key, _, fmt in COLUMNS:
+            value = r[key]
+            if key == "travel_peak_m":
+                value = value * 1e3
+            cells.append("–" if value is None or (isinstance(value, float)
+                                                   and not math.isfinite(value))
+                         else fmt.format(value))
+        for key in ("wk_change_pct", "peak_change_pct", "tyre_change_pct"):
+            v = r.get(key)
+            cells.append("" if v is None else f"{v:+.1f} %")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def summary_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Per track and lag: how preview did against skyhook, over the speeds and loads."""
+    out = []
+    tracks = sorted({r["track"] for r in rows})
+    lags = sorted({r["lag_ms"] for r in rows if r["controller"] == "preview"})
+    for track in tracks:
+        for lag in lags:
+            pv = [r for r in rows if r["track"] == track and r["controller"] == "preview"
+                  and r["lag_ms"] == lag and r["wk_change_pct"] is not None]
+            if not pv:
+                continue
+            wk = [r["wk_change_pct"] for r in pv]
+            peak = [r["peak_change_pct"] for r in pv if r["peak_change_pct"] is not None]
+            tyre = [r["tyre_change_pct"] for r in pv if r["tyre_change_pct"] is not None]
+            out.append(
+                f"{track}, lag {lag:g} ms: preview vs skyhook Wk RMS {min(wk):+.1f} to "
+                f"{max(wk):+.1f} % (mean {sum(wk) / len(wk):+.1f} %), obstacle peak "
+                + (f"{min(peak):+.1f} to {max(peak):+.1f} %" if peak else "–")
+                + ", tyre load " + (f"{min(tyre):+.1f} to {max(tyre):+.1f} %" if tyre else "–")
+                + f" over {len(pv)} speed/load cases")
+    return out
+
+
+def save(results: Sequence[LoopResult], out_dir: Path, command: str) -> dict[str, Path]:
+    """comparison.md, comparison.json and the plots under ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = rows_with_change(results)
+    table = markdown_table(rows)
+    summary = summary_lines(rows)
+    md = out_dir / "comparison.md"
+    md.write_text(f"Made by `{command}`\n\n" + table + "\n\n" + "\n".join(
+        f"- {s}" for s in summary) + "\n", encoding="utf-8")
+    js = out_dir / "comparison.json"
+    js.write_text(json.dumps(json_safe({"command": command, "rows": rows, "summary": summary,
+                                        "ecu": [r.ecu for r in results]}), indent=1) + "\n",
+                  encoding="utf-8")
+    paths = {"table": md, "json": js}
+    from hil.loop.plots import plot_comparison
+
+    paths["plot"] = plot_comparison(rows, out_dir / "comparison.png")
+    return paths

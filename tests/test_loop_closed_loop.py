@@ -1,0 +1,74 @@
+"""The closed loop in lockstep: plant, daemon and ECU on one virtual channel. The same
+numbers every run; the currents the ECU decides are the ones the plant's dampers get; a
+stale, corrupt or invalid prediction drops the ECU to skyhook within one control cycle of
+being seen, and the loop runs on to the end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.loop.closed_loop import FaultInjection, LoopCase, run_case
+from hil.model.bundled import default_model_card
+from hil.model.runner import ModelRunner
+from hil.sim.mr_damper import MRDamperParams
+from hil.sim.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+SCENARIO = load_scenario("track_a").with_overrides(duration_s=2.0)
+ECU_CYCLE_S = 0.005
+
+
+@pytest.fixture(scope="module")
+def runner():
+    return ModelRunner(default_model_card())
+
+
+@pytest.fixture(scope="module")
+def clean(runner):
+    return run_case(LoopCase(SCENARIO, "preview", MRDamperParams()), runner=runner)
+
+
+def test_a_run_is_deterministic(runner, clean):
+    again = run_case(LoopCase(SCENARIO, "preview", MRDamperParams()), runner=runner)
+    np.testing.assert_array_equal(again.record.heave_accel_mps2, clean.record.heave_accel_mps2)
+    np.testing.assert_array_equal(again.record.extras["damper_current_cmd_a"],
+                                  clean.record.extras["damper_current_cmd_a"])
+    assert again.ecu["transitions"] == clean.ecu["transitions"]
+    assert again.metrics == clean.metrics
+
+
+def test_preview_runs_on_the_whole_track_and_its_currents_reach_the_dampers(clean):
+    assert clean.record.n_samples == 1000
+    on_track = [h for h in clean.history if h.time_s >= 0]
+    assert all(h.mode.name == "PREVIEW" for h in on_track)
+    assert clean.ecu["input_faults"] == {} and clean.daemon["input_faults"] == {}
+    assert clean.daemon["valid_cycles"] >= 200  # from before the track's start
+    # The plant commands, at each 2 ms sample, the ECU's latest decision (sent at most one
+    # 5 ms cycle earlier), to the DBC's 2 mA.
+    cmd = clean.record.extras["damper_current_cmd_a"]
+    times = np.array([h.time_s for h in clean.history])
+    decided = np.array([h.currents_a for h in clean.history])
+    for k in range(0, 1000, 7):
+        t = k / 500
+        last = np.searchsorted(times, t - 1e-6) - 1  # sent before the plant's cycle at t
+        np.testing.assert_allclose(cmd[k], decided[last], atol=0.0011)
+    assert np.ptp(cmd) > 0.5  # and they move
+
+
+@pytest.mark.parametrize("kind, bit", [("stale", "FaultPredStale"),
+                                       ("corrupt", "FaultPredE2E"),
+                                       ("invalid", "FaultPredInvalid")])
+def test_a_prediction_fault_drops_to_skyhook_within_one_cycle(runner, clean, kind, bit):
+    start, end = 0.5, 0.505 if kind == "corrupt" else 0.7
+    case = LoopCase(SCENARIO, "preview", MRDamperParams(), (FaultInjection(kind, start, end),))
+    run = run_case(case, runner=runner)
+    assert run.injected[kind] >= 1
+    assert run.record.n_samples == clean.record.n_samples  # the loop ran on to the end
+    drop = next(h for h in run.history if h.time_s >= start and h.mode.name == "SKYHOOK")
+    # Seen: the first faulty frame (sent at 0.5 s) or, stale, 50 ms after the last good one.
+    seen = start + (0.05 - 0.01 if kind == "stale" else 0.0)
+    assert seen <= drop.time_s <= seen + ECU_CYCLE_S + 1e-9
+    assert bit in drop.faults
+    back = next(h for h in run.history if h.time_s > drop.time_s and h.mode.name == "PREVIEW")
+    assert back.time_s >= end + 0.5 - 0.01  # a healthy half second first

@@ -1,0 +1,127 @@
+"""The simulator as a bus node: what it sends is what its sensors read, at the DBC's rates;
+what the ECU commands acts from the next plant cycle; a bad command is counted and held."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.canbus.codec import Decoded, Packer
+from hil.canbus.drive_frames import decoded_signals
+from hil.clock import ManualClock
+from hil.loop.closed_loop import StampedVirtualBus, run_lockstep
+from hil.loop.plant import TRAVEL_SIGNALS, PlantNode
+from hil.sim.mr_damper import MRDamperParams
+from hil.sim.scenario import load_scenario
+from sim_ecu.frames import CURRENT_SIGNALS
+from tests.ecu_traffic import CODEC
+
+SCENARIO = load_scenario("track_a").with_overrides(duration_s=1.0)
+
+
+class Sender:
+    """A node that sends DamperCmd frames at given bus times (the ECU's part, scripted)."""
+
+    def __init__(self, clock, bus, commands):
+        self.clock, self.commands = clock, list(commands)
+        from hil.canbus.link import BusLink
+        from hil.ratekeeper import RateKeeper
+
+        self.link = BusLink(lambda: bus, clock, lambda msg: None, CODEC.contract)
+        self.keeper = RateKeeper(0.0005, clock)
+        self.packer = Packer(CODEC)
+
+    def start(self):
+        self.link.open()
+        self.keeper = type(self.keeper)(0.0005, self.clock)
+
+    def cycle(self):
+        while self.commands and self.commands[0][0] <= self.clock.now() + 1e-12:
+            _, currents, corrupt = self.commands.pop(0)
+            msg = self.packer.pack("DamperCmd", dict(zip(CURRENT_SIGNALS, currents,
+                                                         strict=True))).message
+            if corrupt:
+                data = bytearray(msg.data)
+                data[2] ^= 0x40
+                msg.data = bytes(data)
+            self.link.send([msg])
+
+    def finish(self):
+        pass
+
+
+def run_plant(commands=(), bus_lead_s=0.5):
+    clock = ManualClock(-SCENARIO.lead_in_s)
+    channel = f"plant-test-{id(clock)}"
+    tap = StampedVirtualBus(clock, channel=channel)
+
+    def bus():
+        return StampedVirtualBus(clock, channel=channel)
+
+    plant = PlantNode(SCENARIO, MRDamperParams(), open_bus=bus, clock=clock,
+                      contract=CODEC.contract, bus_lead_s=bus_lead_s)
+    nodes = [plant]
+    seen = []
+    if commands:
+        sender = Sender(clock, bus(), commands)
+        nodes.append(sender)
+        original = plant.cycle
+
+        def cycle():  # what the plant commands at the start of each of its cycles
+            original()
+            seen.append((clock.now(), plant.ride.damper.commanded_current_a.copy()))
+        plant.cycle = cycle
+    run_lockstep(clock, nodes, lambda: plant.done)
+    frames = []
+    while (msg := tap.recv(timeout=0)) is not None:
+        frames.append(msg)
+    tap.shutdown()
+    return plant, frames, seen
+
+
+def test_what_goes_on_the_bus_is_what_the_sensors_read_at_the_dbc_rates():
+    plant, frames, _ = run_plant()
+    record = plant.record()
+    assert record.n_samples == 500 and plant.done
+    by_name: dict[str, list] = {}
+    for msg in frames:
+        decoded = CODEC.decode(msg)
+        assert isinstance(decoded, Decoded), decoded
+        by_name.setdefault(decoded.name, []).append((msg.timestamp, decoded))
+    # Sent from bus_lead_s (0.5 s) before the track's start, at 2, 10 and 5 ms.
+    for name, period_s in (("ImuAccel", 0.002), ("WheelSpeeds", 0.010),
+                           ("SuspensionTravel", 0.005)):
+        times = np.array([t for t, _ in by_name[name]])
+        assert times[0] == pytest.approx(-0.5)
+        np.testing.assert_allclose(np.diff(times), period_s, atol=1e-9)
+    on_track = [m for m in frames if m.timestamp >= -1e-9]
+    accel, rate, wheels = decoded_signals(on_track, CODEC)
+    np.testing.assert_allclose(accel, record.imu_accel_mps2, atol=0.0025 / 2 + 1e-9)
+    np.testing.assert_allclose(rate, record.imu_rate_radps, atol=np.deg2rad(0.03125) / 2)
+    np.testing.assert_allclose(wheels, record.wheel_speed_mps[::5], atol=0.005 + 1e-9)
+    travel = np.array([[d.values[s] for s in TRAVEL_SIGNALS] for t, d
+                       in by_name["SuspensionTravel"] if t >= -1e-9])
+    truth_mm = record.extras["suspension_travel_m"][::5][:, :] * 1e3  # 5 ms = every 2.5
+    # Travel frames at 0, 5, 10 ms ... and the record at 0, 2, 4 ms ...: compare at 0, 10, 20.
+    np.testing.assert_allclose(travel[::2], truth_mm[: len(travel[::2])], atol=0.025 + 1e-6)
+    assert np.ptp(travel) > 10  # Track A moves the suspension by centimetres
+
+
+def test_a_command_acts_from_the_next_plant_cycle_and_a_bad_one_is_held():
+    commands = [(0.1, (0.5, 0.6, 0.7, 0.8), False), (0.2, (2.0, 2.0, 2.0, 2.0), True),
+                (0.3, (0.0, 0.1, 0.2, 0.3), False)]
+    plant, _, seen = run_plant(commands)
+    at = dict((round(t, 6), c) for t, c in seen)
+    np.testing.assert_allclose(at[0.1], 1.0)  # sent after the plant's cycle at 0.1 s
+    np.testing.assert_allclose(at[0.101], [0.5, 0.6, 0.7, 0.8], atol=0.001)
+    np.testing.assert_allclose(at[0.25], [0.5, 0.6, 0.7, 0.8], atol=0.001)  # corrupt: held
+    np.testing.assert_allclose(at[0.301], [0.0, 0.1, 0.2, 0.3], atol=0.001)
+    assert plant.commands == 2 and plant.command_rejects == {"bad_crc": 1}
+    record = plant.record()
+    cmd = record.extras["damper_current_cmd_a"]
+    eff = record.extras["damper_current_a"]
+    k = round(0.25 * 500)
+    np.testing.assert_allclose(cmd[k], [0.5, 0.6, 0.7, 0.8], atol=0.001)
+    # The coil lags: 150 ms (6 time constants) after the step from 1.0 A it has settled.
+    np.testing.assert_allclose(eff[k], cmd[k], atol=0.01)
+    assert abs(eff[round(0.11 * 500), 3] - 1.0) > 0.02  # 9 ms in, on its way
