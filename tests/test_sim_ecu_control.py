@@ -7,14 +7,19 @@ import pytest
 
 from hil.sim.mr_damper import MRDamperParams
 from sim_ecu.control import (
+    HEAVE,
+    PITCH,
     ControlConfig,
     currents_for,
     preview_currents,
+    scheduled_sky_ns_per_m,
     skyhook_currents,
 )
 from sim_ecu.modes import DamperMode
 
-CFG = ControlConfig()
+# The laws under test with round parameters (not the shipped defaults, which the development
+# runs of docs/ecu.md chose).
+CFG = ControlConfig(skyhook_ns_per_m=10000.0, preview_current_a=2.0)
 DAMPER = MRDamperParams()
 QUIET = np.full((3, 4), -60.0)
 STILL = np.zeros(4)
@@ -73,3 +78,25 @@ def test_preview_is_at_least_skyhook_and_falls_back_without_energies():
 def test_configuration_is_checked(bad):
     with pytest.raises(ValueError):
         ControlConfig(**bad)
+
+
+def test_the_schedule_law_firms_for_body_motion_and_softens_for_harsh_input():
+    cfg = ControlConfig(preview_law="schedule", preview_body_gain=1.0, preview_harsh_soften=0.5,
+                        skyhook_ns_per_m=10000.0)
+    energy = QUIET.copy()
+    assert scheduled_sky_ns_per_m(energy, cfg) == pytest.approx(cfg.skyhook_ns_per_m)
+    energy[HEAVE, 0] = 10.0  # body band full: twice c_sky
+    assert scheduled_sky_ns_per_m(energy, cfg) == pytest.approx(2 * cfg.skyhook_ns_per_m)
+    energy[HEAVE, 1] = 0.0  # 3-8 Hz half way: x (1 - 0.25)
+    assert scheduled_sky_ns_per_m(energy, cfg) == pytest.approx(1.5 * cfg.skyhook_ns_per_m)
+    energy[PITCH, 2] = 20.0  # pitch and roll do not steer the schedule
+    assert scheduled_sky_ns_per_m(energy, cfg) == pytest.approx(1.5 * cfg.skyhook_ns_per_m)
+    v_body, v_rel = np.array([0.1, 0.1, -0.1, 0.1]), np.array([0.2, -0.2, -0.2, 0.2])
+    got = currents_for(DamperMode.PREVIEW, cfg, DAMPER, v_body, v_rel, energy)
+    np.testing.assert_allclose(got, skyhook_currents(
+        v_body, v_rel, cfg, DAMPER, 1.5 * cfg.skyhook_ns_per_m))
+    assert got[0] > skyhook_currents(v_body, v_rel, cfg, DAMPER)[0]
+    with pytest.raises(ValueError, match="preview_law"):
+        ControlConfig(preview_law="groundhook")
+    with pytest.raises(ValueError, match="preview_harsh_soften"):
+        ControlConfig(preview_harsh_soften=1.5)

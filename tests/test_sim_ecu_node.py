@@ -25,8 +25,9 @@ LOUD = np.array([[0.0, -30.0, -40.0, -50.0], [-40.0] * 4, [-40.0] * 4])
 def run_node(frames, t_end_s: float, **config):
     clock = ManualClock(0.0)
     bus = ReplayBus(frames, clock)
+    # A 2 A preview floor at full level, so LOUD asks for 1.0 A.
     cfg = EcuConfig(interface="virtual", status_every_s=0.0).with_overrides(
-        {"duration_s": t_end_s, **config})
+        {"duration_s": t_end_s, "control.preview_current_a": 2.0, **config})
     node = EcuNode(cfg, open_bus=lambda: bus, clock=clock, contract=CODEC.contract,
                    wall=clock.now, keep_history=True)
     node.run()

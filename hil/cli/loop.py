@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from pathlib import Path
 
 from hil.cli.options import positive_int, positive_seconds
 from hil.errors import HilError
@@ -85,6 +86,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--inject", type=_fault, action="append", default=[], metavar="FAULT",
                    help="a predictor fault in preview runs: stale@T0-T1, corrupt@T0-T1 or "
                    "invalid@T0-T1 (track seconds); repeatable")
+    rt = p.add_argument_group("real time (one case)")
+    rt.add_argument("--realtime", action="store_true",
+                    help="run in real time, each node on its own thread, instead of lockstep "
+                    "(one track, speed, load, lag and controller)")
+    rt.add_argument("--nodes", default="plant,daemon,ecu", metavar="NODE,...",
+                    help="with --realtime, the nodes this process runs (the plant always); "
+                    "on vcan0 run the others as 'hil run' and 'hil ecu' (default: all)")
+    rt.add_argument("--interface", default="virtual", metavar="NAME",
+                    help="with --realtime, the python-can interface (default: virtual)")
+    rt.add_argument("--iface", "--channel", dest="channel", default=None, metavar="CHANNEL",
+                    help="with --realtime, the channel, e.g. vcan0 (implies socketcan)")
     p.add_argument("--jobs", type=positive_int, default=1,
                    help="runs in parallel processes (default: 1)")
     p.add_argument("--out", default="runs/loop", metavar="DIR",
@@ -95,7 +107,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
-    from pathlib import Path
 
     from tqdm import tqdm
 
@@ -115,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         cases = [dataclasses.replace(c, faults=tuple(args.inject))
                  if c.controller == "preview" else c for c in cases]
     ecu_config = load_config(args.ecu_config)
+    if args.realtime:
+        return _realtime(args, cases, ecu_config)
     command = "hil loop " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if sys.argv[1:2] == ["loop"] else "hil loop"
     print(f"hil loop: {len(cases)} runs ({', '.join(matrix.tracks)}; "
@@ -137,4 +150,53 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.case.label}: injected {dict(r.injected)}; ECU transitions "
                   + "; ".join(f"{t['to']}@{t['time_s']:.3f}s" for t in r.ecu["transitions"]))
     print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: ignore[no-untyped-def]
+    import json
+    import signal
+    import threading
+
+    from hil.jsonsafe import json_safe
+    from hil.loop.closed_loop import NODES, run_realtime
+    from hil.loop.compare import _runner
+
+    if len(cases) != 1:
+        raise HilError(f"--realtime runs one case; this selection has {len(cases)} (give one "
+                       "track, --controllers, --speeds, --loads and --lags each)")
+    nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
+    if not set(nodes) <= set(NODES) or "plant" not in nodes:
+        raise HilError(f"--nodes: choose from {', '.join(NODES)}, the plant among them")
+    interface = args.interface
+    if args.channel is not None and args.channel.startswith(("vcan", "can")):
+        interface = "socketcan"
+    case = cases[0]
+    runner = _runner() if "daemon" in nodes else None
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(f"hil loop: real time, {case.label}, nodes {','.join(nodes)} on {interface} "
+          f"{args.channel or '(in-process)'}", file=sys.stderr)
+    try:
+        result = run_realtime(case, nodes=nodes, interface=interface, channel=args.channel,
+                              runner=runner, ecu_config=ecu_config, stop=stop)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    m = result.metrics
+    print(f"track time {result.record.duration_s:.2f} s in {result.wall_s:.2f} s; plant "
+          f"cycles {result.plant_cycles}, late {result.plant_late_cycles}")
+    print(f"Wk RMS {m.wk_rms_mps2:.3f} m/s², VDV {m.vdv_mps175:.2f} m/s^1.75, peak "
+          f"{m.peak_accel_mps2:.2f} m/s²")
+    if result.ecu is not None:
+        print("ECU cycles per mode: " + ", ".join(f"{k} {v}" for k, v in
+                                                  sorted(result.ecu["mode_cycles"].items())))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "realtime.json").write_text(json.dumps(json_safe({
+        "case": case.label, "wall_s": result.wall_s, "plant_cycles": result.plant_cycles,
+        "plant_late_cycles": result.plant_late_cycles, "metrics": m.as_dict(),
+        "ecu": result.ecu, "daemon": result.daemon}), indent=1) + "\n", encoding="utf-8")
+    print(f"wrote {out / 'realtime.json'}")
     return 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import can
+import numpy as np
 from can.interfaces.virtual import VirtualBus
 
 from hil.canbus.codec import Codec, Decoded
@@ -40,7 +42,9 @@ from sim_ecu.config import EcuConfig
 from sim_ecu.controller import EcuCycle
 from sim_ecu.node import EcuNode
 
-CONTROLLERS = ("passive", "skyhook", "preview")
+#: ``oracle`` is preview fed with the true future energies instead of the model's (see
+#: :class:`OracleNode`): what the law could do with a perfect prediction.
+CONTROLLERS = ("passive", "skyhook", "preview", "oracle")
 _channels = itertools.count()
 
 
@@ -158,6 +162,42 @@ def run_lockstep(clock: ManualClock, nodes: Sequence[LockstepNode],
     return cycles
 
 
+class OracleNode:
+    """A predictor that knows the future: every 10 ms it sends PredHeave/Pitch/Roll and
+    PredStatus with the true band energies of the next 0.5 s (the training target's
+    definition, ``future_band_energy``) of a reference run, in place of the daemon; invalid
+    before the track starts and where the reference has no full horizon left."""
+
+    def __init__(self, reference: DriveRecord, *, open_bus: Callable[[], can.BusABC],
+                 clock: Clock, contract: BusContract, start_s: float) -> None:
+        from hil.spectral.targets import future_band_energy
+        from service.frames import OutputEncoder
+
+        target = future_band_energy(reference.modes(), reference.sample_rate_hz)
+        self.energy_db = target.db()
+        self.valid = target.valid & np.all(np.isfinite(self.energy_db), axis=(1, 2))
+        self.rate_hz = reference.sample_rate_hz
+        self.clock = clock
+        self.encoder = OutputEncoder(Codec(contract), 0, 500.0)
+        self.link = BusLink(open_bus, clock, lambda msg: None, contract, channel="oracle")
+        self.keeper: RateKeeper | None = None
+        self._start_s = start_s
+
+    def start(self) -> None:
+        self.link.open()
+        self.keeper = RateKeeper(0.010, self.clock, start_s=self._start_s)
+
+    def cycle(self) -> None:
+        i = round(self.clock.now() * self.rate_hz)
+        ok = 0 <= i < len(self.valid) and bool(self.valid[i])
+        frames = self.encoder.cycle_frames(ok, frozenset(), self.energy_db[i] if ok else None,
+                                           None)
+        self.link.send(frames)
+
+    def finish(self) -> None:
+        self.link.close()
+
+
 @dataclass(frozen=True)
 class LoopCase:
     scenario: Scenario
@@ -246,12 +286,18 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
         vehicle=case.scenario.vehicle, total_mass_kg=case.scenario.total_mass_kg,
         imu_position_m=case.scenario.sensors.imu_position_m, status_every_s=0.0,
         duration_s=None)
-    ecu_cfg = ecu_cfg.with_overrides({"mode": case.controller})
+    ecu_cfg = ecu_cfg.with_overrides(
+        {"mode": "preview" if case.controller == "oracle" else case.controller})
     ecu = EcuNode(ecu_cfg, open_bus=bus, clock=clock, contract=contract,
                   wall=clock.now, keep_history=True)
     nodes: list[Any] = [plant]
     daemon = None
     injectors: list[InjectingVirtualBus] = []
+    if case.controller == "oracle":
+        reference = run_case(dataclasses.replace(case, controller="skyhook", faults=()),
+                             ecu_config=ecu_config, contract=contract).record
+        nodes.append(OracleNode(reference, open_bus=bus, clock=clock, contract=contract,
+                                start_s=plant_start))
     if case.controller == "preview":
         if runner is None:
             raise ValueError("the preview controller needs the predictor's model (runner)")
@@ -290,3 +336,89 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
                       summary_dict(daemon) if daemon is not None else None, wall_s, cycles,
                       history=ecu.history,
                       injected=sum((i.injected for i in injectors), Counter()))
+
+
+NODES = ("plant", "daemon", "ecu")
+
+
+@dataclass
+class RealtimeResult:
+    case: LoopCase
+    record: DriveRecord
+    metrics: RideMetrics
+    ecu: dict[str, Any] | None  # None: the ECU ran in another process
+    daemon: dict[str, Any] | None
+    plant_late_cycles: int
+    plant_cycles: int
+    wall_s: float
+
+
+def run_realtime(case: LoopCase, *, nodes: Sequence[str] = NODES, interface: str = "virtual",
+                 channel: str | None = None, runner: ModelRunner | None = None,
+                 ecu_config: EcuConfig | None = None,
+                 daemon_config: DaemonConfig | None = None,
+                 stop: threading.Event | None = None) -> RealtimeResult:
+    """The loop in real time: each node in ``nodes`` runs its own loop on a thread of this
+    process, on the monotonic clock, over ``interface``/``channel`` (a python-can virtual
+    channel by default; ``socketcan``/``vcan0`` with the other nodes as separate processes,
+    ``hil run`` and ``hil ecu``). The plant always runs here; the run ends with its track."""
+    import sys
+
+    from hil.canbus.factory import kernel_filters, make_bus
+    from hil.clock import MonotonicClock
+    from service.daemon import Daemon
+
+    if case.controller == "oracle":
+        raise ValueError("the oracle needs a reference run first: lockstep only")
+    unknown = set(nodes) - set(NODES)
+    if unknown or "plant" not in nodes:
+        raise ValueError(f"nodes are {', '.join(NODES)}, the plant among them; got {nodes}")
+    if "daemon" in nodes and runner is None:
+        raise ValueError("the daemon needs its model (runner)")
+    contract = load_contract()
+    clock = MonotonicClock()
+    channel = channel or f"hil-loop-rt-{next(_channels)}"
+    stop = stop or threading.Event()
+    plant = PlantNode(case.scenario, case.damper, clock=clock, contract=contract,
+                      open_bus=lambda: make_bus(interface, channel, can_filters=kernel_filters(
+                          contract, ["DamperCmd"])))
+    local: list[Any] = [plant]
+    ecu = daemon = None
+    if "ecu" in nodes:
+        cfg = dataclasses.replace(
+            ecu_config or EcuConfig(), interface=interface, channel=channel,
+            vehicle=case.scenario.vehicle, total_mass_kg=case.scenario.total_mass_kg,
+            imu_position_m=case.scenario.sensors.imu_position_m, status_every_s=0.0,
+            duration_s=None).with_overrides({"mode": case.controller})
+        ecu = EcuNode(cfg, clock=clock, contract=contract)
+        local.append(ecu)
+    if "daemon" in nodes:
+        assert runner is not None
+        d_cfg = dataclasses.replace(daemon_config or DaemonConfig(), interface=interface,
+                                    channel=channel, status_every_s=0.0, duration_s=None)
+        daemon = Daemon(d_cfg, runner, clock=clock, contract=contract)
+        local.append(daemon)
+    # The GIL is handed over every 5 ms by default: longer than a plant cycle.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    threads = [threading.Thread(target=n.run, args=(stop,), name=type(n).__name__, daemon=True)
+               for n in local[1:]]
+    t0 = time.perf_counter()
+    try:
+        for t in threads:
+            t.start()
+        plant.run(stop)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=5.0)
+        sys.setswitchinterval(switch)
+    wall_s = time.perf_counter() - t0
+    from service.report import summary_dict
+
+    record = plant.record(meta={"closed_loop": {"controller": case.controller,
+                                                "realtime": True, "nodes": list(nodes)}})
+    return RealtimeResult(case, record, ride_metrics(record),
+                          ecu.summary_dict() if ecu is not None else None,
+                          summary_dict(daemon) if daemon is not None else None,
+                          plant.late_cycles, plant.k // plant.substeps_per_cycle, wall_s)

@@ -9,6 +9,7 @@ track, speed, load and lag (passive's against skyhook at the first lag).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -160,25 +161,25 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def summary_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
-    """Per track and lag: how preview did against skyhook, over the speeds and loads."""
+    """Per track, lag and predictor: how preview did against skyhook, over the speeds and
+    loads."""
     out = []
     tracks = sorted({r["track"] for r in rows})
-    lags = sorted({r["lag_ms"] for r in rows if r["controller"] == "preview"})
-    for track in tracks:
-        for lag in lags:
-            pv = [r for r in rows if r["track"] == track and r["controller"] == "preview"
-                  and r["lag_ms"] == lag and r["wk_change_pct"] is not None]
-            if not pv:
-                continue
-            wk = [r["wk_change_pct"] for r in pv]
-            peak = [r["peak_change_pct"] for r in pv if r["peak_change_pct"] is not None]
-            tyre = [r["tyre_change_pct"] for r in pv if r["tyre_change_pct"] is not None]
-            out.append(
-                f"{track}, lag {lag:g} ms: preview vs skyhook Wk RMS {min(wk):+.1f} to "
-                f"{max(wk):+.1f} % (mean {sum(wk) / len(wk):+.1f} %), obstacle peak "
-                + (f"{min(peak):+.1f} to {max(peak):+.1f} %" if peak else "–")
-                + ", tyre load " + (f"{min(tyre):+.1f} to {max(tyre):+.1f} %" if tyre else "–")
-                + f" over {len(pv)} speed/load cases")
+    lags = sorted({r["lag_ms"] for r in rows if r["controller"] in ("preview", "oracle")})
+    for track, lag, who in itertools.product(tracks, lags, ("preview", "oracle")):
+        pv = [r for r in rows if r["track"] == track and r["controller"] == who
+              and r["lag_ms"] == lag and r["wk_change_pct"] is not None]
+        if not pv:
+            continue
+        wk = [r["wk_change_pct"] for r in pv]
+        peak = [r["peak_change_pct"] for r in pv if r["peak_change_pct"] is not None]
+        tyre = [r["tyre_change_pct"] for r in pv if r["tyre_change_pct"] is not None]
+        out.append(
+            f"{track}, lag {lag:g} ms: {who} vs skyhook Wk RMS {min(wk):+.1f} to "
+            f"{max(wk):+.1f} % (mean {sum(wk) / len(wk):+.1f} %), obstacle peak "
+            + (f"{min(peak):+.1f} to {max(peak):+.1f} %" if peak else "–")
+            + ", tyre load " + (f"{min(tyre):+.1f} to {max(tyre):+.1f} %" if tyre else "–")
+            + f" over {len(pv)} speed/load cases")
     return out
 
 

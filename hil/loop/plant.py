@@ -18,6 +18,7 @@ currents and forces added.
 
 from __future__ import annotations
 
+import threading
 from collections import Counter
 from collections.abc import Callable
 
@@ -82,6 +83,7 @@ class PlantNode:
                             "damper_force")}
         self.commands = 0
         self.command_rejects: Counter[str] = Counter()
+        self.late_cycles = 0  # real time only: cycles that started a period or more late
 
     def _substeps(self, period_s: float) -> int:
         n = round(period_s / self.setup.h)
@@ -109,6 +111,26 @@ class PlantNode:
 
     def finish(self) -> None:
         self.link.close()
+
+    def run(self, stop: threading.Event | None = None) -> int:
+        """Real time: one cycle per millisecond of the clock until the track ends. Simulated
+        time is never skipped: a late cycle is counted (``late_cycles``) and the plant
+        catches up by running the next ones back to back."""
+        stop = stop or threading.Event()
+        self.start()
+        start_s, period_s = self.clock.now(), PLANT_PERIOD_S
+        n = 0
+        try:
+            while not stop.is_set() and not self.done:
+                deadline_s = start_s + n * period_s
+                if self.clock.now() - deadline_s > period_s:
+                    self.late_cycles += 1
+                self.link.receive_until(deadline_s)
+                self.cycle()
+                n += 1
+        finally:
+            self.finish()
+        return 0
 
     def _on_frame(self, msg: can.Message) -> None:
         result = self.receiver.receive(msg, self.clock.now())

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.loop.closed_loop import CONTROLLERS as ORDER
 from hil.loop.closed_loop import LoopResult
 
 
@@ -35,9 +36,7 @@ def plot_comparison(rows: Sequence[dict[str, Any]], path: Path) -> Path:
         groups = sorted({(r["speed_kmh"], r["load"]) for r in mine})
         series = sorted({(r["controller"], r["lag_ms"] if r["controller"] != "passive"
                           else None) for r in mine},
-                        key=lambda s: (("passive", "skyhook", "preview").index(s[0])
-                                       if s[0] in ("passive", "skyhook", "preview") else 9,
-                                       s[1] or 0))
+                        key=lambda s: (ORDER.index(s[0]) if s[0] in ORDER else 9, s[1] or 0))
         width = 0.8 / max(1, len(series))
         for i, (key, label) in enumerate(metrics):
             ax = axes[i][j]
