@@ -133,9 +133,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"hil loop: {len(cases)} runs ({', '.join(matrix.tracks)}; "
           f"{', '.join(matrix.controllers)}), {args.jobs} process(es)", file=sys.stderr)
     with tqdm(total=len(cases), desc="loop", unit="run", disable=None) as bar:
+        finished = [0]
+
         def done(result) -> None:  # type: ignore[no-untyped-def]
+            finished[0] += 1
             bar.set_postfix_str(result.case.label, refresh=False)
             bar.update(1)
+            if bar.disable:  # no terminal: a line per run instead of the bar
+                print(f"hil loop: {finished[0]}/{len(cases)} {result.case.label} "
+                      f"({result.wall_s:.0f} s)", file=sys.stderr, flush=True)
 
         results = run_matrix(cases, jobs=args.jobs, on_result=done, ecu_config=ecu_config)
     rows = rows_with_change(results)

@@ -1,6 +1,9 @@
-"""The closed hardware-in-the-loop in one process: plant, predictor daemon and damper ECU, each
-a node with its own python-can ``virtual`` bus on one shared channel, in lockstep virtual
-time.
+"""The closed hardware-in-the-loop: plant, predictor daemon (or the oracle) and damper ECU,
+each a node with its own bus on one shared channel.
+
+``run_case`` runs them in one process on python-can ``virtual`` buses in lockstep virtual
+time; ``run_realtime`` runs each node's own loop on a thread, on the monotonic clock, over a
+virtual channel or a SocketCAN device (with the daemon and the ECU as separate processes).
 
 Lockstep: one :class:`~hil.clock.ManualClock` for all; the node whose next deadline is the
 earliest takes every frame already on its bus, runs its cycle and sends, then the clock moves
@@ -224,6 +227,8 @@ class LoopResult:
     cycles: int
     history: list[EcuCycle] = dataclasses.field(default_factory=list, repr=False)
     injected: Counter[str] = dataclasses.field(default_factory=Counter)
+    #: The share of the ECU's cycles on the track (time >= 0) that ran in preview.
+    preview_share: float = 0.0
 
     def row(self) -> dict[str, Any]:
         """One flat row for the comparison table and its JSON."""
@@ -231,8 +236,6 @@ class LoopResult:
         tyre = m.tyre_load_rms_ratio or (math.nan,) * 4
         travel = m.travel_peak_m or (math.nan,) * 4
         peaks = m.obstacle_peaks_mps2
-        modes = self.ecu["mode_cycles"]
-        total = sum(modes.values()) or 1
         return {
             "track": s.name, "speed_kmh": speed_kmh(s), "load": total_mass(s),
             "controller": self.case.controller, "lag_ms": d.lag_s * 1e3,
@@ -242,7 +245,7 @@ class LoopResult:
             "obstacle_peak_mean_mps2": float(sum(peaks) / len(peaks)) if peaks else math.nan,
             "tyre_load_rms_ratio": max(tyre), "travel_peak_m": max(travel),
             "travel_limit_hits": sum(m.travel_limit_hits or (0,)),
-            "preview_share": modes.get("PREVIEW", 0) / total,
+            "preview_share": self.preview_share,
             "wall_s": self.wall_s,
         }
 
@@ -335,7 +338,15 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     return LoopResult(case, record, ride_metrics(record), ecu.summary_dict(),
                       summary_dict(daemon) if daemon is not None else None, wall_s, cycles,
                       history=ecu.history,
-                      injected=sum((i.injected for i in injectors), Counter()))
+                      injected=sum((i.injected for i in injectors), Counter()),
+                      preview_share=_preview_share(ecu.history))
+
+
+def _preview_share(history: Sequence[EcuCycle]) -> float:
+    on_track = [h for h in history if h.time_s >= 0]
+    if not on_track:
+        return 0.0
+    return sum(h.mode.name == "PREVIEW" for h in on_track) / len(on_track)
 
 
 NODES = ("plant", "daemon", "ecu")

@@ -197,7 +197,19 @@ def save(results: Sequence[LoopResult], out_dir: Path, command: str) -> dict[str
                                         "ecu": [r.ecu for r in results]}), indent=1) + "\n",
                   encoding="utf-8")
     paths = {"table": md, "json": js}
-    from hil.loop.plots import plot_comparison
+    from hil.loop.plots import plot_comparison, plot_timeline
 
     paths["plot"] = plot_comparison(rows, out_dir / "comparison.png")
+    for track in dict.fromkeys(r.case.scenario.name for r in results):
+        # The track's first speed, load and lag: every controller around its first obstacle.
+        first = next(r for r in results if r.case.scenario.name == track)
+        lag = next((r.case.damper.lag_s for r in results if r.case.scenario.name == track
+                    and r.case.controller != "passive"), first.case.damper.lag_s)
+        same = [r for r in results if r.case.scenario == first.case.scenario
+                and (r.case.controller == "passive" or r.case.damper.lag_s == lag)]
+        events = [e.time_s for e in first.record.events if e.axle == "front"]
+        if events and len(same) > 1:
+            t0 = max(0.0, events[0] - 0.5)
+            paths[f"timeline {track}"] = plot_timeline(same, out_dir / f"timeline-{track}.png",
+                                                       (t0, t0 + 3.0))
     return paths
