@@ -80,13 +80,17 @@ def main() -> int:
     junit = out / "vcan-junit.xml"
     pytest_cmd = [sys.executable, "-m", "pytest", "tests/vcan", "-m", "vcan", "-p",
                   "no:cacheprovider", f"--junitxml={junit}", "-v", *args.pytest_args]
+    # The vcan suite's own switches (HIL_VCAN_LOOP, HIL_VCAN_TIME_SCALE) reach the guest.
+    forwarded = " ".join(f"{k}={shlex.quote(v)}" for k, v in sorted(os.environ.items())
+                         if k.startswith("HIL_VCAN_"))
     guest = " && ".join([
         f"touch {shlex.quote(str(started_flag))}",
         "modprobe vcan",
         "ip link add dev vcan0 type vcan",
         "ip link set up vcan0",
         f"cd {shlex.quote(str(ROOT))}",
-        "export HIL_REQUIRE_VCAN=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1",
+        f"export HIL_REQUIRE_VCAN=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 {forwarded}"
+        .rstrip(),
         " ".join(shlex.quote(a) for a in pytest_cmd),
     ])
     cmd = [vng, "--run", str(kernel), "--disable-kvm", "--force-9p", "--memory", args.memory,

@@ -55,6 +55,7 @@ def test_loop_writes_the_table_its_json_and_the_plot(capsys, tmp_path):
     (["--speeds", "fast"], "not a comma-separated list of numbers"),
     (["--inject", "stale@ten"], "not a fault: 'stale@ten'"),
     (["--realtime"], "--realtime runs one case; this selection has 40"),
+    (["--duration", "1s"], "the ride metrics skip the track's first second"),
 ])
 def test_loop_bad_arguments_are_one_line(capsys, argv, message):
     rc, _, err = run_cli(capsys, "loop", *argv)

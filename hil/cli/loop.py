@@ -115,6 +115,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.delay_ms < 0:
         raise HilError("--delay-ms must not be negative")
+    if args.duration_s is not None and args.duration_s <= 1.0:
+        raise HilError(f"--duration {args.duration_s:g}s: the ride metrics skip the track's "
+                       "first second; give more than 1 s")
     matrix = Matrix()
     changes = {"tracks": tuple(args.scenarios) if args.scenarios else None,
                "speeds_kmh": args.speeds, "loads_kg": args.loads, "lags_ms": args.lags,
