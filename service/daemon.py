@@ -102,7 +102,7 @@ class Daemon:
         self.link = BusLink(open_bus or bus_factory(config, self.contract), self.clock,
                             self.listener.on_message_received, self.contract,
                             channel=config.channel,
-                            reconnect_interval_s=config.reconnect_interval_s)
+                            reconnect_interval_s=config.reconnect_interval_s, logger=log)
         self.bus_health = self.link.health
         self.frames_sent = self.link.sent
         self.latency = StageLatencies()

@@ -75,7 +75,7 @@ class EcuNode:
                 return make_bus(config.interface, config.channel, can_filters=filters)
         self.link = BusLink(open_bus, self.clock, self.listener.on_message_received,
                             self.contract, channel=config.channel,
-                            reconnect_interval_s=config.reconnect_interval_s)
+                            reconnect_interval_s=config.reconnect_interval_s, logger=log)
         self._status_every = max(1, round(
             self.contract.message(STATUS_MESSAGE).cycle_time_s / config.cycle_s))
         self.keeper: RateKeeper | None = None

@@ -46,8 +46,11 @@ class BusHealth:
 class BusLink:
     def __init__(self, open_bus: Callable[[], can.BusABC], clock: Clock,
                  on_frame: Callable[[can.Message], None], contract: BusContract, *,
-                 channel: str = "", reconnect_interval_s: float = 1.0) -> None:
+                 channel: str = "", reconnect_interval_s: float = 1.0,
+                 logger: logging.Logger | None = None) -> None:
         self.open_bus = open_bus
+        #: The node's own logger, so its bus warnings and reopens show where its lines do.
+        self.log = logger or log
         self.clock = clock
         self.on_frame = on_frame
         self.contract = contract
@@ -126,7 +129,7 @@ class BusLink:
             self.sent[self.contract.by_id(msg.arbitration_id).name] += 1
         if not self.health.up:
             down_s = self.clock.now() - (self.health.down_since_s or 0.0)
-            log.warning("bus %s: sending again after %.1f s", self.channel, down_s)
+            self.log.warning("bus %s: sending again after %.1f s", self.channel, down_s)
             self.health.up, self.health.down_since_s = True, None
         return True
 
@@ -138,7 +141,7 @@ class BusLink:
             health.up, health.down_since_s = False, self.clock.now()
             health.outages += 1
             self._last_reopen_s = self.clock.now()
-            log.warning("bus %s: %s failed (%s); still cycling, reopening every %g s",
+            self.log.warning("bus %s: %s failed (%s); still cycling, reopening every %g s",
                         self.channel, where, exc, self.reconnect_interval_s)
         elif self.clock.now() - self._last_reopen_s >= self.reconnect_interval_s:
             self._reopen()
@@ -153,7 +156,7 @@ class BusLink:
             try:
                 self.bus.shutdown()
             except Exception as exc:  # a broken bus may fail to close; it is dropped anyway
-                log.debug("closing the failed bus: %s", exc)
+                self.log.debug("closing the failed bus: %s", exc)
             self.bus = None
         try:
             self.bus = self.open_bus()
@@ -162,4 +165,4 @@ class BusLink:
             self.health.last_error = f"open: {exc}"
             return
         self.health.reopens += 1
-        log.info("bus %s reopened", self.channel)
+        self.log.info("bus %s reopened", self.channel)
