@@ -78,7 +78,9 @@ def main() -> int:
     out.mkdir(parents=True)
     started_flag = out / "guest-started"
     junit = out / "vcan-junit.xml"
-    pytest_cmd = [sys.executable, "-m", "pytest", "tests/vcan", "-m", "vcan", "-p",
+    # Tests too slow for the emulation (the three-process loop) only on request.
+    marks = "vcan" if os.environ.get("HIL_VCAN_LOOP") == "1" else "vcan and not vcan_slow"
+    pytest_cmd = [sys.executable, "-m", "pytest", "tests/vcan", "-m", marks, "-p",
                   "no:cacheprovider", f"--junitxml={junit}", "-v", *args.pytest_args]
     # The vcan suite's own switches (HIL_VCAN_LOOP, HIL_VCAN_TIME_SCALE) reach the guest.
     forwarded = " ".join(f"{k}={shlex.quote(v)}" for k, v in sorted(os.environ.items())

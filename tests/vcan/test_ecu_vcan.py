@@ -16,9 +16,9 @@ there, measured by :func:`time_scale`:
 * the closed loop runs at the plant's own pace with generous input timeouts for the daemon
   and the ECU, and asserts that the loop closes (valid predictions reach the ECU, which
   previews), not the rates, which are only printed. That takes 8-13 minutes in the VM, more
-  than the suite's time limit allows beside the rest, so there it runs only on request
-  (``HIL_VCAN_LOOP=1 scripts/vcan_vm.py --timeout 2400``); where the machine keeps up it
-  always runs.
+  than the suite's time limit allows beside the rest, so scripts/vcan_vm.py leaves it out
+  (marker ``vcan_slow``) unless asked (``HIL_VCAN_LOOP=1 scripts/vcan_vm.py --timeout
+  2400``); on a host with its own SocketCAN it always runs.
 """
 
 from __future__ import annotations
@@ -391,12 +391,10 @@ SLOW_ECU_MODES = {"imu_timeout_s": 3.0, "travel_timeout_s": 3.0, "wheel_timeout_
                   "prediction_timeout_s": 10.0, "preview_recovery_s": 0.5}
 
 
+@pytest.mark.vcan_slow
 def test_three_processes_close_the_loop_on_vcan0(vcan_channel, tmp_path):
     t_start = time.monotonic()
     slow = time_scale() > 1
-    if slow and os.environ.get("HIL_VCAN_LOOP") != "1":
-        pytest.skip("the three-process loop takes 8-13 min under emulation; "
-                    "HIL_VCAN_LOOP=1 runs it")
     timings: dict[str, float] = {}
     capture = _Capture(vcan_channel, tmp_path / "loop.log")
     common = ["--iface", vcan_channel, "--quiet", "--duration", f"{NODE_DURATION_S:g}s"]
