@@ -124,10 +124,7 @@ def scheduled_sky_ns_per_m(energy_db: np.ndarray, cfg: ControlConfig) -> float:
 def preview_currents(energy_db: np.ndarray, cfg: ControlConfig) -> np.ndarray:
     """(3, 4) predicted band energies (heave/pitch/roll x bands, dB) -> (4,) feed-forward
     currents (the floor law)."""
-    def level(db: float) -> float:
-        return preview_level(db, cfg)
-
-    share = max(level(energy_db[m, band]) for m in (HEAVE, PITCH, ROLL)
+    share = max(preview_level(energy_db[m, band], cfg) for m in (HEAVE, PITCH, ROLL)
                 for band in (BODY_BAND, WHEEL_HOP_BAND))
     return np.full(N_CORNERS, cfg.current_min_a + share * (cfg.preview_current_a
                                                            - cfg.current_min_a))

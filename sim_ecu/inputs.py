@@ -21,17 +21,14 @@ import can
 import numpy as np
 
 from hil.canbus.codec import Decoded, Rejected
+from hil.canbus.drive_frames import IMU_MESSAGES, TRAVEL_MESSAGE, TRAVEL_SIGNALS
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
-from hil.drive import WHEELS
 from service.frames import PREDICTION_MESSAGES, STATUS_MESSAGE, band_signal
 from service.inputs import InputListener, InputSnapshot, InputStore, rejected_message
 from sim_ecu.modes import InputHealth
 
 PREDICTOR_MESSAGES = (*PREDICTION_MESSAGES, STATUS_MESSAGE)
-IMU_MESSAGES = ("ImuAccel", "ImuRate")
-TRAVEL_MESSAGE = "SuspensionTravel"
-TRAVEL_SIGNALS = tuple(f"Travel{w}_mm" for w in WHEELS)
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,7 +12,6 @@ last status.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections import Counter
@@ -23,8 +22,9 @@ import numpy as np
 
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
+from hil.canbus.drive_frames import IMU_MESSAGES, TRAVEL_MESSAGE, WHEEL_MESSAGE
 from hil.canbus.factory import kernel_filters, make_bus
-from hil.canbus.link import BusLink
+from hil.canbus.link import BusLink, run_cycles
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
 from hil.ratekeeper import RateKeeper
@@ -35,12 +35,12 @@ from sim_ecu.config import EcuConfig
 from sim_ecu.controller import EcuController, EcuCycle
 from sim_ecu.estimator import EstimatorConfig
 from sim_ecu.frames import STATUS_MESSAGE, EcuEncoder
-from sim_ecu.inputs import IMU_MESSAGES, PREDICTOR_MESSAGES, TRAVEL_MESSAGE, EcuListener
+from sim_ecu.inputs import PREDICTOR_MESSAGES, EcuListener
 from sim_ecu.modes import FAULT_BITS, DamperMode
 
 log = logging.getLogger("hil.ecu")
 
-INPUT_MESSAGES = (*IMU_MESSAGES, "WheelSpeeds")
+INPUT_MESSAGES = (*IMU_MESSAGES, WHEEL_MESSAGE)
 RECEIVED_MESSAGES = (*INPUT_MESSAGES, *PREDICTOR_MESSAGES, TRAVEL_MESSAGE)
 
 
@@ -95,25 +95,10 @@ class EcuNode:
         self.started.set()
 
     def run(self, stop: threading.Event | None = None) -> int:
-        stop = stop or threading.Event()
-        self.start()
-        keeper = self.keeper
-        assert keeper is not None
-        end_s = math.inf if self.config.duration_s is None else (
-            self._start_s + self.config.duration_s)
-        next_status_s = self._start_s + (self.config.status_every_s or math.inf)
-        try:
-            while not stop.is_set() and keeper.deadline_s < end_s:
-                self.link.receive_until(keeper.deadline_s)
-                self.cycle()
-                if self.clock.now() >= next_status_s:
-                    log.info(self.status_line())
-                    next_status_s += self.config.status_every_s
-                keeper.advance()
-            self._send_final()
-        finally:
-            self.link.close()
-        return 0
+        """Cycle until ``stop`` is set or ``duration_s`` has passed, then send the final
+        frames; return 0."""
+        return run_cycles(self, stop or threading.Event(), duration_s=self.config.duration_s,
+                          status_every_s=self.config.status_every_s, logger=log)
 
     def finish(self) -> None:
         try:

@@ -23,6 +23,9 @@ WHEEL_MESSAGE = "WheelSpeeds"
 ACCEL_SIGNALS = ("AccelX_mps2", "AccelY_mps2", "AccelZ_mps2")
 RATE_SIGNALS = ("RateX_dps", "RateY_dps", "RateZ_dps")
 WHEEL_SIGNALS = tuple(f"WheelSpeed{w}_mps" for w in WHEELS)
+#: The dampers' position sensors (the closed loop's plant sends them, the ECU reads them).
+TRAVEL_MESSAGE = "SuspensionTravel"
+TRAVEL_SIGNALS = tuple(f"Travel{w}_mm" for w in WHEELS)
 
 
 def samples_per_frame(codec: Codec, name: str, sample_rate_hz: float) -> int:

@@ -16,15 +16,19 @@ which its own status frames say as soon as sends work again.
 from __future__ import annotations
 
 import logging
+import math
+import threading
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 
 from hil.canbus.contract import BusContract
 from hil.clock import Clock
 from hil.errors import BusOpenError
+from hil.ratekeeper import RateKeeper
 
 log = logging.getLogger("hil.bus")
 
@@ -166,3 +170,41 @@ class BusLink:
             return
         self.health.reopens += 1
         self.log.info("bus %s reopened", self.channel)
+
+
+class CyclicNode(Protocol):
+    """A node :func:`run_cycles` drives: it owns a :class:`BusLink` and, once started, a
+    rate keeper."""
+
+    link: BusLink
+    keeper: RateKeeper | None
+    clock: Clock
+
+    def start(self) -> None: ...
+    def cycle(self) -> object: ...
+    def status_line(self) -> str: ...
+    def finish(self) -> None: ...
+
+
+def run_cycles(node: CyclicNode, stop: threading.Event, *, duration_s: float | None,
+               status_every_s: float, logger: logging.Logger) -> int:
+    """The nodes' real-time loop: start, then receive until each deadline, cycle, and a
+    status line every ``status_every_s`` (0 = none), until ``stop`` or ``duration_s``; then
+    the node's final frames (``finish``, which closes the bus). Return 0."""
+    node.start()
+    keeper = node.keeper
+    assert keeper is not None
+    start_s = node.clock.now()
+    end_s = math.inf if duration_s is None else start_s + duration_s
+    next_status_s = start_s + (status_every_s or math.inf)
+    try:
+        while not stop.is_set() and keeper.deadline_s < end_s:
+            node.link.receive_until(keeper.deadline_s)
+            node.cycle()
+            if node.clock.now() >= next_status_s:
+                logger.info(node.status_line())
+                next_status_s += status_every_s
+            keeper.advance()
+    finally:
+        node.finish()
+    return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hil.cli.options import positive_float, positive_seconds
+from hil.cli.options import node_session, positive_float, positive_seconds
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,10 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    import logging
-    import signal
     import sys
-    import threading
 
     from sim_ecu.config import load_config
     from sim_ecu.node import EcuNode
@@ -72,24 +69,11 @@ def run(args: argparse.Namespace) -> int:
     if args.quiet:
         overrides["status_every_s"] = 0.0
     config = load_config(args.config).with_overrides(overrides)
-    log = logging.getLogger("hil.ecu")
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("hil ecu: %(message)s"))
-    if not args.quiet:
-        log.addHandler(handler)
-        log.setLevel(logging.INFO)
-    node = EcuNode(config)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    print(f"hil ecu: {config.interface} {config.channel}, mode {config.mode}, cycle "
-          f"{config.cycle_ms:g} ms, vehicle {config.vehicle}", file=sys.stderr)
-    try:
+    with node_session("hil.ecu", "hil ecu", log_lines=not args.quiet) as stop:
+        node = EcuNode(config)
+        print(f"hil ecu: {config.interface} {config.channel}, mode {config.mode}, cycle "
+              f"{config.cycle_ms:g} ms, vehicle {config.vehicle}", file=sys.stderr)
         node.run(stop)
-    finally:
-        for sig, previous_handler in previous.items():
-            signal.signal(sig, previous_handler)
-        log.removeHandler(handler)
     print(node.summary())
     if args.json:
         from hil.jsonsafe import json_safe

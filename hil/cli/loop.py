@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from hil.cli.options import positive_int, positive_seconds
+from hil.cli.options import node_session, positive_int, positive_seconds, resolve_bus
 from hil.errors import HilError
 
 
@@ -164,8 +164,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: ignore[no-untyped-def]
     import json
-    import signal
-    import threading
 
     from hil.jsonsafe import json_safe
     from hil.loop.closed_loop import NODES, run_realtime
@@ -177,22 +175,14 @@ def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: igno
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip())
     if not set(nodes) <= set(NODES) or "plant" not in nodes:
         raise HilError(f"--nodes: choose from {', '.join(NODES)}, the plant among them")
-    interface = args.interface
-    if args.channel is not None and args.channel.startswith(("vcan", "can")):
-        interface = "socketcan"
+    interface, channel = resolve_bus(args, virtual_channel="")  # "": a fresh one per run
     case = cases[0]
     runner = _runner() if "daemon" in nodes else None
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     print(f"hil loop: real time, {case.label}, nodes {','.join(nodes)} on {interface} "
           f"{args.channel or '(in-process)'}", file=sys.stderr)
-    try:
-        result = run_realtime(case, nodes=nodes, interface=interface, channel=args.channel,
+    with node_session("hil.loop", "hil loop", log_lines=False) as stop:
+        result = run_realtime(case, nodes=nodes, interface=interface, channel=channel or None,
                               runner=runner, ecu_config=ecu_config, stop=stop)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     m = result.metrics
     print(f"track time {result.record.duration_s:.2f} s in {result.wall_s:.2f} s; plant "
           f"cycles {result.plant_cycles}, late {result.plant_late_cycles}")

@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import math
+import signal
+import sys
+import threading
+from collections.abc import Iterator
 
 from hil.canbus.factory import DEFAULT_CHANNEL
 
@@ -82,3 +88,26 @@ def resolve_bus(args: argparse.Namespace, virtual_channel: str) -> tuple[str, st
 
 def _looks_like_socketcan(channel: str) -> bool:
     return channel.rstrip("0123456789") in ("can", "vcan", "vxcan", "slcan")
+
+
+@contextlib.contextmanager
+def node_session(logger_name: str, prefix: str, *, log_lines: bool = True
+                 ) -> Iterator[threading.Event]:
+    """For a node's command (``hil run``, ``hil ecu``, ``hil loop --realtime``): its logger's
+    lines on stderr as ``PREFIX: message`` (unless ``log_lines`` is False) and SIGINT/SIGTERM
+    setting the returned stop event; both undone on leaving."""
+    logger = logging.getLogger(logger_name)  # ours only: python-can's INFO lines stay quiet
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{prefix}: %(message)s"))
+    if log_lines:
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler_before in previous.items():
+            signal.signal(sig, handler_before)
+        logger.removeHandler(handler)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hil.cli.options import positive_float, positive_int, positive_seconds
+from hil.cli.options import node_session, positive_float, positive_int, positive_seconds
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,10 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import json
-    import logging
-    import signal
     import sys
-    import threading
 
     from service.config import load_config
     from service.daemon import Daemon, open_runner
@@ -75,25 +72,13 @@ def run(args: argparse.Namespace) -> int:
     if args.quiet:
         overrides["status_every_s"] = 0.0
     config = load_config(args.config).with_overrides(overrides)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("hil run: %(message)s"))
-    log = logging.getLogger("hil.run")  # ours only: python-can's INFO lines stay quiet
-    log.addHandler(handler)
-    log.setLevel(logging.INFO)
-    runner = open_runner(config)
-    daemon = Daemon(config, runner)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    print(f"hil run: {config.interface} {config.channel}, model {runner.card_path} "
-          f"({runner.backend}, {runner.threads} thread(s)), cycle {config.cycle_ms:g} ms",
-          file=sys.stderr)
-    try:
+    with node_session("hil.run", "hil run") as stop:
+        runner = open_runner(config)
+        daemon = Daemon(config, runner)
+        print(f"hil run: {config.interface} {config.channel}, model {runner.card_path} "
+              f"({runner.backend}, {runner.threads} thread(s)), cycle {config.cycle_ms:g} ms",
+              file=sys.stderr)
         daemon.run(stop)
-    finally:
-        for sig, previous_handler in previous.items():
-            signal.signal(sig, previous_handler)
-        log.removeHandler(handler)
     print(daemon.summary())
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:

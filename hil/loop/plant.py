@@ -27,11 +27,17 @@ import numpy as np
 
 from hil.canbus.codec import Codec, Decoded, Packer
 from hil.canbus.contract import BusContract
-from hil.canbus.drive_frames import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
+from hil.canbus.drive_frames import (
+    ACCEL_SIGNALS,
+    RATE_SIGNALS,
+    TRAVEL_MESSAGE,
+    TRAVEL_SIGNALS,
+    WHEEL_SIGNALS,
+)
 from hil.canbus.link import BusLink
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
-from hil.drive import WHEELS, DriveRecord
+from hil.drive import DriveRecord
 from hil.ratekeeper import RateKeeper
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.run import OUTPUTS, drive_record, output_samples, prepare
@@ -41,8 +47,6 @@ from hil.sim.sensors import StreamingLowpass, imu_readout, measure_wheel_speeds
 from hil.units import DEG_PER_RAD
 from sim_ecu.frames import COMMAND_MESSAGE, CURRENT_SIGNALS
 
-TRAVEL_MESSAGE = "SuspensionTravel"
-TRAVEL_SIGNALS = tuple(f"Travel{w}_mm" for w in WHEELS)
 PLANT_PERIOD_S = 0.001
 #: Substeps of kinematics and road computed at once (the per-cycle numpy calls are small).
 _CHUNK_SUBSTEPS = 2000
