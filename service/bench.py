@@ -26,8 +26,8 @@ from hil.canbus import make_bus
 from hil.canbus.codec import Codec, Packer
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import sensor_frames
-from hil.canbus.replay import play
 from hil.clock import MonotonicClock
+from hil.trace.player import play
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from service.latency import stage_table

@@ -1,15 +1,13 @@
-"""ReplayBus: recorded frames served at their timestamps on a ManualClock; play: frames
-onto a live bus at their timestamps."""
+"""ReplayBus: recorded frames served at their timestamps on a ManualClock (the other
+direction, frames onto a live bus, is tests/test_trace_player.py)."""
 
 from __future__ import annotations
-
-import itertools
 
 import can
 import pytest
 
-from hil.canbus.replay import ReplayBus, play
-from hil.clock import ManualClock, MonotonicClock
+from hil.canbus.replay import ReplayBus
+from hil.clock import ManualClock
 
 
 def _msg(t_s: float, frame_id: int = 0x0A0) -> can.Message:
@@ -39,17 +37,3 @@ def test_filters_apply_and_sent_frames_are_kept_with_the_clock_time():
     bus.send(can.Message(arbitration_id=0x200, is_extended_id=False, data=b"\x01"))
     assert [(m.arbitration_id, m.timestamp) for m in bus.sent] == [(0x200, 2.0)]
     bus.shutdown()
-
-
-def test_play_sends_at_the_recorded_spacing_in_real_time():
-    rx = can.Bus(interface="virtual", channel="replay-play")
-    tx = can.Bus(interface="virtual", channel="replay-play")
-    try:
-        sent = play(tx, [_msg(5.0 + 0.02 * k) for k in range(6)], MonotonicClock())
-        got = [rx.recv(timeout=1.0) for _ in range(sent)]
-    finally:
-        rx.shutdown()
-        tx.shutdown()
-    assert sent == 6 and all(m is not None for m in got)
-    spacing = [b.timestamp - a.timestamp for a, b in itertools.pairwise(got)]
-    assert sum(spacing) == pytest.approx(0.1, abs=0.03)  # 5 gaps of 20 ms, real time

@@ -15,11 +15,11 @@ from hil.canbus import make_bus
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import decoded_signals, sensor_frames
-from hil.canbus.replay import play
 from hil.clock import MonotonicClock
 from hil.model.features import feature_maps, from_model_space, input_modes, power_map
 from hil.sim.run import simulate
 from hil.sim.scenario import load_scenario
+from hil.trace.player import play
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from service.frames import PREDICTION_MESSAGES, band_signal

@@ -11,6 +11,7 @@ import pytest
 
 from hil.canbus.codec import Codec, Decoded
 from hil.errors import InputFileError
+from hil.histogram import LatencyHistogram
 from hil.units import DEG_PER_RAD
 from service.align import ImuAligner
 from service.config import DaemonConfig, load_config
@@ -22,7 +23,6 @@ from service.frames import (
     band_signal,
 )
 from service.inputs import OUT_OF_ORDER, RING_OVERFLOW, Entries, InputStore, SignalRing
-from service.latency import LatencyHistogram
 from service.predictor import Reason
 
 REPO = Path(__file__).resolve().parent.parent

@@ -4,18 +4,17 @@
 timestamps on a :class:`~hil.clock.ManualClock`: a receive with a timeout moves the clock to
 the next frame's time (or by the timeout), so a component that receives until its deadlines
 runs through minutes of traffic in a fraction of the time, the same way every run. What it
-sends is kept in :attr:`sent`, stamped with the clock. :func:`play` is the other direction:
-frames onto a live bus at their timestamps, in real time.
+sends is kept in :attr:`sent`, stamped with the clock. :mod:`hil.trace.player` is the other
+direction: frames onto a live bus at their timestamps, in real time.
 """
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterable
 
 import can
 
-from hil.clock import Clock, ManualClock
+from hil.clock import ManualClock
 
 
 class ReplayBus(can.BusABC):
@@ -56,21 +55,3 @@ class ReplayBus(can.BusABC):
                           is_extended_id=msg.is_extended_id, data=bytes(msg.data),
                           dlc=msg.dlc, channel=self.channel_info)
         self.sent.append(out)
-
-
-def play(bus: can.BusABC, messages: Iterable[can.Message], clock: Clock,
-         stop: threading.Event | None = None) -> int:
-    """Send ``messages`` at their timestamps (relative to the first) on ``clock``; return
-    how many were sent."""
-    sent = 0
-    start_s: float | None = None
-    first_ts = 0.0
-    for msg in messages:
-        if stop is not None and stop.is_set():
-            break
-        if start_s is None:
-            start_s, first_ts = clock.now(), msg.timestamp
-        clock.sleep_until(start_s + (msg.timestamp - first_ts))
-        bus.send(msg)
-        sent += 1
-    return sent

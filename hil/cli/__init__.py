@@ -17,8 +17,8 @@ from hil import __version__
 from hil.errors import HilError
 
 # Subcommands in the order ``hil --help`` lists them; later issues add theirs here.
-SUBCOMMANDS = ("run", "ecu", "loop", "bench", "demo", "dbc", "sim", "dataset", "pvs", "train",
-               "export", "eval")
+SUBCOMMANDS = ("run", "ecu", "loop", "replay", "record", "convert", "bench", "demo", "dbc",
+               "sim", "dataset", "pvs", "train", "export", "eval")
 
 
 class OneLineErrorParser(argparse.ArgumentParser):

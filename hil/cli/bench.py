@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from hil.cli.options import non_negative_int, positive_float, positive_seconds
+from hil.cli.options import (
+    add_bus_arguments,
+    non_negative_int,
+    positive_float,
+    positive_seconds,
+    resolve_bus,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -16,11 +22,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "pinned to one CPU core (the traffic generator shares it): per-stage latency and "
         "missed deadlines. ingest: the same with the bus filled to --ingest-fps frames/s and "
         "the kernel filters off, frames sent vs received. jitter: a 1 ms sleep loop alone, "
-        "the platform's own stalls (the floor under missed deadlines).",
+        "the platform's own stalls (the floor under missed deadlines). replay: a simulated "
+        "drive's sensor traffic replayed onto a bus (--interface virtual, or --iface vcan0) "
+        "and received in the same process: the error of each frame's arrival against the "
+        "trace's timestamps, with a plain sleep and with the default busy-wait.",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
-        "hil bench ingest --duration 60s",
+        "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0",
     )
-    p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter"))
+    p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -29,6 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="total frames/s on the bus for 'ingest' (default: 4000)")
     p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
     p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
+    add_bus_arguments(p, default_interface="virtual")
     p.set_defaults(func=run)
 
 
@@ -37,7 +47,13 @@ def run(args: argparse.Namespace) -> int:
 
     from service import bench
 
-    if args.case == "cwt":
+    if args.case == "replay":
+        from hil.trace.timing import bench_replay, format_replay
+
+        interface, channel = resolve_bus(args, virtual_channel="hil-bench-replay")
+        result = bench_replay(args.duration, interface, channel)
+        print(format_replay(result))
+    elif args.case == "cwt":
         bench.pin_to_cpu(args.cpu)
         result = bench.bench_cwt()
         print(bench.format_cwt(result))

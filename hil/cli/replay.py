@@ -1,0 +1,159 @@
+"""``hil replay``: a CAN trace onto a bus with its recorded timing."""
+
+from __future__ import annotations
+
+import argparse
+import textwrap
+
+from hil.cli.options import add_bus_arguments, positive_float, positive_seconds, resolve_bus
+
+#: The sensor nodes' messages: what ``--inputs-only`` keeps of a bench recording.
+INPUT_SENDERS = ("IMU", "WheelSpeed", "Dampers")
+
+
+def non_negative_seconds(text: str) -> float:
+    if text.strip() in ("0", "0s", "0ms"):
+        return 0.0
+    return positive_seconds(text)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "replay", help="send a CAN trace (.blf .asc .log .mf4 .trc .csv) onto a bus with its "
+        "recorded timing",
+        description=textwrap.fill(
+            "Send the frames of a trace at their recorded times: each frame's send time is "
+            "its own timestamp from the trace's first frame, divided by --speed, on a "
+            "monotonic clock, so nothing drifts however long it runs. Frames go out "
+            "unchanged (alive counters and CRCs as recorded; with --loop the counters jump "
+            "once per pass, which a receiver counts). Error frames are skipped. At the end "
+            "it reports the frames sent and how late they went out against the trace "
+            "(median, 99th percentile, max).", width=88, break_on_hyphens=False),
+        epilog="Examples:\n  hil replay runs/pvs9.blf --iface vcan0\n"
+        "  hil replay bench.log --iface vcan0 --speed 2 --start 120s --duration 30s\n"
+        "  hil replay bench.blf --iface vcan0 --inputs-only --loop   # a recorded run's "
+        "sensors into a live daemon",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("trace", metavar="TRACE", help="the trace file; format by suffix")
+    add_bus_arguments(p, default_interface="socketcan")
+    p.add_argument("--speed", type=positive_float, default=1.0,
+                   help="playback speed, 2 = twice as fast (default: %(default)s)")
+    p.add_argument("--start", dest="start_s", type=non_negative_seconds, default=0.0,
+                   metavar="TIME", help="begin this far into the trace, e.g. 120s")
+    p.add_argument("--duration", dest="duration_s", type=positive_seconds, default=None,
+                   metavar="TIME", help="send this much of the trace (trace time), e.g. 30s")
+    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    sel = p.add_argument_group("which frames")
+    sel.add_argument("--only", metavar="IDS", default=None,
+                     help="send only these: comma-separated ids (0x0A0) or DBC message names")
+    sel.add_argument("--exclude", metavar="IDS", default=None,
+                     help="never send these (ids or message names)")
+    sel.add_argument("--inputs-only", action="store_true",
+                     help="only the sensor nodes' frames (IMU, wheel speeds, suspension "
+                     "travel): replay a bench recording into a live daemon and ECU")
+    p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
+                   help="busy-wait this long before each send for precise timing; 0 sleeps "
+                   "only (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    p.set_defaults(func=run)
+
+
+def parse_ids(text: str | None, contract) -> frozenset[int] | None:  # type: ignore[no-untyped-def]
+    from hil.errors import HilError
+
+    if text is None:
+        return None
+    out = set()
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        if item in contract.messages:
+            out.add(contract.message(item).frame_id)
+            continue
+        try:
+            out.add(int(item, 16))  # ids are hex, as candump writes them, 0x optional
+        except ValueError:
+            raise HilError(f"{item!r} is neither a frame id nor a message of the DBC "
+                           f"({', '.join(contract.messages)})") from None
+    return frozenset(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+    from collections import Counter
+
+    from tqdm import tqdm
+
+    from hil.canbus.contract import load_contract
+    from hil.canbus.factory import make_bus
+    from hil.cli.options import node_session
+    from hil.clock import MonotonicClock
+    from hil.errors import HilError
+    from hil.jsonsafe import json_safe
+    from hil.trace.formats import read_trace, trace_format
+    from hil.trace.player import Player, ReplayWindow
+
+    fmt = trace_format(args.trace)
+    first = next(iter(read_trace(args.trace)), None)  # a bad file fails before the bus opens
+    if first is None:
+        raise HilError(f"{args.trace}: no frames")
+    contract = load_contract(args.dbc)
+    only = parse_ids(args.only, contract)
+    if args.inputs_only:
+        inputs = frozenset(m.frame_id for m in contract.messages.values()
+                           if set(m.senders) & set(INPUT_SENDERS))
+        only = inputs if only is None else only & inputs
+    window = ReplayWindow(speed=args.speed, start_s=args.start_s, duration_s=args.duration_s,
+                          loop=args.loop, only_ids=only,
+                          exclude_ids=parse_ids(args.exclude, contract) or frozenset())
+    interface, channel = resolve_bus(args, virtual_channel="hil-replay")
+    bus = make_bus(interface, channel)
+    bar = tqdm(desc=f"replay {args.trace}", unit="s", disable=True if args.quiet else None,
+               bar_format="{desc}: {n:.1f} s of trace [{elapsed}, {rate_fmt}]{postfix}")
+
+    def progress(report, trace_s: float) -> None:  # type: ignore[no-untyped-def]
+        bar.update(trace_s - bar.n)
+        bar.set_postfix_str(f"{report.total_sent} frames, late p99 "
+                            f"{report.lateness.percentile(99) * 1e6:.0f} µs", refresh=False)
+
+    print(f"hil replay: {args.trace} ({fmt.name}) -> {interface} {channel}, speed "
+          f"{args.speed:g}" + (", looping" if args.loop else ""), file=sys.stderr)
+    try:
+        with node_session("hil.replay", "hil replay") as stop:
+            player = Player(bus, lambda: read_trace(args.trace), MonotonicClock(), window,
+                            spin_s=max(args.spin_us, 0.0) * 1e-6, progress=progress)
+            report = player.run(stop)
+    finally:
+        bar.close()
+        bus.shutdown()
+    names = Counter({(contract.by_id(fid).name if contract.by_id(fid) else f"0x{fid:03X}"): n
+                     for fid, n in report.sent.items()})
+    late = report.lateness.summary()
+    print(f"sent        {report.total_sent} frames, {report.trace_span_s:.3f} s of trace in "
+          f"{report.wall_s:.3f} s, {report.passes} pass(es)"
+          + (" (interrupted)" if report.interrupted else ""))
+    for name, n in sorted(names.items()):
+        print(f"  {name:<18} {n:>9}")
+    for reason, n in sorted(report.skipped.items()):
+        print(f"skipped     {n} ({reason})")
+    if report.out_of_order:
+        print(f"order       {report.out_of_order} frame(s) stamped earlier than the one before "
+              "them, sent at once")
+    if late["count"]:
+        print(f"late        p50 {late['p50_s'] * 1e6:.0f} µs, p99 {late['p99_s'] * 1e6:.0f} µs,"
+              f" max {late['max_s'] * 1e6:.0f} µs against the trace's timestamps (send call "
+              "returned; last frame "
+              f"{report.last_lateness_s * 1e6:.0f} µs)")
+    if args.json:
+        info = {"trace": args.trace, "format": fmt.name, "interface": interface,
+                "channel": channel, "window": {"speed": args.speed, "start_s": args.start_s,
+                                               "duration_s": args.duration_s,
+                                               "loop": args.loop},
+                "sent_by_message": dict(sorted(names.items())), **report.as_dict()}
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(json_safe(info), fh, indent=1)
+            fh.write("\n")
+    return 0 if report.total_sent or report.interrupted else 1
