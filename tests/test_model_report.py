@@ -36,7 +36,7 @@ def test_lead_table_rows_per_axle_and_the_oracle_last() -> None:
 
 
 def test_flat_table_says_when_a_track_has_no_flat_road() -> None:
-    assert "random profile" in flat_table(None)
+    assert "no flat road known" in flat_table(None)
     flat = {"truth_mean_energy_si": list(np.zeros(12)),
             "mean_energy_si": {"m": list(np.full(12, 0.5))},
             "false_trigger_rate": {"m": list(np.full(12, 0.25))},

@@ -24,6 +24,7 @@ class ReplayBus(can.BusABC):
         self._next = 0
         self.clock = clock
         self.sent: list[can.Message] = []
+        self.channel = channel  # stamped on what is sent: a name a trace file can hold
         self.channel_info = f"replay of {len(self._frames)} frames"
         super().__init__(channel=channel, **kwargs)
 
@@ -53,5 +54,5 @@ class ReplayBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         out = can.Message(timestamp=self.clock.now(), arbitration_id=msg.arbitration_id,
                           is_extended_id=msg.is_extended_id, data=bytes(msg.data),
-                          dlc=msg.dlc, channel=self.channel_info)
+                          dlc=msg.dlc, channel=self.channel)
         self.sent.append(out)

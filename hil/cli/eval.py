@@ -1,4 +1,5 @@
-"""``hil eval``: the model against the baselines on Track A/B or a PVS folder."""
+"""``hil eval``: the model against the baselines on Track A/B, a PVS folder or a recorded
+bench run."""
 
 from __future__ import annotations
 
@@ -23,10 +24,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "flat stretches). Always compared: the real-time baseline (CWT energy of the past "
         "0.14 s) and persistence (the past 0.5 s), from the first model's causal CWT. With "
         "--pvs, a recorded PVS folder is scored instead (its own IMU motion is the truth and "
-        "its speed-bump labels are the shocks).", width=88, break_on_hyphens=False),
+        "its speed-bump labels are the shocks). With --trace, a recording of a bench run (hil "
+        "record) is scored: the daemon's recorded prediction frames next to the offline "
+        "models on the same IMU data, and how closely they agree.", width=88,
+        break_on_hyphens=False),
         epilog="Examples:\n  hil eval --model runs/pigcnn-cpu/model.json --plots eval-plots\n"
         "  hil eval --model full=runs/ablation-full/model.json "
-        "--model M0=runs/ablation-m0/model.json\n  hil eval --pvs 'data/PVS 9'",
+        "--model M0=runs/ablation-m0/model.json\n  hil eval --pvs 'data/PVS 9'\n"
+        "  hil eval --trace bench.blf --json bench-eval.json",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--model", action="append", default=[], metavar="[LABEL=]CARD",
@@ -34,9 +39,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "several (default: the bundled model). The label defaults to the card's "
                    "folder name")
     p.add_argument("--tracks", nargs="+", default=None, metavar="TRACK",
-                   help="scenarios to score (default: track_a track_b, none with --pvs)")
+                   help="scenarios to score (default: track_a track_b, none with --pvs or "
+                   "--trace)")
     p.add_argument("--pvs", action="append", default=[], metavar="FOLDER",
                    help="score a PVS folder (hil pvs layout); repeatable")
+    p.add_argument("--trace", action="append", default=[], metavar="FILE",
+                   help="score a recorded bench run (a CAN log: .blf .asc .log .mf4 .trc "
+                   ".csv): the daemon's prediction frames, the models and the baselines at "
+                   "each valid cycle (--stride counts IMU samples: 5 = every cycle); "
+                   "repeatable")
     p.add_argument("--speeds", nargs="+", type=float, default=None, metavar="KMH",
                    help="override the tracks' speed grid")
     p.add_argument("--masses", nargs="+", type=float, default=None, metavar="KG",
@@ -74,16 +85,17 @@ def run(args: argparse.Namespace) -> int:
     from hil.sim.scenario import load_scenario
 
     specs = args.model or [f"PI-GCNN (bundled)={default_model_card()}"]
-    models = {}
+    models, cards = {}, {}
     for spec in specs:
         label, card_path = _label(spec)
         model, card = load_model(card_path)
         models[label] = (model, FeatureConfig.from_dict(card["features"]))
+        cards[label] = card
     plots = Path(args.plots) if args.plots else None
     if plots:
         plots.mkdir(parents=True, exist_ok=True)
     tracks = args.tracks if args.tracks is not None else (
-        [] if args.pvs else ["track_a", "track_b"])
+        [] if args.pvs or args.trace else ["track_a", "track_b"])
     report: dict = {}
     for track in tracks:
         sc = load_scenario(track)
@@ -120,6 +132,24 @@ def run(args: argparse.Namespace) -> int:
         if plots:
             plot_prediction_run(drive, plots / f"{_slug(name)}-prediction.png",
                                 f"{name}: next-0.5 s energy, truth (IMU) vs predictors")
+    for path in args.trace:
+        from hil.trace.evaluate import cycle_stride, evaluate_recording
+
+        name = Path(path).name if Path(path).name not in report else str(path)
+        drive, info = evaluate_recording(path, models, stride=cycle_stride(args.stride),
+                                         cards=cards)
+        res = ConditionResult(Condition(name, float("nan"), float("nan")), drive,
+                              smooth_road=False)
+        rep, _ = track_report([res], [drive], None)
+        rep["phase_lead"]["shocks"] = "none (a recording has no obstacle labels)"
+        rep["recording"] = info.as_dict()
+        report[name] = rep
+        print("\n" + textwrap.fill(info.summary(), width=100), flush=True)
+        _print_track(f"{name} (recorded bench run; the truth is its own IMU motion)", rep)
+        if plots:
+            plot_prediction_run(drive, plots / f"{_slug(name)}-prediction.png",
+                                f"{name}: next-0.5 s energy, truth (IMU) vs the recorded "
+                                "daemon and the predictors")
     if plots and report:
         plot_r_per_channel({t: {n: np.array(v, dtype=float) for n, v in rep["pearson_r"].items()}
                             for t, rep in report.items()}, plots / "pearson-r.png")

@@ -11,7 +11,7 @@ cross-condition averaging, section 3.2).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +30,7 @@ from hil.model.features import (
     to_model_space,
 )
 from hil.model.train import pearson_per_channel
-from hil.spectral.targets import current_band_power, future_band_energy
+from hil.spectral.targets import TargetEnergy, current_band_power, future_band_energy
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
 REALTIME_WINDOW_S = 0.14
@@ -109,8 +109,16 @@ def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, Featu
     first = max(f.history_samples for _, f in models.values()) if models else 0
     valid = target.valid.copy()
     valid[:first] = False
-    rows = np.nonzero(valid)[0][::stride]
-    realised = current_band_power(record.modes(), sample_rate_hz=record.sample_rate_hz)
+    return evaluate_rows(record, models, np.nonzero(valid)[0][::stride], target)
+
+
+def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[nn.Module, FeatureConfig]],
+                  rows: np.ndarray, target: TargetEnergy | None = None) -> DrivePredictions:
+    """The target, the realised energy, every model and the two baselines at ``rows``
+    (``target``: the record's :func:`future_band_energy`, if already computed)."""
+    fs = record.sample_rate_hz
+    target = target or future_band_energy(record.modes(), sample_rate_hz=fs)
+    realised = current_band_power(record.modes(), sample_rate_hz=fs)
     result = DrivePredictions(
         rows=rows,
         target=to_model_space(target.energy[rows]).reshape(len(rows), 12),
@@ -128,7 +136,6 @@ def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, Featu
     # feature config), so none of them sees the future.
     features = next(iter(models.values()))[1] if models else FeatureConfig()
     base = inputs.get(features) or DriveInputs.of(record, features)
-    fs = record.sample_rate_hz
     for name, window_s in (("real-time baseline", REALTIME_WINDOW_S),
                            ("persistence", PERSISTENCE_WINDOW_S)):
         energy = causal_band_energy(base.power, round(window_s * fs), features)

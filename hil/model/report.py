@@ -89,7 +89,7 @@ def lead_table(phase_lead: dict[str, Any]) -> str:
 
 def flat_table(flat: dict[str, Any] | None, channels: Sequence[int] = (0, 1, 2, 3, 4)) -> str:
     if flat is None:
-        return "(no flat road on this track: its road has a random profile)"
+        return "(no flat road known on this drive: a random road profile, or a recording)"
     head = " | ".join(f"{channel_name(c)} E / false-trigger" for c in channels)
     lines = [f"| predictor | {head} | any channel false-trigger |",
              "|---" * (len(channels) + 2) + "|"]

@@ -2,8 +2,9 @@
 
 A trace's format is its file suffix, as python-can decides it. Timing survives a round trip
 to about a microsecond in every format; the absolute start does not everywhere: ASC always
-counts from its first frame, BLF keeps a wall-clock start date. Compare traces on their
-timestamps relative to the first frame (:func:`relative_times`).
+counts from its first frame, and BLF keeps a wall-clock start date, so only Unix-time stamps
+come back as they were (a trace stamped from 0 reads back from 0, one from 99.995 s as well).
+Compare traces on their timestamps relative to the first frame (:func:`relative_times`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from hil.errors import HilError, InputFileError
 class TraceFormat:
     suffix: str
     name: str
-    #: The first frame's absolute timestamp comes back on reading (False: it reads as 0).
+    #: The first frame's Unix timestamp comes back on reading (False: it reads as 0).
     keeps_absolute_time: bool
     needs: str | None = None  # the Python package a format needs beyond python-can
 
