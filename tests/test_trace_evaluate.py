@@ -322,3 +322,21 @@ def test_hil_eval_trace_prints_and_writes_the_tables(bench, blf, run_cli_capture
     assert rec["agreement"][BUNDLED_LABEL]["model_version_matches"] is True
     assert data["flat_road"] is None
 
+
+
+def test_samples_are_placed_by_alive_counter_even_when_they_arrive_in_a_burst():
+    from hil.trace.evaluate import _grid_index
+
+    # Eight samples 2 ms apart, then a stall: the next five arrive within 0.1 ms of each
+    # other (a live bus after a hiccup), one sample lost on the way (counter 12 missing),
+    # then a 40 ms silence that wraps the 4-bit counter (20 samples later).
+    times = np.r_[0.002 * np.arange(8), 0.030 + 0.00002 * np.arange(5), 0.070]
+    counters = np.r_[np.arange(8), [8, 9, 10, 11, 13], (13 + 20) % 16]
+    idx, keep, repeated, mismatches = _grid_index(times, counters, 0.002)
+    assert keep.all() and repeated == 0
+    assert idx.tolist() == [*range(8), 8, 9, 10, 11, 13, 33]
+    assert mismatches >= 1  # the burst disagrees with its arrival times, and says so
+    # The same counter twice in a row is the same sample.
+    idx, keep, repeated, _ = _grid_index(np.array([0.0, 0.002, 0.0021]), np.array([0, 1, 1]),
+                                         0.002)
+    assert keep.tolist() == [True, True, False] and repeated == 1

@@ -51,8 +51,9 @@ if TYPE_CHECKING:
     from hil.model.features import FeatureConfig
     from hil.spectral.targets import TargetEnergy
 
-#: An ImuAccel and an ImuRate frame are one sample when their stamps are this close.
-PAIR_TOLERANCE_S = 1e-3
+#: An ImuAccel and an ImuRate frame of one alive counter are one sample when their stamps
+#: are this close: half the counter's wrap (16 ms), as a live bus delivers them with jitter.
+PAIR_TOLERANCE_S = 16e-3
 #: Missing samples in a row that are filled and still scored (the daemon fills one); a
 #: longer run is a gap: filled to keep the grid, but no row whose window touches it counts.
 MAX_FILL_SAMPLES = 1
@@ -119,7 +120,7 @@ class RebuiltDrive:
     unpaired_frames: int  # IMU frames without a partner (their sample is filled)
     unusable_frames: int  # IMU frames with an SNA value
     repeated_samples: int  # samples no later than the previous one (dropped)
-    counter_mismatches: int  # steps where counter and time disagree (time wins)
+    counter_mismatches: int  # steps whose arrival times disagree with the counter (counter wins)
 
 
 def _pair_imu(frames: list[Decoded]) -> tuple[list[tuple[float, int, Decoded, Decoded]], int, int]:
@@ -147,24 +148,26 @@ def _pair_imu(frames: list[Decoded]) -> tuple[list[tuple[float, int, Decoded, De
 
 def _grid_index(times: np.ndarray, counters: np.ndarray, period_s: float
                 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Grid index of each sample, by alive counter where it agrees with the time step.
-    Returns (indices, kept mask, repeated, mismatches)."""
+    """Grid index of each sample by its alive counter, as the daemon aligns them; the time
+    step only says how many whole counter wraps lie between two samples. A live recording
+    delivers frames in bursts after a stall, so arrival times alone would misplace them.
+    Returns (indices, kept mask, repeated, mismatches: steps whose arrival times disagree
+    with the counter by more than two samples, counted for the report)."""
     idx = np.zeros(len(times), dtype=np.int64)
     keep = np.ones(len(times), dtype=bool)
     repeated = mismatches = 0
     last = 0
     for i in range(1, len(times)):
         n = (times[i] - times[last]) / period_s
-        if n < 0.5:
+        d = int(counters[i] - counters[last]) % COUNTER_MODULO
+        if d == 0 and n < COUNTER_MODULO / 2:  # the same sample again
             keep[i] = False
             repeated += 1
             continue
-        d = int(counters[i] - counters[last]) % COUNTER_MODULO
-        k = d + COUNTER_MODULO * round((n - d) / COUNTER_MODULO)
+        k = d + COUNTER_MODULO * max(0, round((n - d) / COUNTER_MODULO))
         if k < 1:
             k += COUNTER_MODULO
-        if abs(k - n) >= 1.0:  # the counter restarted or jumped: trust the clock
-            k = max(1, round(n))
+        if abs(k - n) > 2.0:
             mismatches += 1
         idx[i] = idx[last] + k
         last = i
@@ -217,7 +220,8 @@ def rebuild_drive(trace: DecodedTrace, codec: Codec) -> RebuiltDrive:
         "derived": {
             "samples": "ImuAccel and ImuRate frames of one alive counter, stamps within "
             f"{PAIR_TOLERANCE_S * 1e3:g} ms; placed on the {period_s * 1e3:g} ms grid by "
-            "counter and time; missing samples linearly interpolated",
+            "alive counter (the time step only resolves counter wraps); missing samples "
+            "linearly interpolated",
             "wheel_speed_mps": "WheelSpeeds linearly interpolated onto the sample times "
             "(held at the ends); a wheel without a value takes the mean of the others",
             "heave_accel_mps2": "vertical specific force minus the gravity estimate",

@@ -13,6 +13,7 @@ as are frames the bus refuses (a full transmit queue): a replay never stops on o
 
 from __future__ import annotations
 
+import gc
 import threading
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -97,6 +98,10 @@ class Player:
                                                         can.CanProtocol.CAN_FD_NON_ISO)
 
     def run(self, stop: threading.Event | None = None) -> ReplayReport:
+        # What exists now is never garbage: a full collection need not walk it mid-replay
+        # (as the daemon does at start).
+        gc.collect()
+        gc.freeze()
         w, rep = self.window, self.report
         start_wall = self.clock.now()
         origin: float | None = None  # wall time of the window's start

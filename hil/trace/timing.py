@@ -40,6 +40,7 @@ def error_summary(errors_s: np.ndarray) -> dict[str, float]:
     return {"frames": len(errors_s),
             "p50_abs_s": float(np.median(a)), "p99_abs_s": float(np.percentile(a, 99)),
             "max_abs_s": float(a.max()), "mean_s": float(errors_s.mean()),
+            "over_1ms": int((a > 1e-3).sum()),
             "drift_s": float(errors_s[-edge:].mean() - errors_s[:edge].mean())}
 
 

@@ -1,0 +1,84 @@
+"""The README's replay workflow end to end, in real time on python-can's virtual bus: a
+PVS-layout folder becomes a trace (``hil convert pvs``), the trace is replayed into the
+running daemon, everything on the bus is recorded, and ``hil eval --trace`` scores the
+recording: the daemon's predictions are there, valid, and equal its offline model's."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+
+from hil.canbus.codec import Codec
+from hil.canbus.contract import load_contract
+from hil.canbus.factory import make_bus
+from hil.clock import MonotonicClock
+from hil.pvs.layout import write_pvs_folder
+from hil.trace.evaluate import DAEMON_LABEL
+from hil.trace.formats import load_trace, open_writer, read_trace
+from hil.trace.player import Player
+from hil.trace.recorder import Recorder
+from service.config import DaemonConfig
+from service.daemon import Daemon, open_runner
+from tests.cli_run import run_cli
+
+DRIVE_S = 9.0  # the target needs 2.45 s at both ends, the model 1.35 s of history
+
+
+@pytest.mark.slow
+def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
+    folder = write_pvs_folder(tmp_path / "PVS 9", duration_s=DRIVE_S, seed=9)
+    trace = tmp_path / "pvs9.blf"
+    rc, _, err = run_cli(capsys, "convert", "pvs", str(folder), "--out", str(trace))
+    assert rc == 0, err
+
+    channel = "trace-workflow"
+    codec = Codec(load_contract())
+    daemon = Daemon(DaemonConfig(interface="virtual", channel=channel, status_every_s=0),
+                    open_runner(DaemonConfig()))
+    stop_daemon, stop_recorder = threading.Event(), threading.Event()
+    recording = tmp_path / "bench.blf"
+    record_bus = make_bus("virtual", channel)
+    with open_writer(recording) as writer:
+        recorder = Recorder(record_bus, writer, codec, MonotonicClock())
+        threads = [threading.Thread(target=daemon.run, args=(stop_daemon,)),
+                   threading.Thread(target=recorder.run, args=(stop_recorder,))]
+        for t in threads:
+            t.start()
+        try:
+            assert daemon.started.wait(60)
+            sensors = make_bus("virtual", channel)
+            report = Player(sensors, lambda: read_trace(trace), MonotonicClock()).run()
+            sensors.shutdown()
+        finally:
+            stop_daemon.set()
+            threads[0].join(30)
+            stop_recorder.set()
+            threads[1].join(30)
+            record_bus.shutdown()
+    sent = len(load_trace(trace))
+    assert report.total_sent == sent and not report.skipped
+    assert daemon.store.stored["ImuAccel"] == round(DRIVE_S * 500)
+
+    frames = load_trace(recording)
+    assert sum(m.arbitration_id in (0x0A0, 0x0A1, 0x0B0) for m in frames) == sent
+    assert sum(m.arbitration_id == 0x203 for m in frames) == daemon.predictor.counters.cycles + 1
+
+    out = tmp_path / "eval.json"
+    rc, stdout, err = run_cli(capsys, "eval", "--trace", str(recording), "--json", str(out))
+    assert rc == 0, err
+    rep = json.loads(out.read_text())["bench.blf"]
+    info = rep["recording"]
+    # Valid from about one window in, to the end; the scored rows need 0.5 s of future.
+    assert info["valid_cycles"] >= (DRIVE_S - 1.35 - 0.3) / 0.010 - daemon.keeper.missed_total
+    assert info["imu_samples"] == round(DRIVE_S * 500) and not info["gaps"]
+    assert info["scored_rows"] > 150
+    agreement = next(iter(info["agreement"].values()))
+    # In real time, an IMU frame that arrives while a cycle computes is stamped before that
+    # cycle's PredStatus but was not in its window: the row is one sample off, which costs
+    # hundredths of a dB, up to about 1 dB on a shock (measured: median 0.012, p99 0.025,
+    # max 0.89 dB).
+    assert agreement["median_abs_db"] < 0.05 and agreement["p99_abs_db"] < 0.5, agreement
+    assert agreement["min_pearson_r"] > 0.999 and agreement["model_version_matches"]
+    assert DAEMON_LABEL in stdout
