@@ -18,7 +18,6 @@ from hil.pvs.layout import write_pvs_folder
 from hil.pvs.loader import load_pvs
 from hil.trace.compare import compare_traces
 from hil.trace.convert import (
-    convert_trace,
     decode_counts,
     drive_frame_count,
     drive_frames,
@@ -102,9 +101,9 @@ def test_travel_from_a_drive_without_it_is_a_clear_error(pvs_drive):
 def test_a_trace_converts_between_formats_frame_for_frame(tmp_path, sim_drive):
     frames = list(drive_frames(sim_drive, CODEC, start_s=1_765_785_600.0))
     write_trace(tmp_path / "a.log", frames)
-    report = convert_trace(tmp_path / "a.log", tmp_path / "b.blf", CODEC)
+    report = write_frames(read_trace(tmp_path / "a.log"), tmp_path / "b.blf", CODEC)
     assert report.total == len(frames)
-    convert_trace(tmp_path / "b.blf", tmp_path / "c.asc", CODEC)
+    write_frames(read_trace(tmp_path / "b.blf"), tmp_path / "c.asc", CODEC)
     assert compare_traces(frames, read_trace(tmp_path / "c.asc")).equal
 
 

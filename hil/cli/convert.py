@@ -7,9 +7,8 @@ import json
 import textwrap
 from pathlib import Path
 
-from hil.cli.pvs import axis_map
+from hil.cli.pvs import add_pvs_arguments
 from hil.errors import HilError, InputFileError
-from hil.pvs.layout import SENSORS, SIDES, AxisMap
 from hil.trace.formats import supported_formats_help
 
 
@@ -35,12 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     pvs = kinds.add_parser("pvs", help="a PVS dataset folder (see 'hil pvs --help')")
     pvs.add_argument("source", metavar="FOLDER", help="a PVS folder, e.g. 'PVS 9'")
-    pvs.add_argument("--side", choices=SIDES, default="left",
-                     help="which sensor network (default: %(default)s)")
-    pvs.add_argument("--sensor", choices=SENSORS, default="dashboard",
-                     help="which MPU-9250 of that side (default: %(default)s)")
-    pvs.add_argument("--axes", type=axis_map, default=AxisMap(), metavar="MAP",
-                     help="vehicle axes in sensor axes, e.g. 'x=-y,y=x,z=z' (default: identity)")
+    add_pvs_arguments(pvs)
 
     sim = kinds.add_parser("sim", help="a simulator run: a drive record (.npz) from 'hil sim', "
                            "or a scenario (built-in name or TOML file) simulated now")
@@ -103,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.canbus.codec import Codec
     from hil.canbus.contract import load_contract
     from hil.trace import convert
-    from hil.trace.formats import trace_format
+    from hil.trace.compare import compare_traces
+    from hil.trace.formats import read_trace, trace_format
 
     out = Path(args.out)
     trace_format(out)  # an unknown suffix fails before any work
@@ -113,7 +108,11 @@ def run(args: argparse.Namespace) -> int:
         trace_format(source)
         if source.resolve() == out.resolve():
             raise HilError(f"{out}: the output would overwrite its source")
-        frames, total, what = None, None, f"{source}"
+
+        def frames():  # type: ignore[no-untyped-def]
+            return read_trace(source)
+
+        total, what = None, str(source)
     else:
         if args.source_kind == "pvs":
             from hil.pvs.loader import load_pvs
@@ -126,20 +125,21 @@ def run(args: argparse.Namespace) -> int:
             record = _load_sim(args)
             start_s = 0.0 if args.start_s is None else args.start_s
             travel = convert.has_travel(record) and not args.no_travel
-        frames = convert.drive_frames(record, codec, start_s=start_s, travel=travel)
+
+        def frames():  # type: ignore[no-untyped-def]
+            return convert.drive_frames(record, codec, start_s=start_s, travel=travel)
+
         total = convert.drive_frame_count(record, codec, travel)
         what = f"{args.source} ({record.duration_s:.1f} s drive)"
     with tqdm(total=total, desc=f"convert -> {out.name}", unit="frame", unit_scale=True,
-              disable=None if not args.json else True) as bar:
-        if frames is None:
-            report = convert.convert_trace(args.source, out, codec, progress=bar.update)
-        else:
-            report = convert.write_frames(frames, out, codec, progress=bar.update)
+              disable=True if args.json else None) as bar:
+        report = convert.write_frames(frames(), out, codec, progress=bar.update)
     info = {"source": what, **report.as_dict()}
-    if args.verify:
-        info["verified"] = _verify(args, out, codec, record if frames is not None else None,
-                                   start_s if frames is not None else None, travel
-                                   if frames is not None else False)
+    if args.verify:  # read the file back: every frame as it was written
+        result = compare_traces(frames(), read_trace(out))
+        if not result.equal:
+            raise InputFileError(f"{out}: read back differs from what was written: {result}")
+        info["verified"] = str(result)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -150,17 +150,3 @@ def run(args: argparse.Namespace) -> int:
     if args.verify:
         print(f"verified    {info['verified']}")
     return 0
-
-
-def _verify(args, out: Path, codec, record, start_s, travel) -> str:  # type: ignore[no-untyped-def]
-    """Read ``out`` back and compare it frame by frame with what was written."""
-    from hil.trace import convert
-    from hil.trace.compare import compare_traces
-    from hil.trace.formats import read_trace
-
-    expected = (read_trace(args.source) if record is None
-                else convert.drive_frames(record, codec, start_s=start_s, travel=travel))
-    result = compare_traces(expected, read_trace(out))
-    if not result.equal:
-        raise InputFileError(f"{out}: read back differs from what was written: {result}")
-    return str(result)

@@ -19,6 +19,18 @@ def axis_map(text: str) -> AxisMap:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def add_pvs_arguments(p: argparse.ArgumentParser) -> None:
+    """Which side, sensor and axis map of a PVS folder to read (``hil pvs``, ``hil convert``)."""
+    p.add_argument("--side", choices=SIDES, default="left",
+                   help="which sensor network to read (default: %(default)s)")
+    p.add_argument("--sensor", choices=SENSORS, default="dashboard",
+                   help="which MPU-9250 of that side (default: %(default)s)")
+    p.add_argument("--axes", type=axis_map, default=AxisMap(), metavar="MAP",
+                   help="vehicle axes (ISO 8855: x forward, y left, z up) in sensor axes, e.g. "
+                   "'x=-y,y=x,z=z'; must be a rotation (default: identity, an assumption: "
+                   "check it against the mounting)")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "pvs", help="load a PVS dataset folder into a 500 Hz drive record and summarise it",
@@ -29,14 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "See docs/pvs.md.",
     )
     p.add_argument("folder", metavar="FOLDER", help="a PVS folder, e.g. 'PVS 9'")
-    p.add_argument("--side", choices=SIDES, default="left",
-                   help="which sensor network to read (default: %(default)s)")
-    p.add_argument("--sensor", choices=SENSORS, default="dashboard",
-                   help="which MPU-9250 of that side (default: %(default)s)")
-    p.add_argument("--axes", type=axis_map, default=AxisMap(), metavar="MAP",
-                   help="vehicle axes (ISO 8855: x forward, y left, z up) in sensor axes, e.g. "
-                   "'x=-y,y=x,z=z'; must be a rotation (default: identity, an assumption: "
-                   "check it against the mounting)")
+    add_pvs_arguments(p)
     p.add_argument("--out", metavar="FILE.npz", default=None,
                    help="save the drive record (load it with hil.drive.load_drive)")
     p.add_argument("--json", action="store_true", help="machine-readable output")

@@ -97,7 +97,9 @@ def run(args: argparse.Namespace) -> int:
     from hil.trace.player import Player, ReplayWindow
 
     fmt = trace_format(args.trace)
-    first = next(iter(read_trace(args.trace)), None)  # a bad file fails before the bus opens
+    frames = read_trace(args.trace)
+    first = next(frames, None)  # a bad file fails before the bus opens
+    frames.close()
     if first is None:
         raise HilError(f"{args.trace}: no frames")
     contract = load_contract(args.dbc)
@@ -156,4 +158,8 @@ def run(args: argparse.Namespace) -> int:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(json_safe(info), fh, indent=1)
             fh.write("\n")
-    return 0 if report.total_sent or report.interrupted else 1
+    if not report.total_sent and not report.interrupted:
+        print(f"hil replay: nothing sent: no frame of {args.trace} is in the window and passes "
+              "the filters", file=sys.stderr)
+        return 1
+    return 0

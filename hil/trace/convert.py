@@ -25,7 +25,7 @@ from hil.canbus.drive_frames import (
     travel_samples,
 )
 from hil.drive import DriveRecord
-from hil.trace.formats import open_writer, read_trace, trace_format
+from hil.trace.formats import open_writer, trace_format
 
 
 @dataclass
@@ -96,13 +96,6 @@ def drive_frames(record: DriveRecord, codec: Codec, *, start_s: float = 0.0,
     """The drive's sensor frames; ``travel`` None means: when the drive has it."""
     return sensor_frames(record, codec, start_s=start_s,
                          travel=has_travel(record) if travel is None else travel)
-
-
-def convert_trace(source: str | Path, out: str | Path, codec: Codec,
-                  progress: Callable[[int], None] | None = None) -> ConversionReport:
-    """One trace format into another, frame for frame (timestamps relative to the source's
-    start where the target format keeps only those)."""
-    return write_frames(read_trace(source), out, codec, progress)
 
 
 def _name(codec: Codec, msg: can.Message) -> str:

@@ -6,9 +6,10 @@ A recording (``hil record``) holds the sensor frames and the daemon's output. Fr
 * :func:`decode_trace` decodes every frame through the contract's codec; a frame that does
   not decode (bad CRC, unknown id, error frame, ...) is counted by kind and left out.
 * :func:`rebuild_drive` pairs ImuAccel and ImuRate into 500 Hz samples (same alive counter,
-  stamps within 1 ms), places them on the 2 ms grid by counter and time, fills a missing
-  sample linearly (longer runs too, but those are *gaps*: reported, and no row near one is
-  scored), and interpolates the wheel speeds onto the IMU's sample times. As for a PVS drive,
+  stamps within 16 ms), places them on the 2 ms grid by alive counter (the time step only
+  resolves counter wraps: a live bus delivers bursts), fills a missing sample linearly
+  (longer runs too, but those are *gaps*: reported, and no row near one is scored), and
+  interpolates the wheel speeds onto the IMU's sample times. As for a PVS drive,
   the truth is the IMU itself (heave = vertical specific force minus a centred moving mean).
 * :func:`prediction_cycles` rebuilds the daemon's cycles: PredHeave, PredPitch, PredRoll and
   PredStatus with one alive counter, consecutive in time, at the status frame's time.
