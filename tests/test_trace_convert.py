@@ -64,20 +64,23 @@ def test_a_pvs_drive_survives_every_format(tmp_path, pvs_drive, suffix):
     np.testing.assert_allclose(wheels, pvs_drive.wheel_speed_mps[::5], atol=0.005 + 1e-9)
 
 
-def test_a_simulated_run_carries_the_travel_sensor(tmp_path, sim_drive):
+@pytest.mark.parametrize("suffix", list(FORMATS))
+def test_a_simulated_run_carries_the_travel_sensor(tmp_path, sim_drive, suffix):
     frames = list(drive_frames(sim_drive, CODEC))  # travel: because the drive has it
     counts = decode_counts(frames, CODEC)
     assert counts == {"ImuAccel": 1500, "ImuRate": 1500, "WheelSpeeds": 300,
                       "SuspensionTravel": 600}
-    path = tmp_path / "sim.log"
+    path = tmp_path / f"sim{suffix}"
     write_trace(path, frames)
     back = load_trace(path)
-    assert compare_traces(frames, back).equal
+    result = compare_traces(frames, back)
+    assert result.equal, str(result)
     travel = [CODEC.decode(m) for m in back if m.arbitration_id == 0x0C0]
     got_mm = np.array([[d.values[s] for s in TRAVEL_SIGNALS] for d in travel])
     # Every 5 ms: on the 500 Hz samples at 0, 10, 20 ms..., between two of them at 5, 15 ms...
     t_s = np.array([m.timestamp for m in back if m.arbitration_id == 0x0C0])
-    np.testing.assert_allclose(t_s, 0.005 * np.arange(len(t_s)), atol=1e-9)
+    np.testing.assert_allclose(t_s - back[0].timestamp, 0.005 * np.arange(len(t_s)),
+                               atol=2e-6)  # the formats' resolution
     deflection_mm = sim_drive.extras["suspension_travel_m"] * 1e3
     want_mm = np.column_stack([np.interp(t_s, sim_drive.time_s, deflection_mm[:, w])
                                for w in range(4)])
