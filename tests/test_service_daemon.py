@@ -135,7 +135,10 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     # sample and speed (the incremental CWT equals the offline one to 1e-5).
     valid_cycles = [o for o in cycles if o.valid]
     rows = [o.newest_sample for o in valid_cycles]
-    assert rows == sorted(set(rows)) and rows[-1] == len(drive.time_s) - 1
+    # In order, to the last sample; a cycle that found no new sample (the sender stalled
+    # for a cycle on a busy machine, or the drive had ended before the stop) repeats one.
+    assert rows == sorted(rows) and rows[-1] == len(drive.time_s) - 1
+    assert len(set(rows)) >= 0.95 * len(rows)
     reference = offline_db(messages, codec, runner, rows, [o.speed_mps for o in valid_cycles])
     online = np.stack([o.energy_db for o in valid_cycles])
     np.testing.assert_allclose(online, reference, atol=1e-3)
