@@ -55,3 +55,18 @@ class LatencyHistogram:
                 "p50_s": self.percentile(50), "p90_s": self.percentile(90),
                 "p99_s": self.percentile(99), "p999_s": self.percentile(99.9),
                 "max_s": self.max_s if self.count else math.nan, "mean_s": self.mean_s}
+
+    def add(self, other: LatencyHistogram) -> None:
+        """Fold ``other``'s counts into this one (same bins)."""
+        self.counts += other.counts
+        self.count += other.count
+        self.total_s += other.total_s
+        self.min_s = min(self.min_s, other.min_s)
+        self.max_s = max(self.max_s, other.max_s)
+
+    def nonzero_bins(self) -> list[tuple[float, float, int]]:
+        """(low edge s, high edge s, count) of each bin with counts; the underflow bin
+        spans 0..1 µs and the overflow bin 10 s..max."""
+        edges = np.concatenate([[0.0], self.edges_s, [max(self.max_s, HIGH_S)]])
+        return [(float(edges[i]), float(edges[i + 1]), int(c))
+                for i, c in enumerate(self.counts) if c]

@@ -54,6 +54,18 @@ class DaemonConfig:
     duration_s: float | None = None
     #: One status line on stderr this often (0 = none).
     status_every_s: float = 5.0
+    #: The HTTP API and dashboard (service/api): address and port (0 = no API). Binding
+    #: anything but loopback is allowed but logged as a warning.
+    api_host: str = "127.0.0.1"
+    api_port: int = 8080
+    #: Bearer token of the mutating endpoints (model upload, rollback); None = the
+    #: HIL_API_TOKEN environment variable, and without either they are refused.
+    api_token: str | None = None
+    #: Where uploaded models are kept, and the largest upload accepted.
+    api_model_dir: str = "runs/models"
+    api_max_upload_mb: float = 64.0
+    #: Rate of the live stream (/stream) to each client.
+    api_stream_hz: float = 20.0
 
     @property
     def cycle_s(self) -> float:
@@ -68,7 +80,7 @@ class DaemonConfig:
 
 
 _POSITIVE = ("cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "reconnect_interval_s",
-             "phase_lock_margin_ms")
+             "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz")
 
 
 def _check_keys(values: dict[str, Any], source: str) -> None:
@@ -104,6 +116,9 @@ def validated(config: DaemonConfig, source: str) -> DaemonConfig:
     if not (config.status_every_s >= 0 and math.isfinite(config.status_every_s)):
         raise InputFileError(f"{source}: status_every_s must be a number >= 0, got "
                              f"{config.status_every_s!r}")
+    if not 0 <= config.api_port <= 65535:
+        raise InputFileError(f"{source}: api_port must be 0 (no API) to 65535, got "
+                             f"{config.api_port}")
     if config.threads < 1:
         raise InputFileError(f"{source}: threads must be at least 1, got {config.threads}")
     if config.backend not in BACKENDS:

@@ -36,7 +36,8 @@ from hil.ratekeeper import RateKeeper
 from service.config import DaemonConfig
 from service.frames import HEARTBEAT_MESSAGE, OutputEncoder, PredictorState
 from service.inputs import InputListener, InputStore
-from service.latency import StageLatencies
+from service.latency import RecentLatencies, StageLatencies
+from service.model_swap import LoadedModel, ModelSlot, onnx_sha256
 from service.predictor import CycleOutput, Predictor, StepConfig
 
 log = logging.getLogger("hil.run")
@@ -98,6 +99,8 @@ class Daemon:
             wheel_timeout_s=config.wheel_timeout_ms * 1e-3,
             degraded=runner.backend != "onnxruntime"), timer=timer)
         self.encoder = OutputEncoder(self.codec, model_version(runner), HORIZON_S * 1e3)
+        self.models = ModelSlot(LoadedModel(runner, runner.card_path, onnx_sha256(runner),
+                                            wall(), "start"))
         self.link = BusLink(open_bus or bus_factory(config, self.contract), self.clock,
                             self.listener.on_message_received, self.contract,
                             channel=config.channel,
@@ -105,6 +108,7 @@ class Daemon:
         self.bus_health = self.link.health
         self.frames_sent = self.link.sent
         self.latency = StageLatencies()
+        self.latency_recent = RecentLatencies()
         self.recent: deque[CycleOutput] = deque(maxlen=history)
         self.keeper: RateKeeper | None = None
         self.started = threading.Event()
@@ -115,6 +119,16 @@ class Daemon:
         self._ever_valid = False
         self._ages_s: deque[float] = deque(maxlen=PHASE_WINDOW_CYCLES)
         self.phase_shifts = 0
+        self.last_cycle_s: float | None = None  # when the last cycle ended (daemon clock)
+
+    @property
+    def start_s(self) -> float:
+        return self._start_s
+
+    @property
+    def newest_frame_s(self) -> float | None:
+        """When the newest input sample used so far reached the kernel (daemon clock)."""
+        return self._newest_frame_s
 
     # ------------------------------------------------------------------ loop
     def start(self) -> None:
@@ -146,6 +160,9 @@ class Daemon:
     def cycle(self) -> None:
         """One control cycle at the clock's now: step, encode, send."""
         start_s = self.clock.now()
+        swapped = self.models.take()  # a validated model, handed over between two cycles
+        if swapped is not None:
+            self._use(swapped)
         out = self.predictor.step(start_s, self.store.take())
         self.recent.append(out)
         self._ever_valid |= out.valid
@@ -168,6 +185,15 @@ class Daemon:
                 stages["input_age"] = start_s - self._newest_frame_s
                 stages["end_to_end"] = end_s - self._newest_frame_s
         self.latency.record(**stages)
+        self.latency_recent.record(end_s, **stages)
+        self.last_cycle_s = end_s
+
+    def _use(self, model: LoadedModel) -> None:
+        self.runner = model.runner
+        self.predictor.use_runner(model.runner)
+        self.encoder.model_version = model_version(model.runner) % 256
+        log.info("model %s (%s, ModelVersion 0x%02X) active from this cycle", model.sha256[:12],
+                 model.source, self.encoder.model_version)
 
     def _lock_phase(self, age_s: float) -> None:
         """Move the next deadlines earlier when even the freshest of the last cycles' inputs

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
 
 from hil.histogram import LatencyHistogram
@@ -32,6 +33,32 @@ class StageLatencies:
 
     def as_dict(self) -> dict[str, dict[str, float]]:
         return {name: hist.summary() for name, hist in self.stages.items()}
+
+
+class RecentLatencies:
+    """The stage histograms of the last ``window_s``, from buckets of ``bucket_s``: a
+    bucket is recorded into while current and dropped once it is older than the window,
+    so "the last minute" costs seven small histograms per stage, whatever the run's length."""
+
+    def __init__(self, window_s: float = 60.0, bucket_s: float = 10.0) -> None:
+        self.window_s, self.bucket_s = window_s, bucket_s
+        self._buckets: deque[tuple[float, StageLatencies]] = deque()
+
+    def record(self, now_s: float, **seconds: float) -> None:
+        if not self._buckets or now_s - self._buckets[-1][0] >= self.bucket_s:
+            self._buckets.append((now_s, StageLatencies()))
+            while self._buckets and now_s - self._buckets[0][0] > self.window_s + self.bucket_s:
+                self._buckets.popleft()
+        self._buckets[-1][1].record(**seconds)
+
+    def merged(self, now_s: float) -> StageLatencies:
+        """The stages over the buckets that began within the window before ``now_s``."""
+        out = StageLatencies()
+        for start_s, bucket in list(self._buckets):
+            if now_s - start_s <= self.window_s:
+                for name, hist in bucket.stages.items():
+                    out.stages[name].add(hist)
+        return out
 
 
 def stage_table(summaries: Mapping[str, Mapping[str, float | None]]) -> str:

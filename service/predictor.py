@@ -126,6 +126,15 @@ class Predictor:
         self._wheel_values: np.ndarray | None = None
         self._sample_index = -1
         self._has_gate = runner.has_gate
+        self.last_accel_mps2: np.ndarray | None = None
+
+    def use_runner(self, runner: ModelRunner) -> None:
+        """Run ``runner`` from the next step on (same feature config: the incremental CWT
+        and its window carry over; :mod:`service.model_swap` checks that)."""
+        if runner.features != self.runner.features:
+            raise ValueError("a swapped-in model must have the running feature config")
+        self.runner = runner
+        self._has_gate = runner.has_gate
 
     def restart_window(self) -> None:
         self.features.reset()
@@ -193,6 +202,7 @@ class Predictor:
         n = len(samples.accel_mps2)
         if n:
             self.features.push(samples.accel_mps2, samples.rate_radps)
+            self.last_accel_mps2 = samples.accel_mps2[-1]  # read by the API's live view
             self._sample_index += n
             self.counters.samples += n
             self.counters.samples_filled += samples.filled

@@ -48,6 +48,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="IMU silence that marks the prediction stale (default: 20)")
     cyc.add_argument("--wheel-timeout-ms", type=positive_float, default=None,
                      help="wheel-speed silence that marks it stale (default: 50)")
+    api = p.add_argument_group("HTTP API and dashboard")
+    api.add_argument("--api-port", type=int, default=None, metavar="PORT",
+                     help="serve the API and the dashboard on this port (default: 8080; 0 = "
+                     "no API)")
+    api.add_argument("--api-host", default=None, metavar="ADDR",
+                     help="address to listen on (default: 127.0.0.1; another one logs a "
+                     "warning)")
+    api.add_argument("--no-api", action="store_true", help="no HTTP API (same as --api-port 0)")
     out = p.add_argument_group("run and report")
     out.add_argument("--duration", dest="duration_s", type=positive_seconds, default=None,
                      help="stop after this long, e.g. 60s (default: until SIGINT/SIGTERM)")
@@ -67,10 +75,13 @@ def run(args: argparse.Namespace) -> int:
     from service.report import summary_dict
 
     keys = ("interface", "channel", "dbc", "kernel_filters", "model", "backend", "threads",
-            "cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "duration_s", "status_every_s")
+            "cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "duration_s", "status_every_s",
+            "api_port", "api_host")
     overrides = {k: getattr(args, k) for k in keys}
     if args.quiet:
         overrides["status_every_s"] = 0.0
+    if args.no_api:
+        overrides["api_port"] = 0
     config = load_config(args.config).with_overrides(overrides)
     with node_session("hil.run", "hil run") as stop:
         runner = open_runner(config)
@@ -78,10 +89,31 @@ def run(args: argparse.Namespace) -> int:
         print(f"hil run: {config.interface} {config.channel}, model {runner.card_path} "
               f"({runner.backend}, {runner.threads} thread(s)), cycle {config.cycle_ms:g} ms",
               file=sys.stderr)
-        daemon.run(stop)
+        api = start_api(daemon, config)
+        try:
+            daemon.run(stop)
+        finally:
+            if api is not None:
+                api.stop()
     print(daemon.summary())
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(summary_dict(daemon), fh, indent=1)
             fh.write("\n")
     return 0
+
+
+def start_api(daemon, config):  # type: ignore[no-untyped-def]
+    """The HTTP API beside the daemon (None with api_port 0)."""
+    if not config.api_port:
+        return None
+    from pathlib import Path
+
+    from service.api.server import ApiServer
+
+    daemon.models.store_dir = Path(config.api_model_dir)
+    daemon.models.max_upload_bytes = int(config.api_max_upload_mb * 1024 * 1024)
+    api = ApiServer(daemon, config.api_host, config.api_port, config.api_token,
+                    stream_hz=config.api_stream_hz)
+    api.start()
+    return api

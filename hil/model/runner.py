@@ -60,6 +60,12 @@ class ModelRunner:
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
+    def input_shapes(self) -> dict[str, tuple[int | str, ...]]:
+        """The ONNX graph's inputs and their shapes (a symbolic axis is its name)."""
+        if self._session is None:
+            return {}
+        return {i.name: tuple(i.shape) for i in self._session.get_inputs()}
+
     def predict(self, x: np.ndarray, speed_mps: np.ndarray, energy: np.ndarray) -> np.ndarray:
         """(B, 12) float32 from x (B, 3, S, T) maps or (B, 3, L) raw windows, speed (B,)
         and the gate's input energy (B, 3)."""

@@ -1,0 +1,1 @@
+"""The daemon's HTTP API and live dashboard (FastAPI, served by uvicorn in the daemon's process)."""

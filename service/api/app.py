@@ -1,0 +1,133 @@
+"""The daemon's HTTP API and dashboard (FastAPI). It runs in the daemon's process on its own
+thread (:mod:`service.api.server`) and never touches the cycle: reads copy, and a model
+upload is validated here and handed to the cycle as one reference (:mod:`service.model_swap`).
+
+Mutating endpoints need ``Authorization: Bearer <token>``; with no token configured they are
+refused (403), with a missing or wrong one 401 (compared in constant time). The token never
+appears in a log line or a response.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+from fastapi import Depends, FastAPI, File, Header, HTTPException, UploadFile
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+
+from hil.jsonsafe import json_safe
+from service.api import views
+from service.api.metrics import CONTENT_TYPE, metrics_text
+from service.model_swap import ModelRejected
+
+if TYPE_CHECKING:
+    from service.daemon import Daemon
+
+STATIC = Path(str(resources.files("service.api") / "static"))
+
+
+def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) -> FastAPI:
+    app = FastAPI(
+        title="PI-GCNN HIL daemon",
+        summary="Health, latency statistics, Prometheus metrics, safe model swapping and a "
+        "live stream of the predictor running on the CAN bus.",
+        version="1",
+    )
+
+    def require_token(authorization: Annotated[str | None, Header()] = None) -> None:
+        if not token:
+            raise HTTPException(403, "model changes are disabled: no API token is configured "
+                                "(api_token in the daemon config, or HIL_API_TOKEN)")
+        given = (authorization or "").removeprefix("Bearer ").strip()
+        if not authorization or not hmac.compare_digest(given.encode(), token.encode()):
+            raise HTTPException(401, "missing or wrong bearer token",
+                                headers={"WWW-Authenticate": "Bearer"})
+
+    @app.get("/health", summary="liveness and readiness, with the reason for each check")
+    def get_health() -> JSONResponse:
+        ready, body = views.health(daemon)
+        return JSONResponse(body, status_code=200 if ready else 503)
+
+    @app.get("/stats", summary="cycles, missed cycles, per-stage latency (since start and "
+             "the last minute), frames in/out, decode errors, bus load, input age")
+    def get_stats(histograms: bool = True) -> dict[str, Any]:
+        return json_safe(views.stats(daemon, histograms=histograms))
+
+    @app.get("/metrics", summary="the same in Prometheus text format",
+             response_class=Response)
+    def get_metrics() -> Response:
+        return Response(metrics_text(daemon), media_type=CONTENT_TYPE)
+
+    @app.get("/model", summary="the active model's card, the previous one, and one "
+             "waiting for the next cycle")
+    def get_model() -> dict[str, Any]:
+        slot = daemon.models
+        return {"active": slot.active.describe(),
+                "previous": slot.previous.describe() if slot.previous else None,
+                "pending": slot.pending.describe() if slot.pending else None,
+                "swaps": slot.swaps, "rejected": slot.rejected}
+
+    @app.post("/model", status_code=202, dependencies=[Depends(require_token)],
+              summary="upload a model (its card model.json and the ONNX graph it names); "
+              "validated here, swapped in at the next cycle boundary",
+              responses={400: {"description": "the model failed validation"},
+                         413: {"description": "over the upload limit"}})
+    async def post_model(card: Annotated[UploadFile, File(description="model.json")],
+                         onnx: Annotated[UploadFile, File(description="model.onnx")]
+                         ) -> dict[str, Any]:
+        limit = daemon.models.max_upload_bytes
+        card_bytes = await card.read(limit + 1)
+        onnx_bytes = await onnx.read(limit + 1)
+        if len(card_bytes) + len(onnx_bytes) > limit:
+            raise HTTPException(413, f"upload over the limit of {limit} bytes")
+        try:
+            model = await asyncio.to_thread(daemon.models.install_upload, card_bytes,
+                                            onnx_bytes, threads=daemon.config.threads)
+        except ModelRejected as exc:
+            raise HTTPException(400, f"model rejected: {exc}") from None
+        return {"accepted": model.describe(),
+                "note": "validated; it becomes active at the start of the next cycle"}
+
+    @app.post("/model/rollback", status_code=202, dependencies=[Depends(require_token)],
+              summary="back to the previous model, at the next cycle boundary",
+              responses={409: {"description": "there is no previous model"}})
+    def post_rollback() -> dict[str, Any]:
+        try:
+            model = daemon.models.request_rollback()
+        except ModelRejected as exc:
+            raise HTTPException(409, str(exc)) from None
+        return {"accepted": model.describe()}
+
+    @app.get("/stream", summary="server-sent events: the latest cycle at the display rate",
+             response_class=StreamingResponse)
+    async def get_stream() -> StreamingResponse:
+        period_s = 1.0 / stream_hz
+
+        async def events():  # type: ignore[no-untyped-def]
+            while True:  # a slow client only slows its own generator
+                yield f"data: {json.dumps(json_safe(views.latest(daemon)))}\n\n"
+                await asyncio.sleep(period_s)
+
+        return StreamingResponse(events(), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-store"})
+
+    @app.get("/latest", summary="the latest cycle once (what /stream sends)")
+    def get_latest() -> dict[str, Any]:
+        return json_safe(views.latest(daemon))
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> FileResponse:
+        return FileResponse(STATIC / "index.html")
+
+    @app.get("/static/{name}", include_in_schema=False)
+    def static(name: str) -> FileResponse:
+        path = (STATIC / name).resolve()
+        if path.parent != STATIC.resolve() or not path.is_file():
+            raise HTTPException(404, "no such file")
+        return FileResponse(path)
+
+    return app
