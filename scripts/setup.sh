@@ -1,19 +1,22 @@
 #!/usr/bin/env bash
 # Idempotent set-up on a Debian/Ubuntu machine with Python 3.11: the virtual environment in
 # .venv with the package and its dev tools, and with --vm the packages the vcan VM harness
-# needs (QEMU, a stock kernel with the vcan module, can-utils, virtme-ng).
-#   scripts/setup.sh [--vm] [--host-can]
+# needs (QEMU, a stock kernel with the vcan module, can-utils, virtme-ng), and with --browser
+# Debian's Chromium for the dashboard's browser test (driven by Playwright, from the dev extra).
+#   scripts/setup.sh [--vm] [--host-can] [--browser]
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${HIL_VENV:-$ROOT/.venv}"
 WITH_VM=0
 HOST_CAN=0
+BROWSER=0
 for arg in "$@"; do
   case "$arg" in
     --vm) WITH_VM=1 ;;
     --host-can) HOST_CAN=1 ;;
-    *) echo "setup.sh: unknown option $arg (use --vm, --host-can)" >&2; exit 2 ;;
+    --browser) BROWSER=1 ;;
+    *) echo "setup.sh: unknown option $arg (use --vm, --host-can, --browser)" >&2; exit 2 ;;
   esac
 done
 LOG="$(mktemp -t hil-setup.XXXXXX.log)"
@@ -91,5 +94,9 @@ if [[ $WITH_VM -eq 1 ]]; then
     apt-cache show "$kernel_pkg" >/dev/null 2>&1 || kernel_pkg=linux-image-generic  # Ubuntu
   fi
   apt_install qemu-system-x86 "$kernel_pkg" kmod can-utils iproute2 busybox-static
+fi
+if [[ $BROWSER -eq 1 ]]; then
+  # Playwright's own browser download cannot work offline: it drives this one instead.
+  apt_install chromium
 fi
 say "ready: $VENV"

@@ -24,10 +24,10 @@ if [[ "$MODE" == auto ]]; then
   if host_has_can; then MODE=host; else MODE=vm; fi
 fi
 case "$MODE" in
-  host) SETUP_ARGS=(--host-can) ;;
-  vm) SETUP_ARGS=(--vm) ;;
+  host) SETUP_ARGS=(--host-can --browser) ;;
+  vm) SETUP_ARGS=(--vm --browser) ;;
   off)
-    SETUP_ARGS=()
+    SETUP_ARGS=(--browser)
     if [[ "${CI:-}" == true ]]; then echo "test.sh: HIL_VCAN=off is not allowed in CI" >&2; exit 2; fi ;;
   *) echo "test.sh: HIL_VCAN must be auto, host, vm or off (got $MODE)" >&2; exit 2 ;;
 esac
@@ -41,7 +41,7 @@ t=$(now)
 echo "== lint: ruff check"
 "$VENV/bin/ruff" check . || STATUS=1
 echo "== host tests"
-"$VENV/bin/python" -m pytest -m "not vcan" --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
+HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan" --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
 T_HOST=$(since "$t")
 
 T_BOOT=0; T_VCAN=0; VCAN_WHERE="$MODE"
