@@ -19,6 +19,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -72,6 +73,19 @@ def bus_factory(config: DaemonConfig, contract: BusContract) -> Callable[[], can
     return lambda: make_bus(config.interface, config.channel, can_filters=filters)
 
 
+@dataclass
+class SwapRecord:
+    """A model swap as the cycle saw it: which cycle, how long that cycle took (start to
+    its frames sent), and the missed-deadline count before it and after it."""
+
+    cycle: int
+    model: str
+    source: str
+    cycle_s: float
+    missed_before: int
+    missed_after: int | None = None
+
+
 class Daemon:
     def __init__(self, config: DaemonConfig, runner: ModelRunner, *,
                  open_bus: Callable[[], can.BusABC] | None = None,
@@ -120,6 +134,7 @@ class Daemon:
         self._ages_s: deque[float] = deque(maxlen=PHASE_WINDOW_CYCLES)
         self.phase_shifts = 0
         self.last_cycle_s: float | None = None  # when the last cycle ended (daemon clock)
+        self.swap_log: list[SwapRecord] = []
 
     @property
     def start_s(self) -> float:
@@ -160,6 +175,9 @@ class Daemon:
     def cycle(self) -> None:
         """One control cycle at the clock's now: step, encode, send."""
         start_s = self.clock.now()
+        t_start = self.timer()
+        if self.swap_log and self.swap_log[-1].missed_after is None and self.keeper:
+            self.swap_log[-1].missed_after = self.keeper.missed_total
         swapped = self.models.take()  # a validated model, handed over between two cycles
         if swapped is not None:
             self._use(swapped)
@@ -186,6 +204,10 @@ class Daemon:
                 stages["end_to_end"] = end_s - self._newest_frame_s
         self.latency.record(**stages)
         self.latency_recent.record(end_s, **stages)
+        if swapped is not None:
+            self.swap_log.append(SwapRecord(
+                self.predictor.counters.cycles, swapped.sha256[:12], swapped.source,
+                self.timer() - t_start, self.keeper.missed_total if self.keeper else 0))
         self.last_cycle_s = end_s
 
     def _use(self, model: LoadedModel) -> None:

@@ -4,6 +4,7 @@ fed a simulated drive's sensor frames, and FastAPI's test client on its app."""
 from __future__ import annotations
 
 import itertools
+import sys
 import threading
 import time
 
@@ -18,6 +19,7 @@ from hil.canbus.drive_frames import sensor_frames
 from hil.clock import MonotonicClock
 from hil.trace.player import Player
 from service.api.app import create_app
+from service.api.server import SWITCH_INTERVAL_S
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from tests.onnx_models import card_for, constant_model, pickle_payload
@@ -54,6 +56,9 @@ class Running:
             self.sensors, lambda: frames, MonotonicClock(), spin_s=0.0).run)
         self.player.start()
         self.client = TestClient(create_app(self.daemon, token=token))
+        # As ApiServer does in hil run: the API thread yields the GIL within 0.5 ms.
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
 
     def wait_valid(self, timeout_s: float = 10.0) -> None:
         end = time.monotonic() + timeout_s
@@ -64,6 +69,7 @@ class Running:
         raise AssertionError("the daemon never became valid")
 
     def close(self) -> None:
+        sys.setswitchinterval(self._switch)
         self.player.join(30)
         self.stop.set()
         self.thread.join(30)
@@ -186,3 +192,38 @@ def test_the_openapi_schema_documents_every_endpoint(frames, tmp_path):
         assert r.client.get("/docs").status_code == 200
     finally:
         r.close()
+
+
+@pytest.mark.slow
+def test_repeated_swaps_under_load_miss_no_cycle(running):
+    """Ten swaps (upload, rollback, upload, ...) through the API while the daemon runs in
+    real time on the sensor traffic and /stats is polled: each swap lands at a cycle start,
+    that cycle finishes inside its period, and no deadline is missed across it."""
+    client = running.client
+    running.wait_valid()
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    d = running.daemon
+    for k in range(10):
+        if k % 2 == 0:
+            graph = constant_model(1.0 + 0.1 * k)
+            resp = client.post("/model", headers=headers,
+                               files={"card": ("model.json", card_for(graph)),
+                                      "onnx": ("model.onnx", graph)})
+        else:
+            resp = client.post("/model/rollback", headers=headers)
+        assert resp.status_code == 202, resp.text
+        end = time.monotonic() + 5
+        while d.models.swaps < k + 1 and time.monotonic() < end:
+            client.get("/stats")  # the API busy meanwhile, at the stream's 20 Hz
+            time.sleep(0.05)
+        assert d.models.swaps == k + 1
+    time.sleep(0.05)  # the cycle after the last swap fills in its missed count
+    assert len(d.swap_log) == 10
+    for rec in d.swap_log:
+        assert rec.cycle_s < d.config.cycle_s, rec
+        assert rec.missed_after == rec.missed_before, rec
+    work = {k: d.latency.stages[k].percentile(99) for k in ("feature", "inference", "encode",
+                                                                  "send")}
+    print("swap cycles (ms):", [round(r.cycle_s * 1e3, 2) for r in d.swap_log],
+          "missed during the run:", d.keeper.missed_total, "of", d.predictor.counters.cycles,
+          "p99 per stage (ms):", {k: round(v * 1e3, 3) for k, v in work.items()})

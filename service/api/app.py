@@ -47,7 +47,8 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
             raise HTTPException(401, "missing or wrong bearer token",
                                 headers={"WWW-Authenticate": "Bearer"})
 
-    @app.get("/health", summary="liveness and readiness, with the reason for each check")
+    @app.get("/health", summary="liveness and readiness, with the reason for each check",
+             responses={503: {"description": "alive but not ready: the checks say why"}})
     def get_health() -> JSONResponse:
         ready, body = views.health(daemon)
         return JSONResponse(body, status_code=200 if ready else 503)
