@@ -54,6 +54,10 @@ class DaemonConfig:
     duration_s: float | None = None
     #: One status line on stderr this often (0 = none).
     status_every_s: float = 5.0
+    #: Online scoring: each prediction against the stream's own band energy 0.5 s later,
+    #: over this long a window; a mean Pearson R below ``drift_min_r`` is a drift warning.
+    score_window_s: float = 60.0
+    drift_min_r: float = 0.3
     #: The HTTP API and dashboard (service/api): address and port (0 = no API). Binding
     #: anything but loopback is allowed but logged as a warning.
     api_host: str = "127.0.0.1"
@@ -80,7 +84,7 @@ class DaemonConfig:
 
 
 _POSITIVE = ("cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "reconnect_interval_s",
-             "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz")
+             "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz", "score_window_s")
 
 
 def _check_keys(values: dict[str, Any], source: str) -> None:

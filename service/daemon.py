@@ -40,6 +40,7 @@ from service.inputs import InputListener, InputStore
 from service.latency import RecentLatencies, StageLatencies
 from service.model_swap import LoadedModel, ModelSlot, onnx_sha256
 from service.predictor import CycleOutput, Predictor, StepConfig
+from service.scoring import OnlineScorer, ScoreConfig
 
 log = logging.getLogger("hil.run")
 
@@ -135,6 +136,9 @@ class Daemon:
         self.phase_shifts = 0
         self.last_cycle_s: float | None = None  # when the last cycle ended (daemon clock)
         self.swap_log: list[SwapRecord] = []
+        self.scorer = OnlineScorer(runner.features, config.cycle_s, ScoreConfig(
+            window_s=config.score_window_s, drift_min_r=config.drift_min_r))
+        self._restarts_seen = 0
 
     @property
     def start_s(self) -> float:
@@ -204,11 +208,25 @@ class Daemon:
                 stages["end_to_end"] = end_s - self._newest_frame_s
         self.latency.record(**stages)
         self.latency_recent.record(end_s, **stages)
+        self._score(out)
         if swapped is not None:
             self.swap_log.append(SwapRecord(
                 self.predictor.counters.cycles, swapped.sha256[:12], swapped.source,
                 self.timer() - t_start, self.keeper.missed_total if self.keeper else 0))
         self.last_cycle_s = end_s
+
+    def _score(self, out: CycleOutput) -> None:
+        """Feed the online scorer (after the frames are sent: off the critical path)."""
+        p = self.predictor
+        if p.counters.window_restarts != self._restarts_seen:
+            self._restarts_seen = p.counters.window_restarts
+            self.scorer.reset()
+        if out.samples_new and p.features.ready and out.newest_sample >= 0:
+            n = min(out.samples_new, p.features.span_samples)
+            self.scorer.push_band_power(out.newest_sample, p.features.band_power_newest(n))
+        if out.valid and p.last_y is not None:
+            self.scorer.add_prediction(out.newest_sample, out.now_s, p.last_y)
+        self.scorer.mature()
 
     def _use(self, model: LoadedModel) -> None:
         self.runner = model.runner

@@ -127,6 +127,8 @@ class Predictor:
         self._sample_index = -1
         self._has_gate = runner.has_gate
         self.last_accel_mps2: np.ndarray | None = None
+        self.last_y: np.ndarray | None = None
+        self.last_inputs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def use_runner(self, runner: ModelRunner) -> None:
         """Run ``runner`` from the next step on (same feature config: the incremental CWT
@@ -211,12 +213,14 @@ class Predictor:
         maps, energy = self.features.maps()
         speed = np.array([speed_mps], dtype=np.float32)
         gate = None
+        self.last_inputs = (maps, speed, energy)  # for a shadow model, off the critical path
         if self._has_gate:
             y, g = self.runner.predict_with_gate(maps, speed, energy)
             gate = float(np.clip(g[0], 0.0, 1.0))
         else:
             y = self.runner.predict(maps, speed, energy)
-        energy_si = from_model_space(np.asarray(y[0], dtype=np.float64).reshape(3, 4))
+        self.last_y = np.asarray(y[0], dtype=np.float64)  # model space, for online scoring
+        energy_si = from_model_space(self.last_y.reshape(3, 4))
         with np.errstate(divide="ignore"):
             db = 10.0 * np.log10(energy_si)
         clamped = np.clip(np.nan_to_num(db, nan=DB_MIN, neginf=DB_MIN), DB_MIN, DB_MAX)

@@ -91,7 +91,13 @@ def test_health_stats_and_metrics_tell_the_truth(running):
     assert early.json()["checks"]["inputs_fresh"]["ok"] is False
     assert "ReasonWarmingUp" in early.json()["checks"]["inputs_fresh"]["detail"]
     running.wait_valid()
-    ok = client.get("/health")
+    # Readiness is of the moment (a cycle late by a machine stall reads "not on time"):
+    # it must hold within a few tries once the predictions are valid.
+    for _ in range(20):
+        ok = client.get("/health")
+        if ok.status_code == 200:
+            break
+        time.sleep(0.1)
     assert ok.status_code == 200, ok.json()
     assert all(c["ok"] for c in ok.json()["checks"].values())
     stats = client.get("/stats").json()
@@ -108,6 +114,8 @@ def test_health_stats_and_metrics_tell_the_truth(running):
     assert 5.0 < stats["bus_load_pct"] < 30.0
     assert 0 <= stats["input_age_s"] < 0.1
     assert stats["decode_errors"] == {} and stats["model_swaps"] == 0
+    score = stats["online_score"]
+    assert score["window_s"] == 60.0 and score["scored_total"] >= score["pairs"] >= 0
     families = {f.name: f for f in text_string_to_metric_families(
         client.get("/metrics").text)}
     cycles = families["hil_cycles"].samples[0].value

@@ -83,7 +83,7 @@ def test_dashboard_updates_live_and_swaps_a_model_from_the_page(tmp_path):
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.goto(url)
             # Six uPlot charts, fed by the stream and redrawn as it arrives.
-            page.wait_for_function("document.querySelectorAll('.uplot').length === 6")
+            page.wait_for_function("document.querySelectorAll('.uplot').length === 7")
             page.wait_for_function(
                 "window.hilDashboard.updates > 40 && window.hilDashboard.draws > 10 && "
                 "window.hilDashboard.last && window.hilDashboard.last.valid", timeout=30_000)

@@ -19,6 +19,7 @@ import numpy as np
 
 from hil.model.features import (
     FeatureConfig,
+    band_sums,
     gravity_window_samples,
     heave_from_imu,
     longest_kernel,
@@ -79,6 +80,19 @@ class IncrementalFeatures:
         newest = self.samples - 1
         cols = newest - np.arange(cfg.n_columns)[::-1] * cfg.column_step
         return self._power[:, :, cols % self._span]
+
+    def band_power_newest(self, n: int) -> np.ndarray:
+        """(n, C, 4) band power of the newest ``n`` samples' columns (feature units², the
+        band sums :func:`hil.model.features.band_sums` gives offline); n at most the ring's
+        span, and only once :attr:`ready`."""
+        if not 0 < n <= self._span or not self.ready:
+            raise ValueError(f"n must be 1..{self._span} on a ready window, got {n}")
+        slots = (self.samples - n + np.arange(n)) % self._span
+        return band_sums(self._power[:, :, slots], self.config)
+
+    @property
+    def span_samples(self) -> int:
+        return self._span
 
     def maps(self) -> tuple[np.ndarray, np.ndarray]:
         """The model inputs for "now": (maps (1, C, S, T), energy (1, C)), as

@@ -59,6 +59,19 @@ class DaemonCollector:
         yield CounterMetricFamily("hil_model_swaps", "models swapped in", value=s["model_swaps"])
         yield GaugeMetricFamily("hil_model_version", "ModelVersion of the active model",
                                 value=float(d.encoder.model_version))
+        score = s["online_score"]
+        if score["pearson_r"] is not None:
+            r = GaugeMetricFamily("hil_online_pearson_r", "prediction vs the stream's band "
+                                  "energy 0.5 s later, over the score window", labels=["channel"])
+            mae = GaugeMetricFamily("hil_online_mae", "mean absolute error, log(1+E), over the "
+                                    "score window", labels=["channel"])
+            for ch, v in score["pearson_r"].items():
+                r.add_metric([ch], v)
+                mae.add_metric([ch], score["mae"][ch])
+            yield r
+            yield mae
+        yield GaugeMetricFamily("hil_drift_warning", "1 when the mean online R is below the "
+                                "configured level", value=float(bool(score["drift"])))
         fam = HistogramMetricFamily("hil_stage_latency_seconds",
                                     "per-stage latency of the cycle since start",
                                     labels=["stage"])

@@ -108,6 +108,7 @@ def stats(daemon: Daemon, histograms: bool = True) -> dict[str, Any]:
                 "reopens": daemon.bus_health.reopens,
                 "errors": copy_counts(daemon.bus_health.errors)},
         "input_age_s": None if newest is None else now_s - newest,
+        "online_score": daemon.scorer.score(now_s),
         "model_swaps": daemon.models.swaps,
         "models_rejected": daemon.models.rejected,
         "wall_time_unix_s": time.time(),

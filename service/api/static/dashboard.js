@@ -50,6 +50,18 @@ const latencyPlot = new uPlot({
            paths: uPlot.paths.bars({ size: [0.9, 40] }) }],
 }, [[], []], latencyEl);
 
+const scoreEl = document.getElementById("plot-score");
+const CHANNEL_LABELS = ["H0-3", "H3-8", "H8-15", "H15-20", "P0-3", "P3-8", "P8-15", "P15-20",
+                        "R0-3", "R3-8", "R8-15", "R15-20"];
+const scorePlot = new uPlot({
+  width: width(scoreEl), height: 170, legend: { live: false },
+  scales: { x: { time: false }, y: { range: [-1, 1] } },
+  axes: [{ label: "channel", values: (u, ticks) => ticks.map((t) => CHANNEL_LABELS[t] ?? "") },
+         { label: "R" }],
+  series: [{ label: "channel" }, { label: "R", stroke: "#2ca02c", fill: "rgba(44,160,44,0.3)",
+           paths: uPlot.paths.bars({ size: [0.7, 30] }) }],
+}, [[], []], scoreEl);
+
 let dirty = false;
 function draw() {
   if (!dirty) return;
@@ -104,6 +116,14 @@ async function pollStats() {
     const bins = stats.latency_since_start.end_to_end.histogram || [];
     const mid = bins.map((b) => 1e3 * Math.sqrt(Math.max(b.ge_s, 1e-7) * b.le_s));
     latencyPlot.setData([mid, bins.map((b) => b.count)]);
+    const score = stats.online_score;
+    if (score && score.pearson_r) {
+      scorePlot.setData([CHANNEL_LABELS.map((_, i) => i), Object.values(score.pearson_r)]);
+    }
+    const drift = document.getElementById("drift");
+    drift.textContent = !score || score.drift === null ? `scoring (${score ? score.pairs : 0} pairs)`
+      : score.drift ? `DRIFT: mean R ${score.mean_r.toFixed(2)} < ${score.drift_min_r}` : `mean R ${score.mean_r.toFixed(2)}`;
+    drift.className = "chip" + (score && score.drift ? " bad" : score && score.drift === false ? " ok" : "");
     state.stats = stats;
   } catch (e) { /* the next poll tries again */ }
   try {
