@@ -58,6 +58,8 @@ class DaemonConfig:
     #: over this long a window; a mean Pearson R below ``drift_min_r`` is a drift warning.
     score_window_s: float = 60.0
     drift_min_r: float = 0.3
+    #: A shadow model is promoted only when its p99 latency fits this budget.
+    shadow_max_p99_ms: float = 5.0
     #: The HTTP API and dashboard (service/api): address and port (0 = no API). Binding
     #: anything but loopback is allowed but logged as a warning.
     api_host: str = "127.0.0.1"
@@ -84,7 +86,8 @@ class DaemonConfig:
 
 
 _POSITIVE = ("cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "reconnect_interval_s",
-             "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz", "score_window_s")
+             "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz", "score_window_s",
+             "shadow_max_p99_ms")
 
 
 def _check_keys(values: dict[str, Any], source: str) -> None:

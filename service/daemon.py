@@ -38,9 +38,10 @@ from service.config import DaemonConfig
 from service.frames import HEARTBEAT_MESSAGE, OutputEncoder, PredictorState
 from service.inputs import InputListener, InputStore
 from service.latency import RecentLatencies, StageLatencies
-from service.model_swap import LoadedModel, ModelSlot, onnx_sha256
+from service.model_swap import LoadedModel, ModelRejected, ModelSlot, onnx_sha256
 from service.predictor import CycleOutput, Predictor, StepConfig
 from service.scoring import OnlineScorer, ScoreConfig
+from service.shadow import ShadowRunner
 
 log = logging.getLogger("hil.run")
 
@@ -139,6 +140,10 @@ class Daemon:
         self.scorer = OnlineScorer(runner.features, config.cycle_s, ScoreConfig(
             window_s=config.score_window_s, drift_min_r=config.drift_min_r))
         self._restarts_seen = 0
+        #: The shadow model, replaced by the cycle thread from this one-slot inbox (None in
+        #: it: no shadow), so the scorer is only ever touched on the cycle thread.
+        self.shadow: ShadowRunner | None = None
+        self._shadow_inbox: deque[ShadowRunner | None] = deque(maxlen=1)
 
     @property
     def start_s(self) -> float:
@@ -185,6 +190,8 @@ class Daemon:
         swapped = self.models.take()  # a validated model, handed over between two cycles
         if swapped is not None:
             self._use(swapped)
+        if self._shadow_inbox:
+            self._take_shadow(self._shadow_inbox.popleft())
         out = self.predictor.step(start_s, self.store.take())
         self.recent.append(out)
         self._ever_valid |= out.valid
@@ -209,6 +216,8 @@ class Daemon:
         self.latency.record(**stages)
         self.latency_recent.record(end_s, **stages)
         self._score(out)
+        if self.shadow is not None and out.valid and self.predictor.last_inputs is not None:
+            self.shadow.offer(out.newest_sample, out.now_s, self.predictor.last_inputs)
         if swapped is not None:
             self.swap_log.append(SwapRecord(
                 self.predictor.counters.cycles, swapped.sha256[:12], swapped.source,
@@ -226,7 +235,45 @@ class Daemon:
             self.scorer.push_band_power(out.newest_sample, p.features.band_power_newest(n))
         if out.valid and p.last_y is not None:
             self.scorer.add_prediction(out.newest_sample, out.now_s, p.last_y)
+        if self.shadow is not None:
+            results = self.shadow.results
+            while results:
+                k, t_s, y = results.popleft()
+                self.scorer.add_prediction(k, t_s, y, label="shadow")
         self.scorer.mature()
+
+    # ---------------------------------------------------------------- shadow
+    def set_shadow(self, model: LoadedModel | None) -> ShadowRunner | None:
+        """Run ``model`` as the shadow from the next cycle on (None: stop the shadow); any
+        thread."""
+        runner = ShadowRunner(model) if model is not None else None
+        self._shadow_inbox.append(runner)
+        return runner
+
+    def _take_shadow(self, runner: ShadowRunner | None) -> None:
+        if self.shadow is not None:
+            self.shadow.stop(wait=False)
+        self.shadow = runner
+        self.scorer.forget("shadow")
+
+    def promote_shadow(self, max_p99_s: float, min_runs: int = 100) -> LoadedModel:
+        """Queue the shadow as the next active model, unless its latency does not fit."""
+        shadow = self.shadow
+        if shadow is None:
+            raise ModelRejected("no shadow model is running")
+        lat = shadow.latency
+        if lat.count < min_runs:
+            raise ModelRejected(f"the shadow has run {lat.count} times; promotion needs "
+                                f"{min_runs} to judge its latency")
+        p99 = lat.percentile(99)
+        if p99 > max_p99_s:
+            raise ModelRejected(f"the shadow's p99 latency {p99 * 1e3:.2f} ms does not fit the "
+                                f"budget of {max_p99_s * 1e3:.2f} ms")
+        model = shadow.model
+        self.models.request(LoadedModel(model.runner, model.card_path, model.sha256,
+                                        time.time(), "promoted", p99))
+        self.set_shadow(None)
+        return model
 
     def _use(self, model: LoadedModel) -> None:
         self.runner = model.runner

@@ -136,8 +136,19 @@ class ModelSlot:
     # ----------------------------------------------------------- API side (any thread)
     def install_upload(self, card_bytes: bytes, onnx_bytes: bytes, *, threads: int = 1
                        ) -> LoadedModel:
-        """Write an uploaded card and graph under our own names, validate, and queue it.
-        Nothing from the request names a path."""
+        """Validate an uploaded card and graph and queue it for the next cycle."""
+        model = self.prepare_upload(card_bytes, onnx_bytes, threads=threads)
+        self._pending.append(model)  # replaces one still waiting
+        return model
+
+    def request(self, model: LoadedModel) -> None:
+        """Queue an already validated model (a promoted shadow) for the next cycle."""
+        self._pending.append(model)
+
+    def prepare_upload(self, card_bytes: bytes, onnx_bytes: bytes, *, threads: int = 1,
+                       source: str = "upload") -> LoadedModel:
+        """Write an uploaded card and graph under our own names and validate them; nothing
+        from the request names a path. The model is not queued."""
         if len(card_bytes) + len(onnx_bytes) > self.max_upload_bytes:
             raise ModelRejected(f"upload of {len(card_bytes) + len(onnx_bytes)} bytes is over "
                                 f"the limit of {self.max_upload_bytes}")
@@ -174,10 +185,7 @@ class ModelSlot:
                 self.rejected += 1
                 raise
             runner.card_path = final / "model.json"
-            model = LoadedModel(runner, final / "model.json", digest, time.time(), "upload",
-                                p99)
-            self._pending.append(model)  # replaces one still waiting
-            return model
+            return LoadedModel(runner, final / "model.json", digest, time.time(), source, p99)
 
     def request_rollback(self) -> LoadedModel:
         with self._lock:

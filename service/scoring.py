@@ -51,15 +51,27 @@ class OnlineScorer:
         self._csum = np.zeros((self._cap, 12))  # cumulative band power, by sample % cap
         self._newest = -1  # absolute index of the newest sample in _csum
         self._first = 0  # the oldest index whose cumulative sum is known (after a reset)
-        self._pending: deque[tuple[int, float, np.ndarray]] = deque()
-        maxlen = max(16, round(self.config.window_s / cycle_s))
-        self.pairs: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=maxlen)
-        self.scored = 0
-        self.dropped = 0
+        self._maxlen = max(16, round(self.config.window_s / cycle_s))
+        #: Per predictor ("active", "shadow"): predictions waiting, and the scored pairs.
+        self._pending: dict[str, deque[tuple[int, float, np.ndarray]]] = {}
+        self._pairs: dict[str, deque[tuple[float, np.ndarray, np.ndarray]]] = {}
+        self.scored: dict[str, int] = {}
+        self.dropped: dict[str, int] = {}
+
+    @property
+    def pairs(self) -> deque[tuple[float, np.ndarray, np.ndarray]]:
+        """The active model's scored pairs (time, prediction, realised)."""
+        return self._pairs.setdefault("active", deque(maxlen=self._maxlen))
+
+    def forget(self, label: str) -> None:
+        """Drop a predictor's history (a new shadow model starts from nothing)."""
+        for table in (self._pending, self._pairs, self.scored, self.dropped):
+            table.pop(label, None)
 
     def reset(self) -> None:
-        self.dropped += len(self._pending)
-        self._pending.clear()
+        for label, pending in self._pending.items():
+            self.dropped[label] = self.dropped.get(label, 0) + len(pending)
+            pending.clear()
         self._newest = -1
 
     def push_band_power(self, newest_index: int, band_power: np.ndarray) -> None:
@@ -78,30 +90,36 @@ class OnlineScorer:
         self._csum[np.arange(first, newest_index + 1) % self._cap] = sums
         self._newest = newest_index
 
-    def add_prediction(self, sample_index: int, t_s: float, y_model: np.ndarray) -> None:
-        self._pending.append((sample_index, t_s, np.array(y_model, dtype=np.float64)))
+    def add_prediction(self, sample_index: int, t_s: float, y_model: np.ndarray,
+                       label: str = "active") -> None:
+        self._pending.setdefault(label, deque()).append(
+            (sample_index, t_s, np.array(y_model, dtype=np.float64)))
 
     def mature(self) -> None:
-        while self._pending:
-            k, t_s, y = self._pending[0]
-            lo, hi = k + self.delay, k + self.delay + self.horizon
-            if hi > self._newest:
-                return
-            self._pending.popleft()
-            if lo < self._first or self._newest - lo >= self._cap:
-                self.dropped += 1
-                continue
-            mean = (self._csum[hi % self._cap] - self._csum[lo % self._cap]) / self.horizon
-            self.pairs.append((t_s, y, np.log1p(np.maximum(mean, 0.0))))
-            self.scored += 1
+        for label, pending in self._pending.items():
+            pairs = self._pairs.setdefault(label, deque(maxlen=self._maxlen))
+            while pending:
+                k, t_s, y = pending[0]
+                lo, hi = k + self.delay, k + self.delay + self.horizon
+                if hi > self._newest:
+                    break
+                pending.popleft()
+                if lo < self._first or self._newest - lo >= self._cap:
+                    self.dropped[label] = self.dropped.get(label, 0) + 1
+                    continue
+                mean = (self._csum[hi % self._cap] - self._csum[lo % self._cap]) / self.horizon
+                pairs.append((t_s, y, np.log1p(np.maximum(mean, 0.0))))
+                self.scored[label] = self.scored.get(label, 0) + 1
 
-    def score(self, now_s: float) -> dict[str, Any]:
+    def score(self, now_s: float, label: str = "active") -> dict[str, Any]:
         """Per channel over the window: mean absolute error and Pearson R (model space), the
         count, and the drift verdict."""
-        pairs = [p for p in list(self.pairs) if now_s - p[0] <= self.config.window_s]
+        pairs = [p for p in list(self._pairs.get(label, ()))
+                 if now_s - p[0] <= self.config.window_s]
         n = len(pairs)
         out: dict[str, Any] = {"window_s": self.config.window_s, "pairs": n,
-                               "scored_total": self.scored, "dropped_total": self.dropped,
+                               "scored_total": self.scored.get(label, 0),
+                               "dropped_total": self.dropped.get(label, 0),
                                "drift_min_r": self.config.drift_min_r}
         if n < 2:
             return {**out, "mae": None, "pearson_r": None, "mean_r": None, "drift": None}

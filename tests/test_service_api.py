@@ -235,3 +235,46 @@ def test_repeated_swaps_under_load_miss_no_cycle(running):
     print("swap cycles (ms):", [round(r.cycle_s * 1e3, 2) for r in d.swap_log],
           "missed during the run:", d.keeper.missed_total, "of", d.predictor.counters.cycles,
           "p99 per stage (ms):", {k: round(v * 1e3, 3) for k, v in work.items()})
+
+
+@pytest.mark.slow
+def test_a_shadow_model_runs_beside_is_scored_and_promoted_if_fast_enough(running):
+    client = running.client
+    d = running.daemon
+    running.wait_valid()
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    assert client.post("/model/promote", headers=headers).status_code == 409  # no shadow
+    graph = constant_model(0.7)
+    resp = client.post("/model/shadow", headers=headers,
+                       files={"card": ("model.json", card_for(graph)),
+                              "onnx": ("model.onnx", graph)})
+    assert resp.status_code == 202, resp.text
+    active_before = d.models.active.sha256
+    end = time.monotonic() + 10
+    while time.monotonic() < end and (d.shadow is None or d.shadow.latency.count < 150
+                                      or not d.scorer.scored.get("shadow")):
+        time.sleep(0.05)
+    model = client.get("/model").json()
+    shadow = model["shadow"]
+    assert shadow is not None and shadow["runs"] >= 150 and shadow["errors"] == 0
+    lat = shadow["latency_ms"]
+    assert 0 < lat["p50_s"] <= lat["p99_s"] <= lat["max_s"]
+    assert shadow["online_score"]["scored_total"] > 0
+    assert model["active"]["sha256"] == active_before  # the shadow changed nothing
+    # Its scores beside the active one's, in /stats: a constant predictor has no R.
+    stats = client.get("/stats").json()
+    assert stats["online_score_shadow"]["pairs"] > 0
+    assert all(v is None for v in stats["online_score_shadow"]["pearson_r"].values())
+    # Too slow for a budget of 1 ns: refused, and it keeps running as the shadow.
+    from service.model_swap import ModelRejected
+
+    with pytest.raises(ModelRejected, match="does not fit"):
+        d.promote_shadow(max_p99_s=1e-9)
+    assert d.shadow is not None
+    ok = client.post("/model/promote", headers=headers)
+    assert ok.status_code == 202, ok.text
+    end = time.monotonic() + 5
+    while time.monotonic() < end and d.models.active.source != "promoted":
+        time.sleep(0.02)
+    assert d.models.active.source == "promoted" and d.models.active.sha256 != active_before
+    assert client.get("/model").json()["shadow"] is None

@@ -45,7 +45,7 @@ def test_a_prediction_matures_when_its_horizon_has_arrived_and_pairs_with_its_me
     scorer.add_prediction(400, 2.0, np.zeros(12))
     scorer.push_band_power(500, power[:10])
     scorer.mature()
-    assert scorer.dropped == 1 and len(scorer.pairs) == 1
+    assert scorer.dropped == {"active": 1} and len(scorer.pairs) == 1
 
 
 @pytest.mark.slow
@@ -68,8 +68,8 @@ def test_the_daemons_scores_are_the_offline_causal_energy_of_the_horizon():
     # Every valid prediction whose horizon lies inside the drive was scored; those of the
     # last 0.54 s were dropped when the data ended (the window restarts on the gap).
     inside = [o for o in valid if o.newest_sample + scorer.delay + scorer.horizon < 5000]
-    assert scorer.scored == len(inside) > 600
-    assert scorer.dropped == len(valid) - len(inside)
+    assert scorer.scored["active"] == len(inside) > 600
+    assert scorer.dropped["active"] == len(valid) - len(inside)
     # The realised energy is the offline causal CWT's band power over the horizon.
     accel, rate, _ = decoded_signals(frames, CODEC)
     band = band_sums(power_map(input_modes(accel, rate, runner.features), runner.features)
@@ -80,7 +80,7 @@ def test_the_daemons_scores_are_the_offline_causal_energy_of_the_horizon():
         want = np.log1p(band[lo:lo + scorer.horizon].mean(axis=0))
         np.testing.assert_allclose(realised, want, rtol=1e-6, atol=1e-9)
     score = scorer.score(clock.now())
-    assert score["pairs"] == scorer.scored and set(score["pearson_r"]) == set(CHANNELS)
+    assert score["pairs"] == scorer.scored["active"] and set(score["pearson_r"]) == set(CHANNELS)
     assert all(-1.0 <= v <= 1.0 for v in score["pearson_r"].values() if math.isfinite(v))
     assert score["drift"] in (True, False)
     print("online R on 10 s of Track B:", {k: round(v, 2) for k, v in

@@ -67,10 +67,15 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
              "waiting for the next cycle")
     def get_model() -> dict[str, Any]:
         slot = daemon.models
-        return {"active": slot.active.describe(),
-                "previous": slot.previous.describe() if slot.previous else None,
-                "pending": slot.pending.describe() if slot.pending else None,
-                "swaps": slot.swaps, "rejected": slot.rejected}
+        shadow = daemon.shadow
+        return json_safe({
+            "active": slot.active.describe(),
+            "previous": slot.previous.describe() if slot.previous else None,
+            "pending": slot.pending.describe() if slot.pending else None,
+            "shadow": None if shadow is None else {
+                **shadow.describe(),
+                "online_score": daemon.scorer.score(daemon.clock.now(), "shadow")},
+            "swaps": slot.swaps, "rejected": slot.rejected})
 
     @app.post("/model", status_code=202, dependencies=[Depends(require_token)],
               summary="upload a model (its card model.json and the ONNX graph it names); "
@@ -80,11 +85,7 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
     async def post_model(card: Annotated[UploadFile, File(description="model.json")],
                          onnx: Annotated[UploadFile, File(description="model.onnx")]
                          ) -> dict[str, Any]:
-        limit = daemon.models.max_upload_bytes
-        card_bytes = await card.read(limit + 1)
-        onnx_bytes = await onnx.read(limit + 1)
-        if len(card_bytes) + len(onnx_bytes) > limit:
-            raise HTTPException(413, f"upload over the limit of {limit} bytes")
+        card_bytes, onnx_bytes = await _read_upload(card, onnx)
         try:
             model = await asyncio.to_thread(daemon.models.install_upload, card_bytes,
                                             onnx_bytes, threads=daemon.config.threads)
@@ -92,6 +93,50 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
             raise HTTPException(400, f"model rejected: {exc}") from None
         return {"accepted": model.describe(),
                 "note": "validated; it becomes active at the start of the next cycle"}
+
+    async def _read_upload(card: UploadFile, onnx: UploadFile) -> tuple[bytes, bytes]:
+        limit = daemon.models.max_upload_bytes
+        card_bytes = await card.read(limit + 1)
+        onnx_bytes = await onnx.read(limit + 1)
+        if len(card_bytes) + len(onnx_bytes) > limit:
+            raise HTTPException(413, f"upload over the limit of {limit} bytes")
+        return card_bytes, onnx_bytes
+
+    @app.post("/model/shadow", status_code=202, dependencies=[Depends(require_token)],
+              summary="upload a candidate to run beside the active model (off the cycle's "
+              "critical path), scored and timed side by side",
+              responses={400: {"description": "the model failed validation"},
+                         413: {"description": "over the upload limit"}})
+    async def post_shadow(card: Annotated[UploadFile, File(description="model.json")],
+                          onnx: Annotated[UploadFile, File(description="model.onnx")]
+                          ) -> dict[str, Any]:
+        card_bytes, onnx_bytes = await _read_upload(card, onnx)
+        try:
+            model = await asyncio.to_thread(daemon.models.prepare_upload, card_bytes,
+                                            onnx_bytes, threads=daemon.config.threads,
+                                            source="shadow")
+        except ModelRejected as exc:
+            raise HTTPException(400, f"model rejected: {exc}") from None
+        daemon.set_shadow(model)
+        return {"shadow": model.describe(), "note": "runs beside the active model from the "
+                "next cycle; POST /model/promote makes it active"}
+
+    @app.delete("/model/shadow", status_code=202, dependencies=[Depends(require_token)],
+                summary="stop the shadow model")
+    def delete_shadow() -> dict[str, Any]:
+        daemon.set_shadow(None)
+        return {"shadow": None}
+
+    @app.post("/model/promote", status_code=202, dependencies=[Depends(require_token)],
+              summary="make the shadow model active at the next cycle boundary; refused "
+              "when its p99 latency does not fit the budget",
+              responses={409: {"description": "no shadow, too few runs, or too slow"}})
+    def post_promote() -> dict[str, Any]:
+        try:
+            model = daemon.promote_shadow(daemon.config.shadow_max_p99_ms * 1e-3)
+        except ModelRejected as exc:
+            raise HTTPException(409, f"not promoted: {exc}") from None
+        return {"promoted": model.describe()}
 
     @app.post("/model/rollback", status_code=202, dependencies=[Depends(require_token)],
               summary="back to the previous model, at the next cycle boundary",

@@ -71,6 +71,11 @@ def stage_summary(latencies: StageLatencies, histograms: bool) -> dict[str, Any]
     return out
 
 
+def stage_like(summary: Mapping[str, float]) -> dict[str, float | None]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in summary.items()}
+
+
 def bus_load_pct(daemon: Daemon, frames: Mapping[str, int], elapsed_s: float) -> float:
     """The received input frames' share of the bitrate (worst-case stuffing), averaged
     since start: the load the daemon sees (its kernel filters pass only its inputs)."""
@@ -109,6 +114,10 @@ def stats(daemon: Daemon, histograms: bool = True) -> dict[str, Any]:
                 "errors": copy_counts(daemon.bus_health.errors)},
         "input_age_s": None if newest is None else now_s - newest,
         "online_score": daemon.scorer.score(now_s),
+        "online_score_shadow": None if daemon.shadow is None
+        else daemon.scorer.score(now_s, "shadow"),
+        "shadow_latency": None if daemon.shadow is None
+        else stage_like(daemon.shadow.latency.summary()),
         "model_swaps": daemon.models.swaps,
         "models_rejected": daemon.models.rejected,
         "wall_time_unix_s": time.time(),
