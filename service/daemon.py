@@ -279,6 +279,7 @@ class Daemon:
         self.runner = model.runner
         self.predictor.use_runner(model.runner)
         self.encoder.model_version = model_version(model.runner) % 256
+        self.scorer.forget("active")  # the online score is the running model's own
         log.info("model %s (%s, ModelVersion 0x%02X) active from this cycle", model.sha256[:12],
                  model.source, self.encoder.model_version)
 

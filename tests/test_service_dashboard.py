@@ -107,7 +107,25 @@ def test_dashboard_updates_live_and_swaps_a_model_from_the_page(tmp_path):
             version = f"0x{daemon.models.active.version:X}"
             page.wait_for_function(
                 f"document.getElementById('model').textContent.includes('({version})')")
-            time.sleep(1.0)  # a second of the new model on the plots
+            # A shadow candidate beside it (through the API): the page shows its runs.
+            import httpx
+
+            shadow_graph = constant_model(0.8)
+            resp = httpx.post(f"{url}model/shadow", headers={"Authorization": f"Bearer {TOKEN}"},
+                              files={"card": ("model.json", card_for(shadow_graph)),
+                                     "onnx": ("model.onnx", shadow_graph)}, timeout=30)
+            assert resp.status_code == 202, resp.text
+            page.wait_for_function("document.getElementById('model-card').textContent"
+                                   ".includes(' runs, p99 ')", timeout=15_000)
+            # And back to the bundled model with the page's rollback button.
+            page.click("#rollback")
+            page.wait_for_function(
+                "document.getElementById('upload-result').textContent.startsWith('rolling')")
+            end = time.monotonic() + 10
+            while daemon.models.swaps < 2 and time.monotonic() < end:
+                time.sleep(0.05)
+            assert daemon.models.active.source == "rollback"
+            time.sleep(3.0)  # the bundled model's predictions on the plots, the next polls
             page.screenshot(path=str(shot), full_page=True)
             assert not errors, errors
             browser.close()

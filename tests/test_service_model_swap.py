@@ -160,6 +160,10 @@ def test_the_swap_lands_between_two_cycles_and_loses_none(runner):
     holder["d"] = daemon
     assert daemon.run() == 0
     assert daemon.models.swaps == 1 and daemon.keeper.missed_total == 0
+    # The swap cycle's own work (real time: the upload was validated before it, inline)
+    # is an ordinary cycle's: far inside the period.
+    (rec,) = daemon.swap_log
+    assert rec.cycle_s < 0.5 * cfg.cycle_s and rec.missed_after == rec.missed_before == 0
     status = [d for d in map(CODEC.decode, bus.sent)
               if isinstance(d, Decoded) and d.name == "PredStatus"]
     status_sent_s = [m.timestamp for m in bus.sent if m.arbitration_id == 0x203]

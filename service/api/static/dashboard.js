@@ -58,9 +58,12 @@ const scorePlot = new uPlot({
   scales: { x: { time: false }, y: { range: [-1, 1] } },
   axes: [{ label: "channel", values: (u, ticks) => ticks.map((t) => CHANNEL_LABELS[t] ?? "") },
          { label: "R" }],
-  series: [{ label: "channel" }, { label: "R", stroke: "#2ca02c", fill: "rgba(44,160,44,0.3)",
-           paths: uPlot.paths.bars({ size: [0.7, 30] }) }],
-}, [[], []], scoreEl);
+  series: [{ label: "channel" },
+           { label: "active", stroke: "#2ca02c", fill: "rgba(44,160,44,0.3)",
+             paths: uPlot.paths.bars({ size: [0.4, 20], align: -1 }) },
+           { label: "shadow", stroke: "#9467bd", fill: "rgba(148,103,189,0.3)",
+             paths: uPlot.paths.bars({ size: [0.4, 20], align: 1 }) }],
+}, [[], [], []], scoreEl);
 
 let dirty = false;
 function draw() {
@@ -118,7 +121,10 @@ async function pollStats() {
     latencyPlot.setData([mid, bins.map((b) => b.count)]);
     const score = stats.online_score;
     if (score && score.pearson_r) {
-      scorePlot.setData([CHANNEL_LABELS.map((_, i) => i), Object.values(score.pearson_r)]);
+      const shadow = stats.online_score_shadow;
+      const shadowR = shadow && shadow.pearson_r ? Object.values(shadow.pearson_r)
+                                                 : CHANNEL_LABELS.map(() => null);
+      scorePlot.setData([CHANNEL_LABELS.map((_, i) => i), Object.values(score.pearson_r), shadowR]);
     }
     const drift = document.getElementById("drift");
     drift.textContent = !score || score.drift === null ? `scoring (${score ? score.pairs : 0} pairs)`
@@ -129,10 +135,13 @@ async function pollStats() {
   try {
     const model = await (await fetch("/model")).json();
     const a = model.active;
+    const sh = model.shadow;
+    const shadowText = sh ? `${sh.sha256.slice(0, 12)}: ${sh.runs} runs, p99 ${sh.latency_ms.p99_s == null ? "–" : sh.latency_ms.p99_s.toFixed(3)} ms`
+                          : "none";
     const rows = [["version", `0x${a.version.toString(16).toUpperCase()}`], ["sha256", a.sha256.slice(0, 16) + "…"],
                   ["source", a.source], ["loaded", new Date(a.loaded_at_unix_s * 1000).toLocaleString()],
                   ["parameters", a.parameters ?? "–"], ["previous", model.previous ? model.previous.sha256.slice(0, 12) : "none"],
-                  ["swaps", model.swaps]];
+                  ["shadow", shadowText], ["swaps", model.swaps]];
     document.getElementById("model-card").replaceChildren(...rows.flatMap(([k, v]) => {
       const dt = document.createElement("dt"); dt.textContent = k;
       const dd = document.createElement("dd"); dd.textContent = v;
