@@ -164,6 +164,8 @@ def test_the_swap_lands_between_two_cycles_and_loses_none(runner):
     # is an ordinary cycle's: far inside the period.
     (rec,) = daemon.swap_log
     assert rec.cycle_s < 0.5 * cfg.cycle_s and rec.missed_after == rec.missed_before == 0
+    print(f"swap cycle {rec.cycle_s * 1e3:.3f} ms; inference p50 "
+          f"{daemon.latency.stages['inference'].percentile(50) * 1e3:.3f} ms")
     status = [d for d in map(CODEC.decode, bus.sent)
               if isinstance(d, Decoded) and d.name == "PredStatus"]
     status_sent_s = [m.timestamp for m in bus.sent if m.arbitration_id == 0x203]
