@@ -180,6 +180,8 @@ class Daemon:
             self._send_final()
         finally:
             self.link.close()
+            if self.shadow is not None:
+                self.shadow.stop(wait=False)
 
     def cycle(self) -> None:
         """One control cycle at the clock's now: step, encode, send."""
