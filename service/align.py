@@ -104,6 +104,11 @@ class ImuAligner:
         return ImuSamples(block[:, :3], block[:, 3:], filled, discontinuity, newest_rx,
                           newest_delay)
 
+    @property
+    def last_counter(self) -> int | None:
+        """The alive counter of the newest sample fed out (None before the first)."""
+        return self._last_counter
+
     def _drop_older(self, counter: int) -> None:
         """Forget halves older than ``counter`` (their partner was lost)."""
         if self._last_counter is None:

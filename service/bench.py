@@ -206,7 +206,8 @@ def daemon_ids(config: DaemonConfig, contract) -> set[int] | None:
 
 
 def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int | None = 0,
-                 backend: str = "onnxruntime") -> dict[str, Any]:
+                 backend: str = "onnxruntime", swap_every_s: float | None = None
+                 ) -> dict[str, Any]:
     cpus = pin_to_cpu(cpu)
     contract = load_contract()
     codec = Codec(contract)
@@ -221,12 +222,15 @@ def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int
     daemon.started.wait(60)
     sensors = make_bus("virtual", channel)
     stop = threading.Event()
+    swapper = _Swapper(daemon, swap_every_s) if swap_every_s else None
     t0 = time.monotonic()
     # The traffic ends a little before the daemon does, so that a frame not received is
     # one lost, not one still in flight when the daemon stopped.
     counted = _Counted(_looped(chunk, duration_s - TAIL_S), daemon_ids(config, contract))
     sent = play(sensors, counted, MonotonicClock(), stop)
     send_s = time.monotonic() - t0
+    if swapper is not None:
+        swapper.stop()
     worker.join()
     sensors.shutdown()
     received = daemon.listener.received
@@ -240,7 +244,76 @@ def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int
         "not_received": counted.passing - received,
         "daemon_own_frames_per_s": sum(daemon.frames_sent.values()) / duration_s,
     })
+    if swapper is not None:
+        summary["bench"] = "swap"
+        summary["swaps"] = swapper.report()
     return summary
+
+
+class _Swapper:
+    """``hil bench swap``: the API on a loopback port, a client that swaps the model every
+    ``every_s`` (the bundled one uploaded again, then a rollback, ...) and polls like the
+    dashboard (/latest at 20 Hz, /stats every 2 s)."""
+
+    def __init__(self, daemon: Daemon, every_s: float) -> None:
+        from pathlib import Path
+        from tempfile import mkdtemp
+
+        from hil.model.bundled import default_model_card
+        from service.api.server import ApiServer
+
+        self.daemon = daemon
+        daemon.models.store_dir = Path(mkdtemp(prefix="hil-bench-models-"))
+        self.api = ApiServer(daemon, "127.0.0.1", 0, token="bench")
+        self.api.start()
+        card = default_model_card()
+        self.files = {"card": ("model.json", card.read_bytes()),
+                      "onnx": ("model.onnx", (card.parent / "model.onnx").read_bytes())}
+        self.every_s = every_s
+        self.requests = 0
+        self.failed: list[str] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-swapper", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import httpx
+
+        base = f"http://127.0.0.1:{self.api.bound_port}"
+        auth = {"Authorization": "Bearer bench"}
+        next_swap = time.monotonic() + 2.0  # after the first window
+        next_stats = time.monotonic()
+        k = 0
+        with httpx.Client(base_url=base, timeout=30) as client:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_swap:
+                    resp = (client.post("/model", headers=auth, files=self.files) if k % 2 == 0
+                            else client.post("/model/rollback", headers=auth))
+                    if resp.status_code != 202:
+                        self.failed.append(f"{resp.status_code}: {resp.text[:80]}")
+                    k += 1
+                    next_swap += self.every_s
+                if now >= next_stats:
+                    client.get("/stats")
+                    next_stats += 2.0
+                client.get("/latest")
+                self.requests += 1
+                self._stop.wait(0.05)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(30)
+        self.api.stop()
+
+    def report(self) -> dict[str, Any]:
+        log = self.daemon.swap_log
+        cycle_s = np.array([r.cycle_s for r in log]) if log else np.zeros(0)
+        return {"swaps": len(log), "requests": self.requests, "failed": self.failed,
+                "swap_cycle_p50_s": float(np.median(cycle_s)) if log else None,
+                "swap_cycle_max_s": float(cycle_s.max()) if log else None,
+                "swap_cycles_with_a_miss": sum(r.missed_after not in (None, r.missed_before)
+                                               for r in log)}
 
 
 def format_daemon(result: dict[str, Any]) -> str:

@@ -201,7 +201,8 @@ class Daemon:
             self._newest_frame_s = out.newest_frame_s
             self._lock_phase(start_s - out.newest_frame_s)
         t0 = self.timer()
-        frames = self.encoder.cycle_frames(out.valid, out.reasons, out.energy_db, out.gate)
+        frames = self.encoder.cycle_frames(out.valid, out.reasons, out.energy_db, out.gate,
+                                           self.predictor.aligner.last_counter)
         cycles = self.predictor.counters.cycles
         if cycles % self._heartbeat_every == 1 or self._heartbeat_every == 1:
             frames.append(self.encoder.heartbeat(self._state(out), start_s - self._start_s))

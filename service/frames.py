@@ -34,8 +34,9 @@ class OutputEncoder:
         self.horizon_ms = horizon_ms
 
     def cycle_frames(self, valid: bool, reasons: frozenset[Reason], energy_db,
-                     gate: float | None) -> list[can.Message]:
-        """The four frames of one cycle; ``energy_db`` (3, 4) or None (SNA)."""
+                     gate: float | None, input_counter: int | None = None) -> list[can.Message]:
+        """The four frames of one cycle; ``energy_db`` (3, 4) or None (SNA);
+        ``input_counter`` the newest input sample's alive counter (0 before any)."""
         frames = []
         for m, name in enumerate(PREDICTION_MESSAGES):
             values = {band_signal(name, b): (math.nan if energy_db is None
@@ -44,7 +45,8 @@ class OutputEncoder:
         status = {r.value: float(r in reasons) for r in Reason}
         status.update(PredValid=float(valid), ModelVersion=float(self.model_version),
                       GateLevel=math.nan if gate is None else gate,
-                      Horizon_ms=self.horizon_ms)
+                      Horizon_ms=self.horizon_ms,
+                      InputCounter=float(input_counter or 0))
         frames.append(self.packer.pack(STATUS_MESSAGE, status, saturate=True).message)
         return frames
 

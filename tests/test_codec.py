@@ -271,7 +271,8 @@ def test_all_energy_bands_sna(codec: Codec) -> None:
 def test_gate_level_sna_decodes_as_not_available(contract: BusContract, codec: Codec) -> None:
     raw = {"PredValid": 0, "ReasonStaleInput": 0, "ReasonInputE2EError": 0, "ReasonDegraded": 0,
            "ReasonModelSwapping": 0, "ReasonSaturated": 0, "ReasonWarmingUp": 0,
-           "ReasonInputOutOfRange": 0, "ModelVersion": 7, "GateLevel": 255, "Horizon_ms": 20}
+           "ReasonInputOutOfRange": 0, "ModelVersion": 7, "GateLevel": 255, "Horizon_ms": 20,
+           "InputCounter": 3}
     decoded = codec.decode(_msg(0x203, _raw_frame(contract, "PredStatus", raw, 1)))
     assert isinstance(decoded, Decoded), decoded
     assert decoded.not_available == frozenset({"GateLevel"})

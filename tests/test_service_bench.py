@@ -3,6 +3,8 @@ benchmark's to report, not a test's to assert)."""
 
 from __future__ import annotations
 
+import pytest
+
 from service.bench import bench_cwt, format_cwt
 
 
@@ -13,3 +15,17 @@ def test_cwt_bench_checks_equality_with_the_offline_map():
     assert result["incremental_per_cycle_s"] > 0 and result["pywt_cwt_fft_per_window_s"] > 0
     line = format_cwt(result)
     assert "speed-up" in line and "676-sample window" in line
+
+
+@pytest.mark.slow
+def test_swap_bench_swaps_through_the_real_api_server():
+    """``hil bench swap`` for a few seconds: uvicorn on loopback, the client's uploads and
+    rollbacks all accepted and each swapped in at one cycle (timing is the bench's report,
+    not asserted here)."""
+    from service.bench import bench_daemon
+
+    result = bench_daemon(5.0, cpu=None, swap_every_s=0.5)
+    sw = result["swaps"]
+    assert sw["failed"] == [] and sw["swaps"] >= 4 and sw["requests"] > 20
+    assert 0 < sw["swap_cycle_p50_s"] <= sw["swap_cycle_max_s"]
+    assert result["not_received"] == 0 and result["cycles"] > 300

@@ -75,10 +75,9 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     assert info["imu_samples"] == round(DRIVE_S * 500) and not info["gaps"]
     assert info["scored_rows"] > 150
     agreement = next(iter(info["agreement"].values()))
-    # In real time, an IMU frame that arrives while a cycle computes is stamped before that
-    # cycle's PredStatus but was not in its window: the row is one sample off, which costs
-    # hundredths of a dB, up to about 1 dB on a shock (measured: median 0.012, p99 0.025,
-    # max 0.89 dB).
-    assert agreement["median_abs_db"] < 0.05 and agreement["p99_abs_db"] < 0.5, agreement
+    # Each cycle is scored at the sample its PredStatus.InputCounter names (in real time a
+    # frame stamped before the status may have arrived while the cycle computed): the
+    # recording equals the offline model to the bus resolution (0.05 dB steps).
+    assert agreement["max_abs_db"] < 0.05, agreement
     assert agreement["min_pearson_r"] > 0.999 and agreement["model_version_matches"]
     assert DAEMON_LABEL in stdout

@@ -31,7 +31,7 @@ EXAMPLES: dict[str, tuple[int, dict[str, float]]] = {
     "PredStatus": (7, {"PredValid": 1, "ReasonStaleInput": 0, "ReasonInputE2EError": 0,
                        "ReasonDegraded": 0, "ReasonModelSwapping": 0, "ReasonSaturated": 0,
                        "ReasonWarmingUp": 0, "ReasonInputOutOfRange": 0, "ModelVersion": 1,
-                       "GateLevel": 0.8, "Horizon_ms": 500}),
+                       "GateLevel": 0.8, "Horizon_ms": 500, "InputCounter": 5}),
     "DamperStatus": (8, {"DamperMode": 2, "FaultPredStale": 0, "FaultPredE2E": 0,
                          "FaultPredInvalid": 0, "FaultImuLost": 0, "FaultImuE2E": 0,
                          "FaultWheelSpeedLost": 0, "FaultActuator": 0, "FaultInternal": 0,

@@ -25,11 +25,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the platform's own stalls (the floor under missed deadlines). replay: a simulated "
         "drive's sensor traffic replayed onto a bus (--interface virtual, or --iface vcan0) "
         "and received in the same process: the error of each frame's arrival against the "
-        "trace's timestamps, with a plain sleep and with the default busy-wait.",
+        "trace's timestamps, with a plain sleep and with the default busy-wait. swap: 'daemon' "
+        "with the HTTP API on loopback and a client swapping the model every --swap-every "
+        "(upload, rollback, ...) while polling like the dashboard: the swap cycles' duration "
+        "and the misses among them against all.",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
         "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0",
     )
-    p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay"))
+    p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
+                                   "swap"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -37,6 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ingest-fps", type=positive_float, default=4000.0,
                    help="total frames/s on the bus for 'ingest' (default: 4000)")
     p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
+    p.add_argument("--swap-every", type=positive_seconds, default=1.0,
+                   help="'swap': one model swap this often (default: 1s)")
     p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
     add_bus_arguments(p, default_interface="virtual")
     p.set_defaults(func=run)
@@ -67,8 +73,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         result = bench.bench_daemon(
             args.duration, cpu=args.cpu, backend=args.backend,
-            ingest_fps=args.ingest_fps if args.case == "ingest" else None)
+            ingest_fps=args.ingest_fps if args.case == "ingest" else None,
+            swap_every_s=args.swap_every if args.case == "swap" else None)
         print(bench.format_daemon(result))
+        if args.case == "swap":
+            sw = result["swaps"]
+            print(f"swaps {sw['swaps']} ({len(sw['failed'])} refused), swap cycle p50 "
+                  f"{sw['swap_cycle_p50_s'] * 1e3:.3f} ms, max {sw['swap_cycle_max_s'] * 1e3:.3f}"
+                  f" ms, swap cycles with a missed deadline {sw['swap_cycles_with_a_miss']}, "
+                  f"API requests {sw['requests']}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=1)

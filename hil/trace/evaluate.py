@@ -122,6 +122,9 @@ class RebuiltDrive:
     unusable_frames: int  # IMU frames with an SNA value
     repeated_samples: int  # samples no later than the previous one (dropped)
     counter_mismatches: int  # steps whose arrival times disagree with the counter (counter wins)
+    #: The alive counter of grid sample 0 (sample g has (first_counter + g) % 16: the grid
+    #: is placed by counter).
+    first_counter: int = 0
 
 
 def _pair_imu(frames: list[Decoded]) -> tuple[list[tuple[float, int, Decoded, Decoded]], int, int]:
@@ -243,7 +246,7 @@ def rebuild_drive(trace: DecodedTrace, codec: Codec) -> RebuiltDrive:
         meta=meta,
     )
     return RebuiltDrive(record, sample_time, n - len(idx), gaps, gap_mask, unpaired,
-                        unusable, repeated, mismatches)
+                        unusable, repeated, mismatches, int(samples[0][1]))
 
 
 def _wheel_speeds(trace: DecodedTrace, at_s: np.ndarray) -> np.ndarray:
@@ -272,13 +275,16 @@ class PredictionCycles:
     incomplete: int  # status frames without the three prediction frames of their counter
     reasons: Counter[str]  # cycles with each Reason bit set
     model_versions: Counter[int]  # PredStatus.ModelVersion of the valid cycles
+    #: (C,) PredStatus.InputCounter: the newest IMU sample's alive counter the prediction
+    #: used; -1 where the recording predates the signal.
+    input_counter: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __len__(self) -> int:
         return len(self.time_s)
 
 
 def prediction_cycles(trace: DecodedTrace) -> PredictionCycles:
-    times, valid, rows = [], [], []
+    times, valid, rows, counters = [], [], [], []
     incomplete = 0
     reasons: Counter[str] = Counter()
     versions: Counter[int] = Counter()
@@ -298,12 +304,13 @@ def prediction_cycles(trace: DecodedTrace) -> PredictionCycles:
         times.append(d.timestamp)
         valid.append(ok)
         rows.append(values)
+        counters.append(int(d.values["InputCounter"]) if "InputCounter" in d.values else -1)
         reasons.update(k for k, v in d.values.items() if k.startswith("Reason") and v == 1)
         if ok and "ModelVersion" in d.values:
             versions[int(d.values["ModelVersion"])] += 1
     return PredictionCycles(np.array(times, dtype=np.float64), np.array(valid, dtype=bool),
                             np.array(rows, dtype=np.float64).reshape(-1, 12), incomplete,
-                            reasons, versions)
+                            reasons, versions, np.array(counters, dtype=np.int64))
 
 
 def db_range(codec: Codec) -> tuple[float, float]:
@@ -495,6 +502,13 @@ def _scored_rows(drive: RebuiltDrive, cycles: PredictionCycles,
     history = max((f.history_samples for _, f in models.values()), default=0)
     times, db = cycles.time_s[cycles.valid], cycles.energy_db[cycles.valid]
     rows = np.searchsorted(drive.sample_time_s, times + TIME_SLACK_S, side="right") - 1
+    if len(cycles.input_counter):
+        # The newest sample stamped before the status frame may have arrived while the cycle
+        # computed; InputCounter names the one it used: step back to it (at most 15).
+        ic = cycles.input_counter[cycles.valid]
+        known = ic >= 0
+        back = (drive.first_counter + rows - ic) % COUNTER_MODULO
+        rows = np.where(known & (rows >= 0), rows - back, rows)
     before = rows < 0
     early = ~before & (rows < history)
     no_target = ~before & ~early & ~target.valid[np.maximum(rows, 0)]
