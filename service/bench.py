@@ -217,12 +217,13 @@ def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int
                           status_every_s=0, kernel_filters=ingest_fps is None,
                           backend=backend)
     daemon = Daemon(config, open_runner(config), history=1)
+    # The API is up before the daemon starts, so the traffic is not delayed behind it.
+    swapper = _Swapper(daemon, swap_every_s) if swap_every_s else None
     worker = threading.Thread(target=daemon.run, name="daemon")
     worker.start()
     daemon.started.wait(60)
     sensors = make_bus("virtual", channel)
     stop = threading.Event()
-    swapper = _Swapper(daemon, swap_every_s) if swap_every_s else None
     t0 = time.monotonic()
     # The traffic ends a little before the daemon does, so that a frame not received is
     # one lost, not one still in flight when the daemon stopped.

@@ -91,8 +91,19 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
                                             onnx_bytes, threads=daemon.config.threads)
         except ModelRejected as exc:
             raise HTTPException(400, f"model rejected: {exc}") from None
-        return {"accepted": model.describe(),
-                "note": "validated; it becomes active at the start of the next cycle"}
+        active = await _until_taken(model)
+        return {"accepted": model.describe(), "active": active,
+                "note": "validated and swapped in at a cycle start" if active else
+                "validated; it becomes active at the start of the next cycle"}
+
+    async def _until_taken(model) -> bool:  # type: ignore[no-untyped-def]
+        """Wait (idle, up to 1 s) until the cycle has taken ``model``: the API thread then
+        does nothing while the swap cycle runs, and the answer can say it is active."""
+        for _ in range(200):
+            if daemon.models.pending is not model:
+                return daemon.models.active is model
+            await asyncio.sleep(0.005)
+        return False
 
     async def _read_upload(card: UploadFile, onnx: UploadFile) -> tuple[bytes, bytes]:
         limit = daemon.models.max_upload_bytes
@@ -141,12 +152,12 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
     @app.post("/model/rollback", status_code=202, dependencies=[Depends(require_token)],
               summary="back to the previous model, at the next cycle boundary",
               responses={409: {"description": "there is no previous model"}})
-    def post_rollback() -> dict[str, Any]:
+    async def post_rollback() -> dict[str, Any]:
         try:
             model = daemon.models.request_rollback()
         except ModelRejected as exc:
             raise HTTPException(409, str(exc)) from None
-        return {"accepted": model.describe()}
+        return {"accepted": model.describe(), "active": await _until_taken(model)}
 
     @app.get("/stream", summary="server-sent events: the latest cycle at the display rate",
              response_class=StreamingResponse)
