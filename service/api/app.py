@@ -85,12 +85,7 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
     async def post_model(card: Annotated[UploadFile, File(description="model.json")],
                          onnx: Annotated[UploadFile, File(description="model.onnx")]
                          ) -> dict[str, Any]:
-        card_bytes, onnx_bytes = await _read_upload(card, onnx)
-        try:
-            model = await asyncio.to_thread(daemon.models.install_upload, card_bytes,
-                                            onnx_bytes, threads=daemon.config.threads)
-        except ModelRejected as exc:
-            raise HTTPException(400, f"model rejected: {exc}") from None
+        model = await _validated(card, onnx, daemon.models.install_upload)
         active = await _until_taken(model)
         return {"accepted": model.describe(), "active": active,
                 "note": "validated and swapped in at a cycle start" if active else
@@ -105,13 +100,19 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
             await asyncio.sleep(0.005)
         return False
 
-    async def _read_upload(card: UploadFile, onnx: UploadFile) -> tuple[bytes, bytes]:
+    async def _validated(card: UploadFile, onnx: UploadFile, check, **kw):  # type: ignore[no-untyped-def]
+        """Read an upload (413 over the limit) and run ``check`` (the slot's validation) on
+        a worker thread; a rejection is a 400 with its reason."""
         limit = daemon.models.max_upload_bytes
         card_bytes = await card.read(limit + 1)
         onnx_bytes = await onnx.read(limit + 1)
         if len(card_bytes) + len(onnx_bytes) > limit:
             raise HTTPException(413, f"upload over the limit of {limit} bytes")
-        return card_bytes, onnx_bytes
+        try:
+            return await asyncio.to_thread(check, card_bytes, onnx_bytes,
+                                           threads=daemon.config.threads, **kw)
+        except ModelRejected as exc:
+            raise HTTPException(400, f"model rejected: {exc}") from None
 
     @app.post("/model/shadow", status_code=202, dependencies=[Depends(require_token)],
               summary="upload a candidate to run beside the active model (off the cycle's "
@@ -121,13 +122,7 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
     async def post_shadow(card: Annotated[UploadFile, File(description="model.json")],
                           onnx: Annotated[UploadFile, File(description="model.onnx")]
                           ) -> dict[str, Any]:
-        card_bytes, onnx_bytes = await _read_upload(card, onnx)
-        try:
-            model = await asyncio.to_thread(daemon.models.prepare_upload, card_bytes,
-                                            onnx_bytes, threads=daemon.config.threads,
-                                            source="shadow")
-        except ModelRejected as exc:
-            raise HTTPException(400, f"model rejected: {exc}") from None
+        model = await _validated(card, onnx, daemon.models.prepare_upload, source="shadow")
         daemon.set_shadow(model)
         return {"shadow": model.describe(), "note": "runs beside the active model from the "
                 "next cycle; POST /model/promote makes it active"}
