@@ -38,4 +38,8 @@ def summary_dict(daemon: Daemon) -> dict[str, Any]:
         "bus": {"up": health.up, "outages": health.outages, "reopens": health.reopens,
                 "errors": dict(health.errors), "last_error": health.last_error},
         "latency_s": daemon.latency.as_dict(),
+        "active_model": daemon.models.active.describe(),
+        "model_swaps": daemon.models.swaps,
+        "models_rejected": daemon.models.rejected,
+        "online_score": daemon.scorer.score(daemon.clock.now()),
     })

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -84,6 +85,11 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
         sensors = make_bus("virtual", channel)
         sent = play(sensors, messages, MonotonicClock())
         sensors.shutdown()
+        # The last frames are in flight: let the daemon receive them before it stops.
+        deadline = time.monotonic() + 2.0
+        while (daemon.store.stored["ImuAccel"] < len(drive.time_s)
+               and time.monotonic() < deadline):
+            time.sleep(0.005)
         stop.set()
         worker.join(30)
         assert not worker.is_alive()

@@ -37,15 +37,19 @@ class ApiServer:
                         "" if self.token else " (model changes stay refused without a token)")
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.thread.start()
+        from hil.errors import HilError
+
         for _ in range(int(timeout_s / 0.05)):
             if self.server.started:
                 break
             if not self.thread.is_alive():
-                from hil.errors import HilError
-
                 raise HilError(f"the API could not listen on {self.host}:{self.port} (in use? "
                                "set api_port, or 0 for no API)")
             threading.Event().wait(0.05)
+        else:
+            self.stop()
+            raise HilError(f"the API did not start on {self.host}:{self.port} within "
+                           f"{timeout_s:g} s")
         log.info("API and dashboard on http://%s:%d/ (docs at /docs)%s", self.host,
                  self.bound_port, "" if self.token else "; model changes refused: no token")
 
