@@ -59,6 +59,14 @@ class BusContract:
     def by_id(self, frame_id: int) -> MessageSpec | None:
         return self._by_id.get(frame_id)  # type: ignore[attr-defined]
 
+    def label(self, frame_id: int, *, extended: bool = False, error: bool = False) -> str:
+        """What a report calls a frame: its message name, ``0x...`` for an id the DBC does
+        not know, or "error frame"."""
+        if error:
+            return "error frame"
+        spec = None if extended else self.by_id(frame_id)
+        return spec.name if spec is not None else f"0x{frame_id:03X}"
+
     def message(self, name: str) -> MessageSpec:
         try:
             return self.messages[name]

@@ -131,8 +131,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
         bus.shutdown()
-    names = Counter({(contract.by_id(fid).name if contract.by_id(fid) else f"0x{fid:03X}"): n
-                     for fid, n in report.sent.items()})
+    names = Counter({contract.label(fid): n for fid, n in report.sent.items()})
     late = report.lateness.summary()
     print(f"sent        {report.total_sent} frames, {report.trace_span_s:.3f} s of trace in "
           f"{report.wall_s:.3f} s, {report.passes} pass(es)"

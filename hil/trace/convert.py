@@ -81,7 +81,8 @@ def write_frames(frames: Iterable[can.Message], out: str | Path, codec: Codec,
                 report.first_s = msg.timestamp
             report.last_s = msg.timestamp
             writer.on_message_received(msg)
-            report.frames[_name(codec, msg)] += 1
+            report.frames[codec.contract.label(msg.arbitration_id, extended=msg.is_extended_id,
+                                               error=msg.is_error_frame)] += 1
             n += 1
             if progress is not None and n % 4096 == 0:
                 progress(4096)
@@ -96,15 +97,6 @@ def drive_frames(record: DriveRecord, codec: Codec, *, start_s: float = 0.0,
     """The drive's sensor frames; ``travel`` None means: when the drive has it."""
     return sensor_frames(record, codec, start_s=start_s,
                          travel=has_travel(record) if travel is None else travel)
-
-
-def _name(codec: Codec, msg: can.Message) -> str:
-    if msg.is_error_frame:
-        return "error frame"
-    spec = None if msg.is_extended_id else codec.contract.by_id(msg.arbitration_id)
-    if spec is None:
-        return f"0x{msg.arbitration_id:03X}"
-    return spec.name
 
 
 def decode_counts(frames: Iterable[can.Message], codec: Codec) -> Counter[str]:

@@ -4,7 +4,7 @@ A trace's format is its file suffix, as python-can decides it. Timing survives a
 to about a microsecond in every format; the absolute start does not everywhere: ASC always
 counts from its first frame, and BLF keeps a wall-clock start date, so only Unix-time stamps
 come back as they were (a trace stamped from 0 reads back from 0, one from 99.995 s as well).
-Compare traces on their timestamps relative to the first frame (:func:`relative_times`).
+Compare traces on their timestamps relative to the first frame (:mod:`hil.trace.compare`).
 """
 
 from __future__ import annotations
@@ -123,16 +123,6 @@ def load_trace(path: str | Path) -> list[can.Message]:
     return frames
 
 
-def relative_times(frames: Iterable[can.Message]) -> list[float]:
-    out: list[float] = []
-    first: float | None = None
-    for msg in frames:
-        if first is None:
-            first = msg.timestamp
-        out.append(msg.timestamp - first)
-    return out
-
-
 __all__ = ["FORMATS", "HilError", "TraceError", "TraceFormat", "load_trace", "open_writer",
-           "read_trace", "relative_times", "supported_formats_help", "trace_format",
+           "read_trace", "supported_formats_help", "trace_format",
            "write_trace"]

@@ -93,7 +93,5 @@ class Recorder:
             rep.frames[result.name] += 1
             return
         rep.rejects[str(result.kind)] += 1
-        spec = (None if msg.is_extended_id or msg.is_error_frame
-                else self.codec.contract.by_id(msg.arbitration_id))
-        rep.frames["error frame" if msg.is_error_frame
-                   else spec.name if spec is not None else f"0x{msg.arbitration_id:03X}"] += 1
+        rep.frames[self.codec.contract.label(msg.arbitration_id, extended=msg.is_extended_id,
+                                             error=msg.is_error_frame)] += 1

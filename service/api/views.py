@@ -7,7 +7,6 @@ dictionary that grows a key mid-copy is copied again.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -61,19 +60,12 @@ def stage_summary(latencies: StageLatencies, histograms: bool) -> dict[str, Any]
     out: dict[str, Any] = {}
     for name in STAGES:
         hist = latencies.stages[name]
-        s = hist.summary()
-        entry = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                 for k, v in s.items()}
+        entry: dict[str, Any] = dict(hist.summary())  # NaN: made null at the JSON boundary
         if histograms:
             entry["histogram"] = [{"le_s": hi, "ge_s": lo, "count": c}
                                   for lo, hi, c in hist.nonzero_bins()]
         out[name] = entry
     return out
-
-
-def stage_like(summary: Mapping[str, float]) -> dict[str, float | None]:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in summary.items()}
 
 
 def bus_load_pct(daemon: Daemon, frames: Mapping[str, int], elapsed_s: float) -> float:
@@ -117,7 +109,7 @@ def stats(daemon: Daemon, histograms: bool = True) -> dict[str, Any]:
         "online_score_shadow": None if daemon.shadow is None
         else daemon.scorer.score(now_s, "shadow"),
         "shadow_latency": None if daemon.shadow is None
-        else stage_like(daemon.shadow.latency.summary()),
+        else daemon.shadow.latency.summary(),
         "model_swaps": daemon.models.swaps,
         "models_rejected": daemon.models.rejected,
         "wall_time_unix_s": time.time(),
