@@ -56,6 +56,14 @@ class LatencyHistogram:
                 "p99_s": self.percentile(99), "p999_s": self.percentile(99.9),
                 "max_s": self.max_s if self.count else math.nan, "mean_s": self.mean_s}
 
+    def reset(self) -> None:
+        """Empty, in place (no allocation)."""
+        self.counts.fill(0)
+        self.count = 0
+        self.total_s = 0.0
+        self.min_s = math.inf
+        self.max_s = 0.0
+
     def add(self, other: LatencyHistogram) -> None:
         """Fold ``other``'s counts into this one (same bins)."""
         self.counts += other.counts

@@ -283,8 +283,6 @@ class Daemon:
         self.predictor.use_runner(model.runner)
         self.encoder.model_version = model_version(model.runner) % 256
         self.scorer.forget("active")  # the online score is the running model's own
-        log.info("model %s (%s, ModelVersion 0x%02X) active from this cycle", model.sha256[:12],
-                 model.source, self.encoder.model_version)
 
     def _lock_phase(self, age_s: float) -> None:
         """Move the next deadlines earlier when even the freshest of the last cycles' inputs

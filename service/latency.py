@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections import deque
+import math
 from collections.abc import Mapping
 
 from hil.histogram import LatencyHistogram
@@ -36,26 +36,32 @@ class StageLatencies:
 
 
 class RecentLatencies:
-    """The stage histograms of the last ``window_s``, from buckets of ``bucket_s``: a
-    bucket is recorded into while current and dropped once it is older than the window,
-    so "the last minute" costs seven small histograms per stage, whatever the run's length."""
+    """The stage histograms of the last ``window_s``, from buckets of ``bucket_s``: a ring of
+    buckets allocated once, the oldest emptied in place and reused when the current one is
+    full of time, so "the last minute" costs seven small histograms per stage however long
+    the run, and the cycle that rolls a bucket over allocates nothing."""
 
     def __init__(self, window_s: float = 60.0, bucket_s: float = 10.0) -> None:
         self.window_s, self.bucket_s = window_s, bucket_s
-        self._buckets: deque[tuple[float, StageLatencies]] = deque()
+        n = math.ceil(window_s / bucket_s) + 1
+        self._buckets = [StageLatencies() for _ in range(n)]
+        self._starts: list[float | None] = [None] * n
+        self._current = -1
 
     def record(self, now_s: float, **seconds: float) -> None:
-        if not self._buckets or now_s - self._buckets[-1][0] >= self.bucket_s:
-            self._buckets.append((now_s, StageLatencies()))
-            while self._buckets and now_s - self._buckets[0][0] > self.window_s + self.bucket_s:
-                self._buckets.popleft()
-        self._buckets[-1][1].record(**seconds)
+        start = self._starts[self._current] if self._current >= 0 else None
+        if start is None or now_s - start >= self.bucket_s:
+            self._current = (self._current + 1) % len(self._buckets)
+            for hist in self._buckets[self._current].stages.values():
+                hist.reset()
+            self._starts[self._current] = now_s
+        self._buckets[self._current].record(**seconds)
 
     def merged(self, now_s: float) -> StageLatencies:
         """The stages over the buckets that began within the window before ``now_s``."""
         out = StageLatencies()
-        for start_s, bucket in list(self._buckets):
-            if now_s - start_s <= self.window_s:
+        for start_s, bucket in zip(list(self._starts), self._buckets, strict=True):
+            if start_s is not None and now_s - start_s <= self.window_s:
                 for name, hist in bucket.stages.items():
                     out.stages[name].add(hist)
         return out

@@ -305,3 +305,17 @@ def test_heartbeat(codec: Codec):
     hb = codec.decode(enc.heartbeat(PredictorState.STOPPING, 12.9))
     assert hb.name == "PredHeartbeat"
     assert hb.values == {"PredictorState": PredictorState.STOPPING, "Uptime_s": 12}
+
+
+def test_recent_latencies_keep_the_last_minute_in_reused_buckets():
+    from service.latency import RecentLatencies
+
+    recent = RecentLatencies(window_s=60.0, bucket_s=10.0)
+    buckets = list(recent._buckets)
+    for k in range(120):  # one inference a second for two minutes, growing by 1 ms a second
+        recent.record(float(k), inference=1e-3 * (k + 1))
+    merged = recent.merged(119.0).stages["inference"]
+    # Buckets that began at 60, 70 ... 110 s: the last minute and what the current one adds.
+    assert merged.count == 60 and merged.min_s == pytest.approx(0.061)
+    assert merged.max_s == pytest.approx(0.120)
+    assert recent._buckets == buckets  # the same objects: emptied and reused, none new

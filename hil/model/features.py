@@ -66,6 +66,11 @@ class FeatureConfig:
         return self.cwt.n_scales
 
     @cached_property
+    def band_indicator(self) -> np.ndarray:
+        """(4, S): 1 where a scale belongs to a band (what :func:`band_sums` sums over)."""
+        return (self.cwt.band_matrix() > 0).astype(np.float64)
+
+    @cached_property
     def kernels(self) -> tuple[tuple[np.ndarray, int], ...]:
         """Per scale: (complex kernel over offsets -past..+future, its future length d_s)."""
         fs = self.sample_rate_hz
@@ -259,8 +264,7 @@ def input_band_energy(power: np.ndarray, t_index: np.ndarray, config: FeatureCon
 
 def band_sums(power: np.ndarray, config: FeatureConfig) -> np.ndarray:
     """Per-scale power (C, S, N) -> band power (N, C, 4): the sum over each band's scales."""
-    bands = (config.cwt.band_matrix() > 0).astype(np.float64)  # (4, S)
-    return np.einsum("bs,csn->ncb", bands, power)
+    return np.einsum("bs,csn->ncb", config.band_indicator, power)
 
 
 def window_columns(t_index: int | np.ndarray, config: FeatureConfig) -> np.ndarray:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import hmac
 import json
+import logging
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -27,6 +28,7 @@ from service.model_swap import ModelRejected
 if TYPE_CHECKING:
     from service.daemon import Daemon
 
+log = logging.getLogger("hil.run")
 STATIC = Path(str(resources.files("service.api") / "static"))
 
 
@@ -96,7 +98,11 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
         does nothing while the swap cycle runs, and the answer can say it is active."""
         for _ in range(200):
             if daemon.models.pending is not model:
-                return daemon.models.active is model
+                active = daemon.models.active is model
+                if active:  # logged here, not on the cycle's thread
+                    log.info("model %s (%s, ModelVersion 0x%02X) active", model.sha256[:12],
+                             model.source, model.version)
+                return active
             await asyncio.sleep(0.005)
         return False
 
