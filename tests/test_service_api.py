@@ -23,6 +23,7 @@ from service.api.server import SWITCH_INTERVAL_S
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from tests.onnx_models import card_for, constant_model, pickle_payload
+from tests.waiting import wait_until
 
 TOKEN = "s3cret-token"
 DRIVE_S = 6.0
@@ -61,12 +62,8 @@ class Running:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
 
     def wait_valid(self, timeout_s: float = 10.0) -> None:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if self.daemon.recent and self.daemon.recent[-1].valid:
-                return
-            time.sleep(0.05)
-        raise AssertionError("the daemon never became valid")
+        assert wait_until(lambda: self.daemon.recent and self.daemon.recent[-1].valid,
+                          timeout_s), "the daemon never became valid"
 
     def close(self) -> None:
         sys.setswitchinterval(self._switch)
@@ -143,9 +140,7 @@ def test_model_upload_swap_and_rollback_with_the_token(running):
     assert bad.status_code == 401
     ok = client.post("/model", files=files, headers={"Authorization": f"Bearer {TOKEN}"})
     assert ok.status_code == 202, ok.text
-    end = time.monotonic() + 5
-    while running.daemon.models.swaps < 1 and time.monotonic() < end:
-        time.sleep(0.02)
+    wait_until(lambda: running.daemon.models.swaps >= 1)
     after = client.get("/model").json()
     assert after["active"]["source"] == "upload" and after["previous"]["source"] == "start"
     assert after["active"]["sha256"] != before["active"]["sha256"]
@@ -157,9 +152,7 @@ def test_model_upload_swap_and_rollback_with_the_token(running):
     assert client.get("/model").json()["active"]["sha256"] == after["active"]["sha256"]
     back = client.post("/model/rollback", headers={"Authorization": f"Bearer {TOKEN}"})
     assert back.status_code == 202
-    end = time.monotonic() + 5
-    while running.daemon.models.swaps < 2 and time.monotonic() < end:
-        time.sleep(0.02)
+    wait_until(lambda: running.daemon.models.swaps >= 2)
     assert client.get("/model").json()["active"]["sha256"] == before["active"]["sha256"]
 
 
@@ -222,10 +215,8 @@ def test_repeated_swaps_under_load_land_one_cycle_each_and_lose_no_frame(running
         else:
             resp = client.post("/model/rollback", headers=headers)
         assert resp.status_code == 202, resp.text
-        end = time.monotonic() + 5
-        while d.models.swaps < k + 1 and time.monotonic() < end:
-            client.get("/stats")  # the API busy meanwhile, at the stream's 20 Hz
-            time.sleep(0.05)
+        wait_until(lambda k=k: d.models.swaps >= k + 1, every_s=0.05,
+                   meanwhile=lambda: client.get("/stats"))  # the API busy, at 20 Hz
         assert d.models.swaps == k + 1
     time.sleep(0.05)  # the cycle after the last swap fills in its missed count
     assert len(d.swap_log) == 10
@@ -254,10 +245,8 @@ def test_a_shadow_model_runs_beside_is_scored_and_promoted_if_fast_enough(runnin
                               "onnx": ("model.onnx", graph)})
     assert resp.status_code == 202, resp.text
     active_before = d.models.active.sha256
-    end = time.monotonic() + 10
-    while time.monotonic() < end and (d.shadow is None or d.shadow.latency.count < 150
-                                      or not d.scorer.scored.get("shadow")):
-        time.sleep(0.05)
+    wait_until(lambda: d.shadow is not None and d.shadow.latency.count >= 150
+               and d.scorer.scored.get("shadow"), timeout_s=10)
     model = client.get("/model").json()
     shadow = model["shadow"]
     assert shadow is not None and shadow["runs"] >= 150 and shadow["errors"] == 0
@@ -277,8 +266,6 @@ def test_a_shadow_model_runs_beside_is_scored_and_promoted_if_fast_enough(runnin
     assert d.shadow is not None
     ok = client.post("/model/promote", headers=headers)
     assert ok.status_code == 202, ok.text
-    end = time.monotonic() + 5
-    while time.monotonic() < end and d.models.active.source != "promoted":
-        time.sleep(0.02)
+    wait_until(lambda: d.models.active.source == "promoted")
     assert d.models.active.source == "promoted" and d.models.active.sha256 != active_before
     assert client.get("/model").json()["shadow"] is None

@@ -28,6 +28,7 @@ from service.api.server import ApiServer
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from tests.onnx_models import card_for, constant_model
+from tests.waiting import wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
@@ -100,9 +101,7 @@ def test_dashboard_updates_live_and_swaps_a_model_from_the_page(tmp_path):
             page.click("button[type=submit]")
             page.wait_for_function(
                 "document.getElementById('upload-result').textContent.startsWith('accepted')")
-            end = time.monotonic() + 10
-            while daemon.models.swaps < 1 and time.monotonic() < end:
-                time.sleep(0.05)
+            wait_until(lambda: daemon.models.swaps >= 1, timeout_s=10)
             assert daemon.models.swaps == 1 and daemon.models.active.source == "upload"
             version = f"0x{daemon.models.active.version:X}"
             page.wait_for_function(
@@ -121,9 +120,7 @@ def test_dashboard_updates_live_and_swaps_a_model_from_the_page(tmp_path):
             page.click("#rollback")
             page.wait_for_function(
                 "document.getElementById('upload-result').textContent.startsWith('rolling')")
-            end = time.monotonic() + 10
-            while daemon.models.swaps < 2 and time.monotonic() < end:
-                time.sleep(0.05)
+            wait_until(lambda: daemon.models.swaps >= 2, timeout_s=10)
             assert daemon.models.active.source == "rollback"
             time.sleep(3.0)  # the bundled model's predictions on the plots, the next polls
             page.screenshot(path=str(shot), full_page=True)
