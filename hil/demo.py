@@ -253,8 +253,8 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
     logger = _open_logger(config.record_path) if config.record_path else None
     buses: list[can.BusABC] = []
     try:
-        for _ in range(3):
-            buses.append(make_bus(config.interface, config.channel))
+        for send_only in (True, True, False):  # sensors, rogue node, monitor
+            buses.append(make_bus(config.interface, config.channel, send_only=send_only))
     except BaseException:
         for bus in buses:
             bus.shutdown()

@@ -222,7 +222,7 @@ def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int
     worker = threading.Thread(target=daemon.run, name="daemon")
     worker.start()
     daemon.started.wait(60)
-    sensors = make_bus("virtual", channel)
+    sensors = make_bus("virtual", channel, send_only=True)
     stop = threading.Event()
     t0 = time.monotonic()
     # The traffic ends a little before the daemon does, so that a frame not received is
@@ -273,6 +273,9 @@ class _Swapper:
         self.every_s = every_s
         self.requests = 0
         self.failed: list[str] = []
+        #: Per swap: seconds from the request to two cycles after the answer (upload,
+        #: validation, swap cycle), and the deadlines missed meanwhile.
+        self.windows: list[tuple[float, int]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-swapper", daemon=True)
         self._thread.start()
@@ -289,10 +292,15 @@ class _Swapper:
             while not self._stop.is_set():
                 now = time.monotonic()
                 if now >= next_swap:
+                    keeper = self.daemon.keeper
+                    missed_before = keeper.missed_total if keeper else 0
                     resp = (client.post("/model", headers=auth, files=self.files) if k % 2 == 0
                             else client.post("/model/rollback", headers=auth))
                     if resp.status_code != 202:
                         self.failed.append(f"{resp.status_code}: {resp.text[:80]}")
+                    self._stop.wait(2 * self.daemon.config.cycle_s)  # the swap cycle ends
+                    self.windows.append((time.monotonic() - now, (keeper.missed_total if keeper
+                                                                  else 0) - missed_before))
                     k += 1
                     next_swap += self.every_s
                 if now >= next_stats:
@@ -310,9 +318,26 @@ class _Swapper:
     def report(self) -> dict[str, Any]:
         log = self.daemon.swap_log
         cycle_s = np.array([r.cycle_s for r in log]) if log else np.zeros(0)
+        period_s = self.daemon.config.cycle_s
+        in_s = sum(w for w, _ in self.windows)
+        in_missed = sum(m for _, m in self.windows)
+        keeper = self.daemon.keeper
+        all_missed = keeper.missed_total if keeper else 0
+        all_cycles = keeper.cycles if keeper else 0
+        in_cycles = in_s / period_s
         return {"swaps": len(log), "requests": self.requests, "failed": self.failed,
+                # Deadlines missed while a swap was in flight, against the rest of the run:
+                # the swap's own cost is the difference of the two rates.
+                "in_swap_s": in_s, "in_swap_cycles": in_cycles, "in_swap_missed": in_missed,
+                "in_swap_miss_rate": in_missed / in_cycles if in_cycles else None,
+                "outside_miss_rate": (all_missed - in_missed) / (all_cycles - in_cycles)
+                if all_cycles > in_cycles else None,
                 "swap_cycle_p50_s": float(np.median(cycle_s)) if log else None,
                 "swap_cycle_max_s": float(cycle_s.max()) if log else None,
+                "cycles": [{"lag_ms": r.start_lag_s * 1e3, "cycle_ms": r.cycle_s * 1e3,
+                            "inference_ms": r.inference_s * 1e3,
+                            "missed": (r.missed_after or r.missed_before) - r.missed_before}
+                           for r in log],
                 "swap_cycles_with_a_miss": sum(r.missed_after not in (None, r.missed_before)
                                                for r in log)}
 
@@ -328,6 +353,12 @@ def format_daemon(result: dict[str, Any]) -> str:
              f"filters), received {result['daemon_received']}, not received "
              f"{result['not_received']}",
              stage_table(lat)]
+    gc_ = result.get("garbage_collection")
+    if gc_:
+        lines.append("garbage collection in the cycles' slack: collections (gen 0/1/2) "
+                     + "/".join(str(n) for n in gc_["collections"]) + ", longest pause (ms) "
+                     + "/".join(f"{p * 1e3:.2f}" for p in gc_["max_pause_s"])
+                     + f", postponed {gc_['postponed']}, forced {gc_['forced']}")
     return "\n".join(lines)
 
 

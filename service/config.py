@@ -67,9 +67,11 @@ class DaemonConfig:
     #: Bearer token of the mutating endpoints (model upload, rollback); None = the
     #: HIL_API_TOKEN environment variable, and without either they are refused.
     api_token: str | None = None
-    #: Where uploaded models are kept, and the largest upload accepted.
+    #: Where uploaded models are kept, the largest upload accepted, and how many uploads
+    #: not in use are kept (the oldest beyond are deleted; active, previous and shadow stay).
     api_model_dir: str = "runs/models"
     api_max_upload_mb: float = 64.0
+    api_keep_models: int = 8
     #: Rate of the live stream (/stream) to each client.
     api_stream_hz: float = 20.0
 
@@ -126,6 +128,9 @@ def validated(config: DaemonConfig, source: str) -> DaemonConfig:
     if not 0 <= config.api_port <= 65535:
         raise InputFileError(f"{source}: api_port must be 0 (no API) to 65535, got "
                              f"{config.api_port}")
+    if config.api_keep_models < 0:
+        raise InputFileError(f"{source}: api_keep_models must be 0 or more, got "
+                             f"{config.api_keep_models}")
     if config.threads < 1:
         raise InputFileError(f"{source}: threads must be at least 1, got {config.threads}")
     if config.backend not in BACKENDS:

@@ -34,6 +34,7 @@ from hil.clock import Clock, MonotonicClock
 from hil.errors import HilError
 from hil.model.runner import ModelRunner
 from hil.ratekeeper import RateKeeper
+from hil.slackgc import SlackCollector
 from service.config import DaemonConfig
 from service.frames import HEARTBEAT_MESSAGE, OutputEncoder, PredictorState
 from service.inputs import InputListener, InputStore
@@ -77,13 +78,16 @@ def bus_factory(config: DaemonConfig, contract: BusContract) -> Callable[[], can
 
 @dataclass
 class SwapRecord:
-    """A model swap as the cycle saw it: which cycle, how long that cycle took (start to
-    its frames sent), and the missed-deadline count before it and after it."""
+    """A model swap as the cycle saw it: which cycle, how late it started after its
+    deadline, how long it took (start to its frames sent) and its new model's first
+    inference, and the missed-deadline count before it and after it."""
 
     cycle: int
     model: str
     source: str
+    start_lag_s: float
     cycle_s: float
+    inference_s: float
     missed_before: int
     missed_after: int | None = None
 
@@ -137,6 +141,7 @@ class Daemon:
         self.phase_shifts = 0
         self.last_cycle_s: float | None = None  # when the last cycle ended (daemon clock)
         self.swap_log: list[SwapRecord] = []
+        self.collector = SlackCollector()  # the process's garbage collection, in the slack
         self.scorer = OnlineScorer(runner.features, config.cycle_s, ScoreConfig(
             window_s=config.score_window_s, drift_min_r=config.drift_min_r))
         self._restarts_seen = 0
@@ -172,7 +177,8 @@ class Daemon:
         """Cycle until ``stop`` is set or ``duration_s`` has passed, then send the final
         frames; return 0."""
         return run_cycles(self, stop or threading.Event(), duration_s=self.config.duration_s,
-                          status_every_s=self.config.status_every_s, logger=log)
+                          status_every_s=self.config.status_every_s, logger=log,
+                          collector=self.collector)
 
     def finish(self) -> None:
         """The final invalid prediction and the Stopping heartbeat; close the bus."""
@@ -224,7 +230,9 @@ class Daemon:
         if swapped is not None:
             self.swap_log.append(SwapRecord(
                 self.predictor.counters.cycles, swapped.sha256[:12], swapped.source,
-                self.timer() - t_start, self.keeper.missed_total if self.keeper else 0))
+                start_s - self.keeper.deadline_s if self.keeper else 0.0,
+                self.timer() - t_start, out.inference_s,
+                self.keeper.missed_total if self.keeper else 0))
         self.last_cycle_s = end_s
 
     def _score(self, out: CycleOutput) -> None:

@@ -128,10 +128,14 @@ class ModelSlot:
     previous: LoadedModel | None = None
     store_dir: Path | None = None  # where uploads are kept (None: a temporary folder)
     max_upload_bytes: int = 64 * 1024 * 1024
+    #: Uploads kept in ``store_dir`` besides those in use (active, previous, waiting, the
+    #: last shadow); older ones are deleted after each accepted upload.
+    keep_uploads: int = 8
     swaps: int = 0
     rejected: int = 0
     _pending: deque[LoadedModel] = field(default_factory=lambda: deque(maxlen=1))
     _lock: threading.Lock = field(default_factory=threading.Lock)  # API threads only
+    _shadow_dir: Path | None = None
 
     # ----------------------------------------------------------- API side (any thread)
     def install_upload(self, card_bytes: bytes, onnx_bytes: bytes, *, threads: int = 1
@@ -185,7 +189,22 @@ class ModelSlot:
                 self.rejected += 1
                 raise
             runner.card_path = final / "model.json"
+            if source == "shadow":
+                self._shadow_dir = final
+            self._prune(root, keep=final)
             return LoadedModel(runner, final / "model.json", digest, time.time(), source, p99)
+
+    def _prune(self, root: Path, keep: Path) -> None:
+        """Delete the oldest uploads beyond ``keep_uploads``, never one in use."""
+        in_use = {keep, self._shadow_dir}
+        for m in (self.active, self.previous, self.pending):
+            if m is not None:
+                in_use.add(m.card_path.parent)
+        stored = [d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")
+                  and d not in in_use and len(d.name) == 16]
+        stored.sort(key=lambda d: d.stat().st_mtime, reverse=True)
+        for old in stored[self.keep_uploads:]:
+            shutil.rmtree(old, ignore_errors=True)
 
     def request_rollback(self) -> LoadedModel:
         with self._lock:

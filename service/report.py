@@ -42,4 +42,5 @@ def summary_dict(daemon: Daemon) -> dict[str, Any]:
         "model_swaps": daemon.models.swaps,
         "models_rejected": daemon.models.rejected,
         "online_score": daemon.scorer.score(daemon.clock.now()),
+        "garbage_collection": daemon.collector.summary(),
     })

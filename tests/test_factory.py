@@ -65,3 +65,25 @@ def test_socketcan_on_a_kernel_without_can_says_what_to_do():
     text = str(info.value)
     assert "cannot open socketcan channel 'vcan0'" in text
     assert "this kernel has no SocketCAN" in text and "\n" not in text
+
+
+def test_a_send_only_virtual_bus_keeps_no_copy_of_the_others_frames():
+    """A virtual bus keeps what the others send until it is read: one that only sends
+    would grow without bound."""
+    tx = make_bus("virtual", "factory-send-only", send_only=True)
+    peer = make_bus("virtual", "factory-send-only")
+    try:
+        for k in range(500):
+            peer.send(can.Message(arbitration_id=0x100 + k % 7, data=b"\x01", is_extended_id=False))
+        assert tx.recv(timeout=0.01) is None
+        tx.send(can.Message(arbitration_id=0x0A1, data=b"\x02", is_extended_id=False))
+        got = peer.recv(timeout=1.0)  # it still sends
+        assert got is not None and got.arbitration_id == 0x0A1
+    finally:
+        tx.shutdown()
+        peer.shutdown()
+    fresh = make_bus("virtual", "factory-send-only")  # the channel's list is left clean
+    try:
+        assert fresh.recv(timeout=0.01) is None
+    finally:
+        fresh.shutdown()

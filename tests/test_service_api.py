@@ -111,6 +111,8 @@ def test_health_stats_and_metrics_tell_the_truth(running):
     assert 5.0 < stats["bus_load_pct"] < 30.0
     assert 0 <= stats["input_age_s"] < 0.1
     assert stats["decode_errors"] == {} and stats["model_swaps"] == 0
+    collection = stats["garbage_collection"]  # by the cycle, in its slack: not automatic
+    assert collection["automatic"] is False and collection["collecting"] is True
     score = stats["online_score"]
     assert score["window_s"] == 60.0 and score["scored_total"] >= score["pairs"] >= 0
     families = {f.name: f for f in text_string_to_metric_families(

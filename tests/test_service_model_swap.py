@@ -55,6 +55,26 @@ def test_a_valid_upload_is_stored_under_our_names_and_queued(runner, tmp_path):
     assert slot.take() is back and slot.active.sha256 == onnx_sha256(runner)
 
 
+def test_old_uploads_are_deleted_but_never_one_in_use(runner, tmp_path):
+    slot = _slot(runner, tmp_path)
+    slot.keep_uploads = 1
+    models = []
+    for value in (1.0, 2.0, 3.0, 4.0):
+        graph = constant_model(value)
+        models.append(slot.install_upload(card_for(graph), graph))
+        assert slot.take() is models[-1]
+    graph = constant_model(5.0)
+    shadow = slot.prepare_upload(card_for(graph), graph, source="shadow")
+    stored = set((tmp_path / "models").iterdir())
+    # In use: the active (4.0), the previous (3.0), the shadow; kept: the newest other one.
+    in_use = {models[3].card_path.parent, models[2].card_path.parent,
+              shadow.card_path.parent}
+    assert in_use <= stored and len(stored) == 3 + 1
+    assert models[1].card_path.parent in stored and models[0].card_path.parent not in stored
+    back = slot.request_rollback()  # the previous one is still on disk to roll back to
+    assert slot.take() is back and back.card_path.is_file()
+
+
 @pytest.mark.parametrize("case, message", [
     ("corrupt", "does not load"),
     ("truncated", "does not load"),

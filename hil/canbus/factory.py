@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import queue
 import socket
+import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -35,9 +37,16 @@ def make_bus(
     can_filters: Sequence[dict[str, Any]] | None = None,
     receive_own_messages: bool = False,
     rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
+    send_only: bool = False,
     **kwargs: Any,
 ) -> can.BusABC:
-    """Open a bus; any failure becomes one :class:`BusOpenError` line that says what to do."""
+    """Open a bus; any failure becomes one :class:`BusOpenError` line that says what to do.
+
+    ``send_only``: the bus is never read. A ``virtual`` bus keeps a copy of every frame the
+    others send until it is read, so one that only sends would grow without bound (16,000
+    frames in 40 s of ``hil bench swap``, all of them work for the garbage collector); a
+    send-only one keeps none. (A SocketCAN socket's receive buffer is bounded by the kernel.)
+    """
     if interface not in can.VALID_INTERFACES:
         known = ", ".join(sorted(can.VALID_INTERFACES))
         raise BusOpenError(f"unknown python-can interface {interface!r} (known: {known})")
@@ -53,7 +62,35 @@ def make_bus(
         raise BusOpenError(_open_error(interface, channel, exc)) from None
     if interface == "socketcan":
         _enlarge_rcvbuf(bus, rcvbuf_bytes)
+    if send_only and interface == "virtual":
+        _discard_received(bus)
     return bus
+
+
+class _Discard:
+    """A virtual bus's receive queue that keeps nothing."""
+
+    def put(self, msg: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        pass
+
+    def get(self, block: bool = True, timeout: float | None = None) -> can.Message:
+        if block and timeout:
+            time.sleep(timeout)
+        raise queue.Empty
+
+
+def _discard_received(bus: can.BusABC) -> None:
+    """Swap python-can's VirtualBus receive queue (its ``queue`` attribute, also listed in
+    ``channel``, the queues a send goes to) for one that keeps nothing."""
+    from can.interfaces.virtual import channels_lock
+
+    rx, peers = getattr(bus, "queue", None), getattr(bus, "channel", None)
+    if rx is None or not isinstance(peers, list):
+        return
+    discard = _Discard()
+    with channels_lock:
+        peers[peers.index(rx)] = discard
+        bus.queue = discard  # type: ignore[attr-defined]
 
 
 def _open_error(interface: str, channel: str, exc: Exception) -> str:

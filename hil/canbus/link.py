@@ -29,6 +29,7 @@ from hil.canbus.contract import BusContract
 from hil.clock import Clock
 from hil.errors import BusOpenError
 from hil.ratekeeper import RateKeeper
+from hil.slackgc import SlackCollector
 
 log = logging.getLogger("hil.bus")
 
@@ -187,13 +188,19 @@ class CyclicNode(Protocol):
 
 
 def run_cycles(node: CyclicNode, stop: threading.Event, *, duration_s: float | None,
-               status_every_s: float, logger: logging.Logger) -> int:
+               status_every_s: float, logger: logging.Logger,
+               collector: SlackCollector | None = None) -> int:
     """The nodes' real-time loop: start, then receive until each deadline, cycle, and a
     status line every ``status_every_s`` (0 = none), until ``stop`` or ``duration_s``; then
-    the node's final frames (``finish``, which closes the bus). Return 0."""
+    the node's final frames (``finish``, which closes the bus). Return 0.
+
+    The process's garbage collection runs here, in each cycle's slack, and nowhere else
+    while the loop runs (:mod:`hil.slackgc`)."""
     node.start()
     keeper = node.keeper
     assert keeper is not None
+    collector = collector or SlackCollector()
+    collector.start()
     start_s = node.clock.now()
     end_s = math.inf if duration_s is None else start_s + duration_s
     next_status_s = start_s + (status_every_s or math.inf)
@@ -204,7 +211,9 @@ def run_cycles(node: CyclicNode, stop: threading.Event, *, duration_s: float | N
             if node.clock.now() >= next_status_s:
                 logger.info(node.status_line())
                 next_status_s += status_every_s
+            collector.collect_in(keeper.deadline_s + keeper.period_s - node.clock.now())
             keeper.advance()
     finally:
+        collector.stop()
         node.finish()
     return 0

@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
                           loop=args.loop, only_ids=only,
                           exclude_ids=parse_ids(args.exclude, contract) or frozenset())
     interface, channel = resolve_bus(args, virtual_channel="hil-replay")
-    bus = make_bus(interface, channel)
+    bus = make_bus(interface, channel, send_only=True)
     bar = tqdm(desc=f"replay {args.trace}", unit="s", disable=True if args.quiet else None,
                bar_format="{desc}: {n:.1f} s of trace [{elapsed}, {rate_fmt}]{postfix}")
 

@@ -55,7 +55,7 @@ def measure_replay(frames: Sequence[can.Message], interface: str, channel: str, 
         received, report, wall_s = _replay_into_candump(frames, channel, speed, spin_s)
     else:
         rx = make_bus(interface, channel)
-        tx = make_bus(interface, channel)
+        tx = make_bus(interface, channel, send_only=True)
         try:
             start = time.perf_counter()
             report = _play(tx, frames, speed, spin_s)

@@ -112,6 +112,8 @@ def stats(daemon: Daemon, histograms: bool = True) -> dict[str, Any]:
         else daemon.shadow.latency.summary(),
         "model_swaps": daemon.models.swaps,
         "models_rejected": daemon.models.rejected,
+        # The process's garbage collection, run by the cycle in its slack (hil.slackgc).
+        "garbage_collection": daemon.collector.summary(),
         "wall_time_unix_s": time.time(),
     }
 
