@@ -9,11 +9,11 @@ and runs the same generations from the loop's own thread, after a cycle's frames
 when the time left before the next deadline covers them. Reference counting still frees
 everything that is not in a cycle at once; only cyclic garbage waits for the slack.
 
-A generation runs when the slack covers both its floor (``min_slack_s``) and
-``margin`` times its last pause, so a heap that has grown is not started in a slack it does
-not fit. If the slack never covers it, the collection is forced once the allocation count
-reaches ``force_count`` (generation 0) or a generation has been owed ``force_after`` times
-(the older ones), so memory stays bounded; forced collections are counted.
+A generation runs when the slack covers both its floor (``min_slack_s``) and ``margin``
+times the median of its last pauses (from the third on), so a heap that has grown is not
+started in a slack it does not fit, and one pause stretched by a stall of the machine does
+not hold collections back. A collection due ``force_after`` times in a row without one
+fitting is run anyway (counted as forced), so memory stays bounded.
 
 When several loops run in one process (``hil demo``: sensors, daemon, ECU), the first one
 started collects for all of them; the others do nothing until it stops, when the next one
@@ -23,12 +23,15 @@ to reach its slack takes over.
 from __future__ import annotations
 
 import gc
+import statistics
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+PAUSES_KEPT = 9  # per generation, for the median
 _owner_lock = threading.Lock()
 _owner: SlackCollector | None = None  # the loop that collects for the process
 
@@ -42,17 +45,17 @@ class SlackCollector:
     #: The slack each generation needs (generations 0, 1, 2).
     min_slack_s: tuple[float, float, float] = (0.001, 0.002, 0.004)
     margin: float = 1.5
-    force_count: int = 100_000
-    force_after: int = 1000
+    force_after: int = 100
     timer: Callable[[], float] = time.perf_counter
     collections: list[int] = field(default_factory=lambda: [0, 0, 0])
     max_pause_s: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     total_pause_s: float = 0.0
     postponed: int = 0  # due, but not even generation 0 fitted the slack
-    forced: int = 0  # run although the slack did not cover it (force_count, force_after)
+    forced: int = 0  # run although the slack did not cover it (force_after)
     _since: list[int] = field(default_factory=lambda: [0, 0])  # gen-0 and gen-1 runs since
-    _last_pause_s: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    _owed: int = 0  # times in a row an older generation was due and did not fit
+    _pauses_s: list[deque[float]] = field(
+        default_factory=lambda: [deque(maxlen=PAUSES_KEPT) for _ in range(3)])
+    _owed: int = 0  # times in a row a collection was due and the due one did not run
     _was_enabled: bool = True
     _started: bool = False
 
@@ -102,33 +105,34 @@ class SlackCollector:
         gen = due
         while gen > 0 and slack_s < self.needs_s(gen):
             gen -= 1  # a younger generation may still fit; the older one stays due
-        if gen < due:
+        if gen < due or slack_s < self.needs_s(gen):
             self._owed += 1
             if self._owed >= self.force_after:
                 self.forced += 1
                 return self._run(due)
-        if slack_s < self.needs_s(gen):
-            if gc.get_count()[0] < self.force_count:
+            if slack_s < self.needs_s(gen):
                 self.postponed += 1
                 return 0.0
-            self.forced += 1
         return self._run(gen, count_towards_older=gen == due)
 
     def needs_s(self, gen: int) -> float:
         """The slack a collection of ``gen`` needs now."""
-        return max(self.min_slack_s[gen], self.margin * self._last_pause_s[gen])
+        pauses = self._pauses_s[gen]
+        # The first pass of a generation can be long once (what start-up left behind):
+        # judge by the median only once there are a few.
+        typical_s = statistics.median(pauses) if len(pauses) >= 3 else 0.0
+        return max(self.min_slack_s[gen], self.margin * typical_s)
 
     def _run(self, gen: int, count_towards_older: bool = True) -> float:
         t0 = self.timer()
         gc.collect(gen)
         pause_s = self.timer() - t0
         self.collections[gen] += 1
-        self._last_pause_s[gen] = pause_s
+        self._pauses_s[gen].append(pause_s)
         self.max_pause_s[gen] = max(self.max_pause_s[gen], pause_s)
         self.total_pause_s += pause_s
         if count_towards_older:
-            if gen > 0:
-                self._owed = 0
+            self._owed = 0
             if gen == 0:
                 self._since[0] += 1
             else:

@@ -206,8 +206,8 @@ def daemon_ids(config: DaemonConfig, contract) -> set[int] | None:
 
 
 def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int | None = 0,
-                 backend: str = "onnxruntime", swap_every_s: float | None = None
-                 ) -> dict[str, Any]:
+                 backend: str = "onnxruntime", swap_every_s: float | None = None,
+                 api_nice: int = 10) -> dict[str, Any]:
     cpus = pin_to_cpu(cpu)
     contract = load_contract()
     codec = Codec(contract)
@@ -215,7 +215,7 @@ def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int
     channel = f"bench-{os.getpid()}"
     config = DaemonConfig(interface="virtual", channel=channel, duration_s=duration_s,
                           status_every_s=0, kernel_filters=ingest_fps is None,
-                          backend=backend)
+                          backend=backend, api_nice=api_nice)
     daemon = Daemon(config, open_runner(config), history=1)
     # The API is up before the daemon starts, so the traffic is not delayed behind it.
     swapper = _Swapper(daemon, swap_every_s) if swap_every_s else None
@@ -265,7 +265,8 @@ class _Swapper:
 
         self.daemon = daemon
         daemon.models.store_dir = Path(mkdtemp(prefix="hil-bench-models-"))
-        self.api = ApiServer(daemon, "127.0.0.1", 0, token="bench")
+        self.api = ApiServer(daemon, "127.0.0.1", 0, token="bench",
+                             nice=daemon.config.api_nice)
         self.api.start()
         card = default_model_card()
         self.files = {"card": ("model.json", card.read_bytes()),
@@ -275,7 +276,7 @@ class _Swapper:
         self.failed: list[str] = []
         #: Per swap: seconds from the request to two cycles after the answer (upload,
         #: validation, swap cycle), and the deadlines missed meanwhile.
-        self.windows: list[tuple[float, int]] = []
+        self.windows: list[tuple[str, float, int]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-swapper", daemon=True)
         self._thread.start()
@@ -299,7 +300,8 @@ class _Swapper:
                     if resp.status_code != 202:
                         self.failed.append(f"{resp.status_code}: {resp.text[:80]}")
                     self._stop.wait(2 * self.daemon.config.cycle_s)  # the swap cycle ends
-                    self.windows.append((time.monotonic() - now, (keeper.missed_total if keeper
+                    self.windows.append(("upload" if k % 2 == 0 else "rollback",
+                                         time.monotonic() - now, (keeper.missed_total if keeper
                                                                   else 0) - missed_before))
                     k += 1
                     next_swap += self.every_s
@@ -319,8 +321,8 @@ class _Swapper:
         log = self.daemon.swap_log
         cycle_s = np.array([r.cycle_s for r in log]) if log else np.zeros(0)
         period_s = self.daemon.config.cycle_s
-        in_s = sum(w for w, _ in self.windows)
-        in_missed = sum(m for _, m in self.windows)
+        in_s = sum(w for _, w, _ in self.windows)
+        in_missed = sum(m for _, _, m in self.windows)
         keeper = self.daemon.keeper
         all_missed = keeper.missed_total if keeper else 0
         all_cycles = keeper.cycles if keeper else 0
@@ -329,6 +331,8 @@ class _Swapper:
                 # Deadlines missed while a swap was in flight, against the rest of the run:
                 # the swap's own cost is the difference of the two rates.
                 "in_swap_s": in_s, "in_swap_cycles": in_cycles, "in_swap_missed": in_missed,
+                "in_swap_windows": [{"request": kind, "s": w, "missed": m}
+                                    for kind, w, m in self.windows],
                 "in_swap_miss_rate": in_missed / in_cycles if in_cycles else None,
                 "outside_miss_rate": (all_missed - in_missed) / (all_cycles - in_cycles)
                 if all_cycles > in_cycles else None,

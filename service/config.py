@@ -74,6 +74,8 @@ class DaemonConfig:
     api_keep_models: int = 8
     #: Rate of the live stream (/stream) to each client.
     api_stream_hz: float = 20.0
+    #: How much lower the API's threads run than the cycle (OS nice increment; 0 = equal).
+    api_nice: int = 10
 
     @property
     def cycle_s(self) -> float:
@@ -128,6 +130,8 @@ def validated(config: DaemonConfig, source: str) -> DaemonConfig:
     if not 0 <= config.api_port <= 65535:
         raise InputFileError(f"{source}: api_port must be 0 (no API) to 65535, got "
                              f"{config.api_port}")
+    if not 0 <= config.api_nice <= 19:
+        raise InputFileError(f"{source}: api_nice must be 0 to 19, got {config.api_nice}")
     if config.api_keep_models < 0:
         raise InputFileError(f"{source}: api_keep_models must be 0 or more, got "
                              f"{config.api_keep_models}")

@@ -71,6 +71,9 @@ def test_dashboard_updates_live_and_swaps_a_model_from_the_page(tmp_path):
     player.start()
     api = ApiServer(daemon, "127.0.0.1", 0, TOKEN)
     api.start()
+    # The API's threads yield the core to the cycle (nice +10 against the test's own).
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    assert os.getpriority(os.PRIO_PROCESS, api.thread.native_id) == min(base + 10, 19)
     graph = constant_model(1.5)
     (tmp_path / "model.onnx").write_bytes(graph)
     (tmp_path / "model.json").write_bytes(card_for(graph))

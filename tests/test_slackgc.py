@@ -96,20 +96,23 @@ def test_older_generations_every_tenth_run_and_only_when_they_fit(collector):
     assert collector.forced == 0
 
 
-def test_a_pause_that_grew_needs_a_slack_that_covers_it_with_margin(collector):
-    collector._last_pause_s[0] = 0.004  # the last generation-0 pass took 4 ms
-    assert collector.needs_s(0) == pytest.approx(0.006)
+def test_the_slack_must_cover_the_typical_pause_and_one_outlier_does_not_count(collector):
+    collector._pauses_s[0].append(0.030)  # one pass is no estimate yet
+    assert collector.needs_s(0) == collector.min_slack_s[0]
+    collector._pauses_s[0].extend([0.004, 0.004])  # typically 4 ms, once 30 ms
+    assert collector.needs_s(0) == pytest.approx(1.5 * 0.004)
     cyclic_garbage(collector.threshold + 10)
     assert collector.collect_in(0.005) == 0.0 and collector.postponed == 1
     assert collector.collect_in(0.007) > 0
 
 
-def test_memory_stays_bounded_when_the_slack_never_covers_it(collector):
-    collector.force_count = 5 * collector.threshold
-    cyclic_garbage(2 * collector.threshold)
-    assert collector.collect_in(0.0) == 0.0 and collector.forced == 0
-    probe = cyclic_garbage(4 * collector.threshold)
-    assert collector.collect_in(0.0) > 0  # over force_count: run anyway, and counted
+def test_a_collection_that_never_fits_is_forced_so_memory_stays_bounded(collector):
+    collector.force_after = 5
+    probe = cyclic_garbage(2 * collector.threshold)
+    for _ in range(4):
+        assert collector.collect_in(0.0) == 0.0
+    assert collector.postponed == 4 and collector.forced == 0 and probe() is not None
+    assert collector.collect_in(0.0) > 0  # the fifth time: run anyway, and counted
     assert collector.forced == 1 and probe() is None
 
 
@@ -119,10 +122,10 @@ def test_an_older_generation_owed_too_long_is_forced(collector):
     for _ in range(2):
         cyclic_garbage(collector.threshold + 10)
         collector.collect_in(0.0015)  # generation 0 only; generation 1 stays owed
-    assert collector.collections[1] == 0
+    assert collector.collections == [2, 0, 0]
     cyclic_garbage(collector.threshold + 10)
     collector.collect_in(0.0015)
-    assert collector.collections[1] == 1 and collector.forced == 1
+    assert collector.collections == [2, 1, 0] and collector.forced == 1
 
 
 def test_one_loop_collects_for_the_process_and_the_next_takes_over():

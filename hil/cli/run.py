@@ -115,6 +115,6 @@ def start_api(daemon, config):  # type: ignore[no-untyped-def]
     daemon.models.max_upload_bytes = int(config.api_max_upload_mb * 1024 * 1024)
     daemon.models.keep_uploads = config.api_keep_models
     api = ApiServer(daemon, config.api_host, config.api_port, config.api_token,
-                    stream_hz=config.api_stream_hz)
+                    stream_hz=config.api_stream_hz, nice=config.api_nice)
     api.start()
     return api

@@ -1,6 +1,8 @@
 """uvicorn on its own thread of the daemon's process. The cycle thread never waits for it;
 the interpreter's switch interval is shortened so a request the API is serving holds the
-GIL for at most half a millisecond before the cycle gets it back."""
+GIL for at most half a millisecond before the cycle gets it back, and the API's threads run
+at a lower OS priority (``nice``, default +10) so the work they do outside the interpreter
+(validating a model in ONNX Runtime) yields the core to the cycle."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import threading
 
 import uvicorn
 
+from hil.niceness import lower_this_thread
 from service.api.app import create_app
 
 log = logging.getLogger("hil.run")
@@ -21,14 +24,20 @@ LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 class ApiServer:
     def __init__(self, daemon, host: str, port: int, token: str | None,  # type: ignore[no-untyped-def]
-                 stream_hz: float = 20.0) -> None:
+                 stream_hz: float = 20.0, nice: int = 10) -> None:
         self.token = token if token is not None else os.environ.get("HIL_API_TOKEN") or None
         self.app = create_app(daemon, token=self.token, stream_hz=stream_hz)
         self.server = uvicorn.Server(uvicorn.Config(
             self.app, host=host, port=port, log_level="warning", access_log=False,
             lifespan="off"))
         self.host, self.port = host, port
-        self.thread = threading.Thread(target=self.server.run, name="hil-api", daemon=True)
+        self.nice = nice
+        self.thread = threading.Thread(target=self._serve, name="hil-api", daemon=True)
+
+    def _serve(self) -> None:
+        # The request handlers' worker threads are created from this one and inherit it.
+        lower_this_thread(self.nice)
+        self.server.run()
 
     def start(self, timeout_s: float = 10.0) -> None:
         if self.host not in LOOPBACK:
