@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import os
+import resource
 import threading
 import time
 from collections.abc import Iterator
@@ -244,6 +245,8 @@ def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int
         # Frames that passed the filters but the daemon never handled (lost or still queued).
         "not_received": counted.passing - received,
         "daemon_own_frames_per_s": sum(daemon.frames_sent.values()) / duration_s,
+        # The process's peak (the daemon with its traffic generator); KiB on Linux.
+        "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
     })
     if swapper is not None:
         summary["bench"] = "swap"

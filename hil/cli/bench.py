@@ -28,12 +28,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "trace's timestamps, with a plain sleep and with the default busy-wait. swap: 'daemon' "
         "with the HTTP API on loopback and a client swapping the model every --swap-every "
         "(upload, rollback, ...) while polling like the dashboard: the swap cycles' duration "
-        "and the misses among them against all.",
+        "and the misses among them against all. suite: all of it in one run, each figure "
+        "against its anchor (the seed's GPU timings and model size, pywt's CWT, PyTorch "
+        "eager), written as JSON (--json, default runs/bench/suite.json) and as the Markdown "
+        "page --markdown (default docs/benchmarks.md); about 6 minutes with the defaults "
+        "(--duration for each daemon run, --drive for the offline drive).",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
-        "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0",
+        "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0 | "
+        "hil bench suite",
     )
     p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
-                                   "swap"))
+                                   "swap", "suite"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -46,6 +51,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--api-nice", type=int, default=10, choices=range(20), metavar="0-19",
                    help="'swap': how much lower (OS nice) the API's threads run than the cycle "
                    "(default: 10, as hil run; 0: equal)")
+    p.add_argument("--drive", type=positive_seconds, default=915.0,
+                   help="'suite': the offline drive's length (default: 915s, PVS 9's)")
+    p.add_argument("--markdown", metavar="FILE", default="docs/benchmarks.md",
+                   help="'suite': the Markdown page to write (default: docs/benchmarks.md)")
     p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
     add_bus_arguments(p, default_interface="virtual")
     p.set_defaults(func=run)
@@ -56,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
 
     from service import bench
 
+    if args.case == "suite":
+        return _suite(args)
     if args.case == "replay":
         from hil.trace.timing import bench_replay, format_replay
 
@@ -95,4 +106,31 @@ def run(args: argparse.Namespace) -> int:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=1)
             fh.write("\n")
+    return 0
+
+
+def _suite(args: argparse.Namespace) -> int:
+    import json
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from hil.jsonsafe import json_safe
+    from service.bench_suite import SuiteConfig, markdown, page, run_suite
+
+    config = SuiteConfig(daemon_s=args.duration, drive_s=args.drive)
+    command = "hil bench suite" + "".join(
+        f" {shlex.quote(a)}" for a in sys.argv[3:]) if sys.argv[1:3] == ["bench", "suite"] \
+        else "hil bench suite"
+    result = run_suite(config, progress=lambda line: print(f"hil bench suite: {line}",
+                                                           file=sys.stderr, flush=True))
+    table = markdown(result, command)
+    print(table)
+    out_json = Path(args.json or "runs/bench/suite.json")
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    out_json.write_text(json.dumps(json_safe(result), indent=1) + "\n", encoding="utf-8")
+    md = Path(args.markdown)
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(page(table), encoding="utf-8")
+    print(f"wrote {out_json} and {md}", file=sys.stderr)
     return 0
