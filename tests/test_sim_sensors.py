@@ -270,3 +270,19 @@ def test_sensor_config_rejects_negative_or_non_finite_values(name, bad):
 def test_default_sensor_config_is_valid_and_zero_is_allowed():
     SensorConfig().validate()
     _noiseless(bandwidth_hz=0.0).validate()
+
+
+@pytest.mark.parametrize("block", [1, 2, 4, 8])
+def test_the_short_block_lowpass_is_sosfilt_to_the_bit(block):
+    """A real-time plant cycle filters 2 samples at a time with the hand-written recursion;
+    a simulation filters whole chunks with scipy's sosfilt: the same numbers either way."""
+    from scipy.signal import sosfilt, sosfilt_zi
+
+    from hil.sim.sensors import StreamingLowpass
+
+    x = np.random.default_rng(block).normal(size=(4000, 3))
+    streamed = StreamingLowpass(2000.0, 100.0)
+    got = np.concatenate([streamed(x[i:i + block]) for i in range(0, len(x), block)])
+    sos = streamed._sos
+    want, _ = sosfilt(sos, x, axis=0, zi=sosfilt_zi(sos)[:, :, None] * x[0][None, None, :])
+    np.testing.assert_array_equal(got, want)

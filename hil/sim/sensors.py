@@ -55,6 +55,10 @@ def imu_offset_from_cg_m(params: VehicleParams, imu_position_m: tuple[float, flo
     return np.array([x + params.cg_behind_front_axle_m, y, z - params.cg_height_m])
 
 
+#: Blocks this short are filtered by :meth:`StreamingLowpass._short` instead of sosfilt.
+SHORT_BLOCK = 8
+
+
 class StreamingLowpass:
     """Causal 2nd-order Butterworth along axis 0, fed block by block (state carried over),
     started at rest at the first sample's value. Bandwidth 0 passes the signal through."""
@@ -76,7 +80,27 @@ class StreamingLowpass:
         if self._zi is None:
             base = sosfilt_zi(self._sos)  # (sections, 2)
             self._zi = base[:, :, None] * block[0][None, None, :]
+        if len(block) <= SHORT_BLOCK:
+            return self._short(block)
         out, self._zi = sosfilt(self._sos, block, axis=0, zi=self._zi)
+        return out
+
+    def _short(self, block: np.ndarray) -> np.ndarray:
+        """sosfilt's own recursion (transposed direct form II, in its order of operations,
+        so the result is the same to the bit) for the few samples of a real-time plant
+        cycle, where sosfilt's per-call set-up costs ten times the arithmetic."""
+        assert self._sos is not None and self._zi is not None
+        out = np.empty(block.shape, dtype=np.result_type(block, self._sos))
+        zi = self._zi
+        for n in range(len(block)):
+            x = block[n]
+            for s, (b0, b1, b2, _a0, a1, a2) in enumerate(self._sos):
+                z = zi[s]
+                y = b0 * x + z[0]
+                z[0] = b1 * x - a1 * y + z[1]
+                z[1] = b2 * x - a2 * y
+                x = y
+            out[n] = x
         return out
 
 
