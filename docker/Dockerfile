@@ -2,7 +2,7 @@
 #   docker build -f docker/Dockerfile -t pigcnn-hil .
 #   whole loop on the host's vcan0:  docker compose -f docker/compose.yaml up
 #   one part:                        docker run --rm --network host pigcnn-hil run --iface vcan0
-#   bus demo, no CAN at all:         docker run --rm pigcnn-hil demo
+#   the whole demo, no CAN at all:   docker run --rm --network host pigcnn-hil demo
 # SocketCAN interfaces belong to the host's network namespace: create vcan0 on the host
 # (docs/docker.md) and run with the host's network.
 FROM python:3.11-slim-bookworm

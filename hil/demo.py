@@ -1,369 +1,515 @@
-"""``hil demo`` as far as the project goes today: sensor nodes, a fault injector and an
-E2E-checking receiver as separate python-can nodes on one bus, in real time.
+"""``hil demo``: the whole system in one command.
 
-The sensor signals are a synthetic drive (body bounce near 1.3 Hz, pitch and roll motion, a
-speed bump every 3 s, sensor noise). They are test signals, not vehicle dynamics: the ride
-simulator replaces them when it lands. Everything else is the real path: DBC encoding with
-E2E protection through cantools, python-can buses, a Notifier-driven listener, per-stream
-alive-counter checks and E2E state, and a count of every rejected frame by kind.
+The simulator drives Track A in closed loop and in real time: the plant sends the IMU,
+wheel-speed and suspension-travel frames, the daemon (``hil run``, the bundled model)
+predicts, the damper ECU (``hil ecu``, preview mode) commands the dampers, and the plant
+feels them; the daemon's API and dashboard serve it live.
+
+By default the three are separate processes on python-can's ``udp_multicast`` bus, kept
+on this host (time to live 0, a group of its own per run): no CAN hardware and no vcan, and
+each node has a core's interpreter to itself. ``--iface vcan0`` runs the same processes on
+SocketCAN. ``--interface virtual`` runs them as threads of one process on the in-process
+bus (``hil loop --realtime``); on two cores that one interpreter is overloaded (docs/demo.md
+has the figures), so it is not the default.
+
+Beside it, in a low-priority process, the same drive runs in lockstep with the passive and
+skyhook controllers, so the summary compares the three on the same road. At the end:
+latency percentiles, missed cycles, ECU modes, the ride comfort of the three, the model's
+phase lead on the obstacles crossed, a JSON file and an HTML report with plots.
 """
 
 from __future__ import annotations
 
-import math
+import base64
+import concurrent.futures as cf
+import contextlib
+import dataclasses
+import html
+import io
+import json
+import multiprocessing
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
 import threading
 import time
-from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
-import can
 import numpy as np
 
-from hil.canbus.busload import exact_frame_bits, nominal_load
-from hil.canbus.codec import Codec, Decoded, Packer, RejectKind
-from hil.canbus.contract import BusContract, load_contract
-from hil.canbus.e2e import protect
-from hil.canbus.factory import make_bus
-from hil.canbus.receiver import FrameReceiver
-from hil.clock import Clock, MonotonicClock
 from hil.errors import HilError
-from hil.ratekeeper import RateKeeper
-from hil.units import GRAVITY_MPS2
+from hil.jsonsafe import json_safe
 
-IMU_PERIOD_S = 0.002
-WHEEL_EVERY_N_IMU = 5  # 100 Hz wheel speeds on the 500 Hz IMU grid
-SENSOR_STREAMS = ("ImuAccel", "ImuRate", "WheelSpeeds")
+COMPARED = ("passive", "skyhook")
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    duration_s: float = 10.0
-    interface: str = "virtual"
-    channel: str = "hil-demo"
-    speed_mps: float = 13.9
-    inject_faults: bool = True
-    record_path: str | None = None
-    dbc_path: str | None = None
-    seed: int = 7
-
-
-class SyntheticDrive:
-    """Deterministic test signals for the sensor node (see the module docstring)."""
-
-    def __init__(self, speed_mps: float, seed: int) -> None:
-        self.speed_mps = speed_mps
-        self._rng = np.random.default_rng(seed)
-        self.bump_period_s = 3.0
-
-    def _bump(self, t_s: float) -> float:
-        phase = t_s % self.bump_period_s - 1.0
-        return math.exp(-((phase / 0.04) ** 2)) * math.sin(2 * math.pi * 12 * phase)
-
-    def imu(self, t_s: float) -> tuple[dict[str, float], dict[str, float]]:
-        n = self._rng.normal(size=6)
-        heave = 0.6 * math.sin(2 * math.pi * 1.3 * t_s) + 6.0 * self._bump(t_s)
-        accel = {"AccelX_mps2": 0.05 * n[0],
-                 "AccelY_mps2": 0.3 * math.sin(2 * math.pi * 0.7 * t_s) + 0.05 * n[1],
-                 "AccelZ_mps2": GRAVITY_MPS2 + heave + 0.05 * n[2]}
-        rate = {"RateX_dps": 2.0 * math.sin(2 * math.pi * 0.9 * t_s) + 0.1 * n[3],
-                "RateY_dps": 1.5 * math.sin(2 * math.pi * 1.1 * t_s) + 20.0 * self._bump(t_s - 0.36)
-                + 0.1 * n[4],
-                "RateZ_dps": 0.1 * n[5]}
-        return accel, rate
-
-    def wheels(self, t_s: float) -> dict[str, float]:
-        v = self.speed_mps * (1 + 0.02 * math.sin(2 * math.pi * 0.05 * t_s))
-        return {"WheelSpeedFL_mps": v, "WheelSpeedFR_mps": v,
-                "WheelSpeedRL_mps": v, "WheelSpeedRR_mps": v}
-
-
-class SensorNode(threading.Thread):
-    """The IMU and wheel-speed nodes: one frame set per 2 ms deadline of a RateKeeper."""
-
-    def __init__(self, bus: can.BusABC, codec: Codec, drive: SyntheticDrive, clock: Clock,
-                 stop: threading.Event) -> None:
-        super().__init__(name="sensor-node", daemon=True)
-        self.bus, self.drive, self.clock, self.stop = bus, drive, clock, stop
-        self.packer = Packer(codec)
-        self.sent: Counter[str] = Counter()
-        self.keeper = RateKeeper(IMU_PERIOD_S, clock)
-        self.error: BaseException | None = None
-
-    def run(self) -> None:
-        t0 = self.keeper.deadline_s
-        tick, wheel_slot = 0, -1
-        try:
-            while not self.stop.is_set():
-                t_s = self.keeper.deadline_s - t0
-                accel, rate = self.drive.imu(t_s)
-                self._send("ImuAccel", accel)
-                self._send("ImuRate", rate)
-                if tick // WHEEL_EVERY_N_IMU > wheel_slot:  # late rather than lost after a skip
-                    wheel_slot = tick // WHEEL_EVERY_N_IMU
-                    self._send("WheelSpeeds", self.drive.wheels(t_s))
-                tick += 1 + self.keeper.wait()
-        except BaseException as exc:  # reported in the summary, never silently lost
-            self.error = exc
-
-    def _send(self, name: str, values: dict[str, float]) -> None:
-        self.bus.send(self.packer.pack(name, values, saturate=True).message)
-        self.sent[name] += 1
-
-
-class FaultInjector(threading.Thread):
-    """A rogue node: replays a captured IMU frame and sends corrupt or foreign frames."""
-
-    def __init__(self, bus: can.BusABC, contract: BusContract, duration_s: float,
-                 stop: threading.Event, clock: Clock, allow_error_frames: bool) -> None:
-        super().__init__(name="fault-injector", daemon=True)
-        self.bus, self.contract, self.stop, self.clock = bus, contract, stop, clock
-        self.captured: deque[can.Message] = deque(maxlen=8)
-        self.injected: Counter[RejectKind] = Counter()
-        imu = contract.message("ImuAccel")
-        self._imu_id = imu.frame_id
-        plan: list[tuple[float, Callable[[], None]]] = [
-            (0.20, self._bad_crc), (0.35, self._wrong_dlc), (0.50, self._unknown_id),
-            (0.65, self._replay), (0.80, self._out_of_range),
-        ]
-        if allow_error_frames:
-            plan.append((0.90, self._error_frame))
-        self.plan = [(frac * duration_s, action) for frac, action in plan]
-
-    def on_frame(self, msg: can.Message) -> None:
-        if msg.arbitration_id == self._imu_id and not msg.is_error_frame:
-            self.captured.append(msg)
-
-    def run(self) -> None:
-        t0 = self.clock.now()
-        for at_s, action in self.plan:
-            self.clock.sleep_until(t0 + at_s)
-            if self.stop.is_set():
-                return
-            if len(self.captured) == self.captured.maxlen:
-                action()
-
-    def _send(self, kind: RejectKind, **fields: object) -> None:
-        self.bus.send(can.Message(is_extended_id=False, **fields))  # type: ignore[arg-type]
-        self.injected[kind] += 1
-
-    def _bad_crc(self) -> None:
-        data = bytearray(self.captured[-1].data)
-        data[4] ^= 0x10
-        self._send(RejectKind.BAD_CRC, arbitration_id=self._imu_id, data=data)
-
-    def _wrong_dlc(self) -> None:
-        self._send(RejectKind.WRONG_DLC, arbitration_id=self._imu_id,
-                   data=bytes(self.captured[-1].data[:6]))
-
-    def _unknown_id(self) -> None:
-        self._send(RejectKind.UNKNOWN_ID, arbitration_id=0x7A5, data=bytes(8))
-
-    def _replay(self) -> None:
-        # A genuine frame 6 cycles older than the newest one received: its CRC is valid, only
-        # the counter gives it away. Exactly two frames fail the counter check: the replay and
-        # the next genuine frame -- as long as the receiver is less than 8 frames (16 ms)
-        # behind, beyond which the 4-bit counter wraps into the accepted window.
-        old = self.captured[1]
-        self.bus.send(can.Message(arbitration_id=old.arbitration_id, is_extended_id=False,
-                                  data=bytes(old.data)))
-        self.injected[RejectKind.COUNTER_JUMP] += 2
-
-    def _out_of_range(self) -> None:
-        msg = self.contract.cantools_message("ImuAccel")
-        spec = self.contract.message("ImuAccel")
-        raw = {"ImuAccel_CRC": 0, "ImuAccel_Counter": 0, "AccelX_mps2": 0,
-               "AccelY_mps2": 0, "AccelZ_mps2": 65000}  # 162.5 m/s^2: beyond +-16 g
-        data = protect(msg.encode(raw, scaling=False, strict=False), 0, spec.data_ids)
-        self._send(RejectKind.OUT_OF_RANGE, arbitration_id=self._imu_id, data=bytes(data))
-
-    def _error_frame(self) -> None:
-        self.bus.send(can.Message(is_error_frame=True, arbitration_id=0, data=bytes(8)))
-        self.injected[RejectKind.ERROR_FRAME] += 1
-
-
-class Monitor(can.Listener):
-    """Decodes and stores; the only work done on the Notifier thread."""
-
-    def __init__(self, receiver: FrameReceiver, clock: Clock,
-                 on_frame: Callable[[can.Message], None] | None = None) -> None:
-        self.receiver, self.clock, self._on_frame = receiver, clock, on_frame
-        self.lock = threading.Lock()
-        self.frames: Counter[str] = Counter()
-        self.bits = 0
-        self.latency_s: list[float] = []
-        self.latest: dict[str, Decoded] = {}
-
-    def on_message_received(self, msg: can.Message) -> None:
-        wall_s = time.time()
-        with self.lock:
-            result = self.receiver.receive(msg, self.clock.now())
-            if not msg.is_error_frame:
-                self.bits += exact_frame_bits(msg.arbitration_id, bytes(msg.data),
-                                              msg.is_extended_id)
-            accepted = isinstance(result, Decoded)
-            if accepted:
-                self.frames[result.name] += 1
-                self.latest[result.name] = result
-                if msg.timestamp:
-                    self.latency_s.append(wall_s - msg.timestamp)
-        if accepted and self._on_frame is not None:  # the rogue node replays genuine frames only
-            self._on_frame(msg)
+    duration_s: float = 60.0  # of track, after the simulator's lead-in
+    track: str = "track_a"
+    speed_kmh: float = 60.0
+    total_mass_kg: float = 5500.0
+    lag_ms: float = 20.0  # the dampers' coil time constant
+    interface: str = "udp_multicast"  # or "socketcan" (vcan0), or "virtual" (one process)
+    channel: str | None = None  # udp_multicast: a fresh group per run
+    api_host: str = "127.0.0.1"
+    api_port: int | None = 8080  # None: no API; 0: any free port
+    api_token: str | None = None
+    compare: bool = True  # passive and skyhook in lockstep beside it
+    out_dir: Path = Path("runs/demo")
+    status_every_s: float = 0.5
 
 
 @dataclass
 class DemoReport:
-    duration_s: float
-    sent: Counter[str]
-    received: Counter[str]
-    rejects: Counter[RejectKind]
-    injected: Counter[RejectKind]
-    stream_states: dict[str, str]
-    stream_transitions: dict[str, int]
-    measured_load_pct: float
-    nominal_sensor_load_pct: float
-    latency_ms: dict[str, float]
-    missed_deadlines: int
-    errors: list[str] = field(default_factory=list)
-    interrupted: bool = False
+    config: DemoConfig
+    interrupted: bool
+    wall_s: float
+    track_s: float
+    api_url: str | None
+    daemon: dict[str, Any]
+    ecu: dict[str, Any]
+    plant_cycles: int
+    plant_late_cycles: int
+    comfort: dict[str, dict[str, Any]]  # controller -> ride metrics
+    phase_lead: dict[str, Any]
+    files: dict[str, str] = field(default_factory=dict)
 
-    @property
-    def faults_all_detected(self) -> bool:
-        return all(self.rejects[k] == n for k, n in self.injected.items()) and not (
-            set(self.rejects) - set(self.injected))
-
-    @property
-    def ok(self) -> bool:
-        return (not self.errors and self.faults_all_detected and
-                all(s == "valid" for s in self.stream_states.values()))
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["config"]["out_dir"] = str(self.config.out_dir)
+        return json_safe(d)
 
 
-MIN_FAULT_DURATION_S = 1.0  # the last fault needs time for the stream to recover before the end
+def demo_case(config: DemoConfig, controller: str = "preview"):  # type: ignore[no-untyped-def]
+    from hil.loop.closed_loop import LoopCase
+    from hil.sim.mr_damper import MRDamperParams
+    from hil.sim.scenario import load_scenario
+
+    scenario = load_scenario(config.track).with_overrides(
+        speed_kmh=config.speed_kmh, total_mass_kg=config.total_mass_kg,
+        duration_s=config.duration_s)
+    damper = dataclasses.replace(MRDamperParams(), lag_s=config.lag_ms * 1e-3)
+    return LoopCase(scenario, controller, damper)
 
 
-def run_demo(config: DemoConfig, clock: Clock | None = None,
-             status: Callable[[str], None] | None = None) -> DemoReport:
-    if config.inject_faults and config.duration_s < MIN_FAULT_DURATION_S:
-        raise HilError(f"a demo with fault injection needs at least {MIN_FAULT_DURATION_S:g} s "
-                       f"(got {config.duration_s:g} s); add --no-faults for shorter runs")
-    clock = clock or MonotonicClock()
-    contract = load_contract(config.dbc_path)
-    codec = Codec(contract)
-    stop = threading.Event()
-    logger = _open_logger(config.record_path) if config.record_path else None
-    buses: list[can.BusABC] = []
+def _lower_priority() -> None:
+    """The comparison runs take only what the real-time nodes leave: SCHED_IDLE where the
+    kernel has it (nice 19 alone still cost the plant thousands of late cycles)."""
+    os.nice(19)
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def _lockstep_metrics(config: DemoConfig, controller: str) -> dict[str, Any]:
+    """One comparison run (in the worker process)."""
+    from hil.loop.closed_loop import run_case
+
+    result = run_case(demo_case(config, controller))
+    return {"metrics": result.metrics.as_dict(), "wall_s": result.wall_s,
+            "heave_accel_mps2": result.record.heave_accel_mps2.astype(np.float32),
+            "time_s": result.record.time_s.astype(np.float32)}
+
+
+class StatusLine:
+    """The live one-liner: track time, cycle latency, missed cycles, ECU mode, comfort so
+    far (RMS of the IMU's vertical acceleration, gravity removed)."""
+
+    def __init__(self, nodes: dict[str, Any], emit: Callable[[str], None], every_s: float,
+                 stop: threading.Event) -> None:
+        self.nodes, self.emit, self.every_s, self.stop = nodes, emit, every_s, stop
+        self.thread = threading.Thread(target=self._run, name="demo-status", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def line(self) -> str:
+        plant, daemon, ecu = self.nodes["plant"], self.nodes["daemon"], self.nodes["ecu"]
+        t_s = plant.time_at(plant.k)
+        parts = [f"t={t_s:6.1f} s"]
+        if daemon is not None:
+            e2e = daemon.latency.stages["end_to_end"]
+            missed = daemon.keeper.missed_total if daemon.keeper else 0
+            cycles = daemon.predictor.counters.cycles
+            p50 = f"{e2e.percentile(50) * 1e3:.1f}" if e2e.count else "-"
+            p99 = f"{e2e.percentile(99) * 1e3:.1f}" if e2e.count else "-"
+            parts.append(f"cycle p50 {p50} ms p99 {p99} ms, missed {missed}/{cycles}")
+        if ecu is not None and ecu.last is not None:
+            parts.append(f"ECU {ecu.last.mode.name.lower()}")
+        chunks = list(plant._parts["imu_accel"])  # appended by the plant's thread
+        if chunks:
+            z = np.concatenate(chunks)[:, 2] - 9.80665
+            parts.append(f"vertical RMS {float(np.sqrt(np.mean(z * z))):.2f} m/s²")
+        return " | ".join(parts)
+
+    def _run(self) -> None:
+        while not self.stop.wait(self.every_s):
+            try:
+                self.emit(self.line())
+            except Exception:  # a status line must never end the demo
+                continue
+
+
+def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
+             say: Callable[[str], None] | None = None,
+             stop: threading.Event | None = None) -> DemoReport:
+    say = say or (lambda _line: None)
+    stop = stop or threading.Event()
+    if config.interface not in ("udp_multicast", "socketcan", "virtual"):
+        raise HilError(f"hil demo runs on udp_multicast (default), socketcan or virtual, not "
+                       f"{config.interface!r}")
+    case = demo_case(config)
+    config.out_dir.mkdir(parents=True, exist_ok=True)
+    # spawn, not fork: this process holds (or will hold) ONNX Runtime's and torch's threads.
+    pool = cf.ProcessPoolExecutor(max_workers=1, initializer=_lower_priority,
+                                  mp_context=multiprocessing.get_context("spawn")
+                                  ) if config.compare else None
+    futures = {c: pool.submit(_lockstep_metrics, config, c) for c in COMPARED} if pool else {}
+    t0 = time.perf_counter()
     try:
-        for send_only in (True, True, False):  # sensors, rogue node, monitor
-            buses.append(make_bus(config.interface, config.channel, send_only=send_only))
+        run = _in_process if config.interface == "virtual" else _apart
+        result, daemon, ecu, api_url = run(config, case, say, status, stop)
     except BaseException:
-        for bus in buses:
-            bus.shutdown()
-        if logger is not None:
-            logger.stop()
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
         raise
-    sensor_bus, rogue_bus, monitor_bus = buses
-    drive = SyntheticDrive(config.speed_mps, config.seed)
-    sensor = SensorNode(sensor_bus, codec, drive, clock, stop)
-    injector = FaultInjector(rogue_bus, contract, config.duration_s, stop, clock,
-                             allow_error_frames=config.interface == "virtual")
-    receiver = FrameReceiver(codec)
-    monitor = Monitor(receiver, clock, on_frame=injector.on_frame)
-    listeners: list[can.Listener] = [monitor]
-    if logger is not None:
-        listeners.append(logger)
-    notifier = can.Notifier(monitor_bus, listeners, timeout=0.05)
-    t_start = clock.now()
-    interrupted = False
+    wall_s = time.perf_counter() - t0
+    interrupted = stop.is_set() and result.record.duration_s < config.duration_s - 0.1
+    comfort = {"preview (real time)": result.metrics.as_dict()}
+    traces = {"preview (real time)": (result.record.time_s, result.record.heave_accel_mps2)}
+    if pool is not None:
+        if not interrupted:
+            say("waiting for the passive and skyhook runs of the same drive (lockstep)")
+            for controller, fut in futures.items():
+                out = fut.result()
+                comfort[f"{controller} (lockstep)"] = out["metrics"]
+                traces[f"{controller} (lockstep)"] = (out["time_s"], out["heave_accel_mps2"])
+        pool.shutdown(wait=False, cancel_futures=True)
+    say("phase lead of the model on the obstacles crossed (offline, on this drive)")
+    lead, pred = phase_lead(result.record)
+    report = DemoReport(config, interrupted, wall_s, result.record.duration_s, api_url,
+                        daemon, ecu, result.plant_cycles, result.plant_late_cycles, comfort,
+                        lead)
+    json_path = config.out_dir / "demo.json"
+    json_path.write_text(json.dumps(report.as_dict(), indent=1) + "\n", encoding="utf-8")
+    html_path = config.out_dir / "demo.html"
+    html_path.write_text(html_report(report, traces, result.record, pred), encoding="utf-8")
+    report.files = {"json": str(json_path), "html": str(html_path)}
+    return report
+
+
+def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def]
+    """Plant, daemon and ECU as threads of this process on the virtual bus."""
+    from hil.loop.closed_loop import run_realtime
+    from hil.loop.compare import _runner
+
+    api = None
+    api_url: list[str | None] = [None]
+    watch_stop = threading.Event()
+
+    def on_start(nodes: dict[str, Any]) -> None:
+        nonlocal api
+        daemon = nodes["daemon"]
+        if config.api_port is not None and daemon is not None:
+            from service.api.server import ApiServer
+
+            api = ApiServer(daemon, config.api_host, config.api_port, config.api_token)
+            api.start()
+            api_url[0] = f"http://{config.api_host}:{api.bound_port}/"
+            say(f"dashboard: {api_url[0]}  (API docs at {api_url[0]}docs)")
+        if status is not None:
+            StatusLine(nodes, status, config.status_every_s, watch_stop).start()
+
     try:
-        sensor.start()
-        if config.inject_faults:
-            injector.start()
-        next_status = t_start + 0.5
-        try:
-            while clock.now() - t_start < config.duration_s and sensor.is_alive():
-                clock.sleep_until(min(next_status, t_start + config.duration_s))
-                if status is not None and clock.now() >= next_status:
-                    status(_status_line(clock.now() - t_start, monitor, receiver, contract))
-                    next_status += 0.5
-        except KeyboardInterrupt:
-            interrupted = True  # Ctrl-C: stop the nodes and report what ran so far
+        result = run_realtime(case, interface="virtual", channel=config.channel,
+                              runner=_runner(), stop=stop, on_start=on_start)
     finally:
-        t_stop = clock.now()
-        stop.set()
-        sensor.join(timeout=2)
-        if injector.is_alive():
-            injector.join(timeout=2)
-        time.sleep(0.1)  # let the Notifier drain what is already queued
-        notifier.stop(timeout=1)
-        for bus in buses:
-            bus.shutdown()
-    elapsed_s = t_stop - t_start
-    errors = [f"sensor node stopped: {sensor.error!r}"] if sensor.error else []
-    lat = np.array(monitor.latency_s) * 1e3 if monitor.latency_s else np.zeros(1)
-    nominal = nominal_load(contract)
-    now_s = clock.now()
-    return DemoReport(
-        duration_s=elapsed_s,
-        sent=sensor.sent,
-        received=monitor.frames,
-        rejects=receiver.rejects,
-        injected=injector.injected,
-        stream_states={n: receiver.health(n, now_s).state.value for n in SENSOR_STREAMS},
-        stream_transitions={n: receiver.state_transitions(n) for n in SENSOR_STREAMS},
-        measured_load_pct=100.0 * monitor.bits / elapsed_s / contract.bitrate_bps,
-        nominal_sensor_load_pct=sum(r.load_pct for r in nominal.rows if r.name in SENSOR_STREAMS),
-        latency_ms={"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                    "max": float(lat.max())},
-        missed_deadlines=sensor.keeper.missed_total,
-        errors=errors,
-        interrupted=interrupted,
-    )
+        watch_stop.set()
+        if api is not None:
+            api.stop()
+    return result, result.daemon or {}, result.ecu or {}, api_url[0]
 
 
-def _open_logger(path: str) -> can.Listener:
+class _Node:
+    """A ``hil`` subcommand in its own process, its output in a log file."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path, env: dict[str, str]) -> None:
+        self.name, self.log_path = name, log_path
+        self._log = log_path.open("w", encoding="utf-8")
+        self.proc = subprocess.Popen([sys.executable, "-m", "hil", *argv], stdout=self._log,
+                                     stderr=subprocess.STDOUT, env=env,
+                                     stdin=subprocess.DEVNULL)
+
+    def text(self) -> str:
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    def wait_for(self, pattern: str, timeout_s: float) -> re.Match[str]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = re.search(pattern, self.text())
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        tail = self.text().strip().splitlines()[-1:] or ["(no output)"]
+        raise HilError(f"hil {self.name} did not start ({self.log_path}): {tail[0]}")
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)  # it ends with its summary and JSON
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
+    """The daemon and the ECU as ``hil run`` and ``hil ecu`` processes, the plant here."""
+    from hil.loop.closed_loop import run_realtime
+
+    out = config.out_dir
+    channel = config.channel or (
+        f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
+        if config.interface == "udp_multicast" else "vcan0")
+    bus = ["--interface", config.interface, "--iface", channel]
+    s = case.scenario
+    ecu_toml = out / "ecu.toml"
+    ecu_toml.write_text(
+        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
+        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
+        encoding="utf-8")
+    port = config.api_port or _free_port(config.api_host)  # 0: any free one
+    api = (["--api-host", config.api_host, "--api-port", str(port)]
+           if config.api_port is not None else ["--no-api"])
+    env = dict(os.environ)
+    if config.api_token:
+        env["HIL_API_TOKEN"] = config.api_token
+    for name in ("daemon.json", "ecu.json"):
+        (out / name).unlink(missing_ok=True)
+    daemon = _Node("run", ["run", *bus, *api, "--json", str(out / "daemon.json")],
+                   out / "daemon.log", env)
+    ecu = _Node("ecu", ["ecu", *bus, "--config", str(ecu_toml), "--mode", "preview",
+                        "--json", str(out / "ecu.json")], out / "ecu.log", env)
+    nodes = [daemon, ecu]
+    watch_stop = threading.Event()
+    api_url = None
     try:
-        return can.Logger(path)
-    except Exception as exc:  # unknown suffix (ValueError), missing folder (OSError), ...
-        raise HilError(f"cannot record to {path}: {exc}") from None
+        if config.api_port is not None:
+            m = daemon.wait_for(r"API and dashboard on (http://\S+/)", 60)
+            api_url = m.group(1)
+            say(f"dashboard: {api_url}  (API docs at {api_url}docs)")
+        else:
+            daemon.wait_for(r"hil run: t=", 60)
+        ecu.wait_for(r"hil ecu: ", 60)
+        say(f"daemon and ECU running as processes on {config.interface} {channel} "
+            f"(logs in {out})")
+
+        def on_start(local: dict[str, Any]) -> None:
+            if status is not None:
+                _RemoteStatus(local["plant"], api_url, ecu, status, config.status_every_s,
+                              watch_stop).start()
+
+        result = run_realtime(case, nodes=("plant",), interface=config.interface,
+                              channel=channel, stop=stop, on_start=on_start)
+    finally:
+        watch_stop.set()
+        for node in nodes:
+            node.stop()
+    summaries = []
+    for name in ("daemon.json", "ecu.json"):
+        path = out / name
+        summaries.append(json.loads(path.read_text()) if path.is_file() else {})
+    return result, summaries[0], summaries[1], api_url
 
 
-def _status_line(t_s: float, monitor: Monitor, receiver: FrameReceiver,
-                 contract: BusContract) -> str:
-    with monitor.lock:
-        frames = sum(monitor.frames.values())
-        load = 100.0 * monitor.bits / max(t_s, 1e-9) / contract.bitrate_bps
-        rejects = sum(receiver.rejects.values())
-        imu = receiver.health("ImuAccel", monitor.clock.now()).state.value
-        accel = monitor.latest.get("ImuAccel")
-    az = f"{accel.values.get('AccelZ_mps2', float('nan')):6.2f}" if accel else "   n/a"
-    return (f"t={t_s:5.1f}s  rx {frames:6d} frames  bus {load:4.1f}%  "
-            f"IMU {imu:<7}  az {az} m/s^2  rejected {rejects}")
+def _free_port(host: str) -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
 
 
-def format_report(report: DemoReport, contract: BusContract) -> str:
-    lines = [f"demo: {report.duration_s:.1f} s of sensor traffic on the bus"
-             + (" (interrupted)" if report.interrupted else ""), ""]
-    lines.append(f"{'stream':<12} {'sent':>7} {'accepted':>9} {'rate Hz':>8} {'DBC Hz':>7} "
-                 f"{'state':<8} {'transitions':>11}")
-    for name in SENSOR_STREAMS:
-        spec = contract.message(name)
-        rate = report.received[name] / report.duration_s
-        lines.append(f"{name:<12} {report.sent[name]:>7} {report.received[name]:>9} "
-                     f"{rate:>8.1f} {spec.rate_hz:>7.0f} {report.stream_states[name]:<8} "
-                     f"{report.stream_transitions[name]:>11}")
-    lines += ["", f"{'rejected frames':<16} {'injected':>8} {'detected':>8}"]
-    for kind in sorted(set(report.injected) | set(report.rejects)):
-        lines.append(f"{kind.value:<16} {report.injected[kind]:>8} {report.rejects[kind]:>8}")
-    lat = report.latency_ms
-    lines += [
-        "",
-        f"bus load measured (exact bit stuffing): {report.measured_load_pct:.1f} %  "
-        f"(worst case of these streams from the DBC: {report.nominal_sensor_load_pct:.1f} %)",
-        f"send-to-decode latency: p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
-        f"max {lat['max']:.3f} ms",
-        f"sensor deadlines missed: {report.missed_deadlines}",
-    ]
-    lines += [f"error: {e}" for e in report.errors]
-    lines.append("result: " + ("OK, every injected fault was detected and counted"
-                               if report.ok else "FAILED (see above)"))
+class _RemoteStatus(threading.Thread):
+    """The status line when the daemon and ECU are processes: the daemon's numbers from its
+    API, the ECU's mode from its last logged transition, comfort from the plant here."""
+
+    def __init__(self, plant, api_url, ecu, emit, every_s, stop) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(name="demo-status", daemon=True)
+        self.plant, self.api_url, self.ecu, self.emit = plant, api_url, ecu, emit
+        self.every_s, self.stop_event = every_s, stop
+
+    def line(self) -> str:
+        parts = [f"t={self.plant.time_at(self.plant.k):6.1f} s"]
+        if self.api_url:
+            import urllib.request
+
+            with urllib.request.urlopen(self.api_url + "stats?histograms=false",
+                                        timeout=1) as resp:
+                st = json.loads(resp.read())
+            e2e = st["latency_since_start"]["end_to_end"]
+            p50, p99 = e2e.get("p50_s"), e2e.get("p99_s")
+            parts.append(f"cycle p50 {_ms(p50)} ms p99 {_ms(p99)} ms, missed "
+                         f"{st['missed_cycles']}/{st['cycles']}")
+        modes = re.findall(r"mode \w+ -> (\w+)", self.ecu.text())
+        if modes:
+            parts.append(f"ECU {modes[-1]}")
+        chunks = list(self.plant._parts["imu_accel"])
+        if chunks:
+            z = np.concatenate(chunks)[:, 2] - 9.80665
+            parts.append(f"vertical RMS {float(np.sqrt(np.mean(z * z))):.2f} m/s²")
+        return " | ".join(parts)
+
+    def run(self) -> None:
+        while not self.stop_event.wait(self.every_s):
+            try:
+                self.emit(self.line())
+            except Exception:  # a status line must never end the demo
+                continue
+
+
+def phase_lead(record) -> tuple[dict[str, Any], Any]:  # type: ignore[no-untyped-def]
+    """The bundled model's lead on each obstacle hit of ``record`` (heave bands), per axle."""
+    from hil.model.bundled import default_model_card
+    from hil.model.evaluate import evaluate_drive
+    from hil.model.features import FeatureConfig
+    from hil.model.plots import channel_name
+    from hil.model.report import lead_timings
+    from hil.model.shock_timing import lead_summary
+    from hil.model.train import load_model
+
+    model, card = load_model(default_model_card())
+    pred = evaluate_drive(record, {"PI-GCNN": (model, FeatureConfig.from_dict(card["features"]))})
+    timings = lead_timings([pred])
+    return {channel_name(ch): lead_summary(t) for ch, t in timings.items()}, pred
+
+
+def _lead(summary: dict[str, Any]) -> str:
+    median = summary.get("median_s")
+    return "-" if median is None or not np.isfinite(median) else f"{median:+.3f} s"
+
+
+def _ms(s: float | None) -> str:
+    return "-" if s is None else f"{s * 1e3:.2f}"
+
+
+def format_summary(r: DemoReport) -> str:
+    d = r.daemon
+    lat = d.get("latency_s", {})
+    lines = [f"hil demo: {r.track_s:.1f} s of {r.config.track} at {r.config.speed_kmh:g} km/h, "
+             f"{r.config.total_mass_kg:g} kg, in {r.wall_s:.1f} s"
+             + (" (interrupted)" if r.interrupted else ""), "",
+             "daemon latency (ms)   count      p50      p90      p99      max"]
+    for stage in ("input_age", "feature", "inference", "encode", "send", "end_to_end"):
+        s = lat.get(stage)
+        if s and s.get("count"):
+            lines.append(f"  {stage:<18} {s['count']:6d} {_ms(s['p50_s']):>8} "
+                         f"{_ms(s['p90_s']):>8} {_ms(s['p99_s']):>8} {_ms(s['max_s']):>8}")
+    lines.append(f"  cycles {d.get('cycles', 0)}, missed deadlines {d.get('missed_deadlines', 0)}"
+                 f", valid {d.get('valid_cycles', 0)}; plant cycles {r.plant_cycles}, late "
+                 f"{r.plant_late_cycles}")
+    modes = r.ecu.get("mode_cycles", {})
+    if modes:
+        total = sum(modes.values())
+        lines.append("  ECU modes: " + ", ".join(f"{k.lower()} {100 * v / total:.0f} %"
+                                                  for k, v in sorted(modes.items())))
+    lines += ["", "ride comfort (ISO 2631-1)      Wk RMS [m/s²]   VDV [m/s^1.75]   peak [m/s²]"]
+    for name, m in r.comfort.items():
+        lines.append(f"  {name:<28} {m['wk_rms_mps2']:13.3f} {m['vdv_mps175']:16.2f} "
+                     f"{m['peak_accel_mps2']:13.2f}")
+    lines += ["", "phase lead on the obstacles, the bundled model offline on this drive "
+              "(median; > 0: the prediction peaked first)"]
+    for channel, axles in r.phase_lead.items():
+        for axle, names in axles.items():
+            model = names.get("PI-GCNN", {})
+            oracle = names.get("oracle", {})
+            lines.append(f"  {channel:<14} {axle:<6} PI-GCNN {_lead(model)} "
+                         f"({model.get('shocks', 0)} hits), perfect forecast {_lead(oracle)}")
+    if r.files:
+        lines += ["", f"wrote {r.files['json']} and {r.files['html']}"]
     return "\n".join(lines)
+
+
+def _png(fig) -> str:  # type: ignore[no-untyped-def]
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def html_report(r: DemoReport, traces: dict[str, tuple[np.ndarray, np.ndarray]], record,  # type: ignore[no-untyped-def]
+                pred) -> str:
+    """One self-contained page: the summary and four plots (inline PNG, no network)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    images = []
+    fig, ax = plt.subplots(figsize=(11, 3.6), constrained_layout=True)
+    for name, (t, a) in traces.items():
+        ax.plot(t, a, lw=0.6, label=name)
+    for ev in record.events:
+        ax.axvline(ev.time_s, color="0.85", lw=0.6, zorder=0)
+    ax.set_xlabel("time on track [s]")
+    ax.set_ylabel("heave acceleration [m/s²]")
+    ax.set_title("Body heave acceleration, the three controllers (grey: obstacles)")
+    ax.legend(fontsize=8)
+    images.append(_png(fig))
+    fig, ax = plt.subplots(figsize=(11, 3.6), constrained_layout=True)
+    ax.plot(pred.time_s, pred.target[:, 1], lw=0.8, label="realised next 0.5 s (target)")
+    ax.plot(pred.time_s, pred.predictions["PI-GCNN"][:, 1], lw=0.8, label="PI-GCNN")
+    ax.plot(pred.time_s, pred.predictions["persistence"][:, 1], lw=0.6, alpha=0.7,
+            label="persistence")
+    for ev in record.events:
+        ax.axvline(ev.time_s, color="0.85", lw=0.6, zorder=0)
+    ax.set_xlabel("time on track [s]")
+    from hil.model.plots import channel_name
+
+    ax.set_ylabel(f"log(1 + E), {channel_name(1)}")
+    ax.set_title("Predicted vibration energy of the next 0.5 s (the bundled model on this drive)")
+    ax.legend(fontsize=8)
+    images.append(_png(fig))
+    names = list(r.comfort)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.2), constrained_layout=True)
+    axes[0].bar(names, [r.comfort[n]["wk_rms_mps2"] for n in names], color="tab:blue")
+    axes[0].set_ylabel("Wk-weighted RMS [m/s²]")
+    axes[1].bar(names, [r.comfort[n]["vdv_mps175"] for n in names], color="tab:orange")
+    axes[1].set_ylabel("VDV [m/s^1.75]")
+    for ax in axes:
+        ax.tick_params(axis="x", labelsize=8, rotation=10)
+    fig.suptitle("Ride comfort on the same drive (lower is better)")
+    images.append(_png(fig))
+    lat = r.daemon.get("latency_s", {})
+    fig, ax = plt.subplots(figsize=(11, 3.2), constrained_layout=True)
+    stages = [s for s in ("feature", "inference", "encode", "send", "end_to_end")
+              if lat.get(s, {}).get("count")]
+    for i, key in enumerate(("p50_s", "p99_s", "max_s")):
+        ax.bar(np.arange(len(stages)) + (i - 1) * 0.27, [lat[s][key] * 1e3 for s in stages],
+               width=0.27, label=key.removesuffix("_s"))
+    ax.axhline(r.daemon.get("config", {}).get("cycle_ms", 10.0), color="red", lw=0.8,
+               label="cycle period")
+    ax.set_xticks(range(len(stages)), stages)
+    ax.set_ylabel("ms")
+    ax.set_title("Daemon latency per stage")
+    ax.legend(fontsize=8)
+    images.append(_png(fig))
+    body = "".join(f'<p><img alt="plot" src="data:image/png;base64,{img}"></p>'
+                   for img in images)
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>hil demo</title>"
+            "<style>body{font-family:sans-serif;max-width:1040px;margin:2em auto}"
+            "pre{background:#f4f4f4;padding:1em;overflow-x:auto}img{max-width:100%}</style>"
+            "</head><body><h1>hil demo</h1><pre>" + html.escape(format_summary(r))
+            + "</pre>" + body + "</body></html>\n")

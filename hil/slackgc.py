@@ -15,7 +15,7 @@ started in a slack it does not fit, and one pause stretched by a stall of the ma
 not hold collections back. A collection due ``force_after`` times in a row without one
 fitting is run anyway (counted as forced), so memory stays bounded.
 
-When several loops run in one process (``hil demo``: sensors, daemon, ECU), the first one
+When several loops run in one process (``hil loop --realtime``: daemon and ECU), the first one
 started collects for all of them; the others do nothing until it stops, when the next one
 to reach its slack takes over.
 """

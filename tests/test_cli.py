@@ -54,7 +54,8 @@ def test_user_errors_are_one_line_and_debug_shows_the_traceback(capsys, tmp_path
 
 
 def test_unknown_bus_interface_is_a_one_line_error(capsys):
-    rc, _, err = run_cli(capsys, "demo", "--interface", "nosuchbus", "--duration", "1")
+    rc, _, err = run_cli(capsys, "demo", "--bus-only", "--interface", "nosuchbus",
+                           "--duration", "1")
     assert rc == 1
     assert len(err.strip().splitlines()) == 2  # the start banner, then the error
     assert "unknown python-can interface 'nosuchbus'" in err
@@ -62,15 +63,17 @@ def test_unknown_bus_interface_is_a_one_line_error(capsys):
 
 def test_unwritable_recording_is_a_one_line_error(capsys, tmp_path):
     target = tmp_path / "missing-folder" / "run.log"
-    rc, _, err = run_cli(capsys, "demo", "--duration", "1", "--record", str(target))
+    rc, _, err = run_cli(capsys, "demo", "--bus-only", "--duration", "1", "--record",
+                         str(target))
     assert rc == 1
     assert err.strip().splitlines()[-1].startswith(f"hil demo: error: cannot record to {target}")
-    rc, _, err = run_cli(capsys, "demo", "--duration", "1", "--record", str(tmp_path / "x.xyz"))
+    rc, _, err = run_cli(capsys, "demo", "--bus-only", "--duration", "1", "--record",
+                         str(tmp_path / "x.xyz"))
     assert rc == 1 and "unknown log format" in err
 
 
 def test_a_demo_too_short_for_its_faults_is_refused(capsys):
-    rc, _, err = run_cli(capsys, "demo", "--duration", "200ms")
+    rc, _, err = run_cli(capsys, "demo", "--bus-only", "--duration", "200ms")
     assert rc == 1
     assert "needs at least 1 s" in err and "--no-faults" in err
 

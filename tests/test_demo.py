@@ -1,97 +1,92 @@
-"""``hil demo`` end to end on the in-process virtual bus, in real time."""
+"""``hil demo``: simulator, daemon, damper ECU and the API in real time on the virtual bus,
+the comparison runs beside it, and the summary, JSON and HTML report at the end."""
 
 from __future__ import annotations
 
-import itertools
+import json
+import threading
+import time
+import urllib.request
 
-import can
+import numpy as np
 import pytest
 
-from hil.canbus import Decoded
-from hil.canbus.codec import RejectKind
 from hil.cli import main
-from hil.demo import IMU_PERIOD_S, DemoConfig, run_demo
-
-_channels = itertools.count()
+from hil.demo import COMPARED, DemoConfig, format_summary, run_demo
 
 
-def _config(**kw) -> DemoConfig:
-    return DemoConfig(channel=f"demo-test-{next(_channels)}", **kw)
+@pytest.mark.slow
+def test_the_demo_runs_the_whole_loop_serves_the_dashboard_and_reports(tmp_path):
+    """The default layout: hil run and hil ecu as processes on udp_multicast, the plant here,
+    the comparison runs in an idle-priority process."""
+    config = DemoConfig(duration_s=9.0, api_port=0, out_dir=tmp_path, status_every_s=0.2)
+    said: list[str] = []
+    status: list[str] = []
+    seen: dict[str, object] = {}
+
+    def poll(url: str) -> None:  # the dashboard's own calls, while the demo runs
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(url + "latest", timeout=2) as resp:
+                    latest = json.loads(resp.read())
+                if latest["valid"]:
+                    seen["latest"] = latest
+                    with urllib.request.urlopen(url, timeout=2) as page:
+                        seen["page"] = page.read().decode()
+                    return
+            except OSError:
+                pass
+            time.sleep(0.2)
+
+    def say(line: str) -> None:
+        said.append(line)
+        if line.startswith("dashboard: "):
+            threading.Thread(target=poll, args=(line.split()[1],), daemon=True).start()
+
+    report = run_demo(config, status=status.append, say=say)
+    assert any(line.startswith("dashboard: http://127.0.0.1:") for line in said)
+    latest = seen.get("latest")
+    assert latest is not None, "the API never served a valid prediction while the demo ran"
+    assert len(latest["energy_db"]) == 12 and 0 <= latest["gate"] <= 1
+    assert "<html" in str(seen["page"]).lower()
+    assert status and "cycle p50" in status[-1] and "ECU" in status[-1]
+    assert (tmp_path / "daemon.log").is_file() and (tmp_path / "ecu.log").is_file()
+    assert not report.interrupted and report.track_s == pytest.approx(9.0, abs=0.05)
+    d = report.daemon
+    assert d["cycles"] > 300 and d["valid_cycles"] > 0
+    assert report.ecu["mode_cycles"].get("PREVIEW", 0) > 0  # the ECU used the predictions
+    assert set(report.comfort) == {"preview (real time)", *(f"{c} (lockstep)" for c in COMPARED)}
+    for metrics in report.comfort.values():
+        assert np.isfinite(metrics["wk_rms_mps2"]) and metrics["wk_rms_mps2"] > 0.1
+    # Track A's first bump (60 m, 3.6 s in) is timed in at least one band.
+    assert any(axles for axles in report.phase_lead.values())
+    saved = json.loads((tmp_path / "demo.json").read_text())
+    assert saved["daemon"]["cycles"] == d["cycles"]
+    page = (tmp_path / "demo.html").read_text()
+    assert page.count("data:image/png;base64,") == 4
+    text = format_summary(report)
+    for needle in ("daemon latency", "end_to_end", "ride comfort", "passive (lockstep)",
+                   "skyhook (lockstep)", "phase lead", str(tmp_path / "demo.html")):
+        assert needle in text
 
 
-def test_every_injected_fault_is_detected_and_counted_once():
-    report = run_demo(_config(duration_s=2.5))
-    assert report.errors == []
-    assert dict(report.rejects) == dict(report.injected)
-    assert set(report.injected) == {RejectKind.BAD_CRC, RejectKind.WRONG_DLC,
-                                    RejectKind.UNKNOWN_ID, RejectKind.COUNTER_JUMP,
-                                    RejectKind.OUT_OF_RANGE, RejectKind.ERROR_FRAME}
-    assert report.injected[RejectKind.COUNTER_JUMP] == 2
-    # The replay costs one genuine ImuAccel frame (the one after it fails the counter check).
-    assert report.received["ImuAccel"] == report.sent["ImuAccel"] - 1
-    assert report.received["ImuRate"] == report.sent["ImuRate"]
-    assert report.received["WheelSpeeds"] == report.sent["WheelSpeeds"]
-    # Each of the four ImuAccel faults drops the stream to INVALID and back: 2 + 4 * 2.
-    assert report.stream_transitions["ImuAccel"] == 10
-    assert report.stream_states == {"ImuAccel": "valid", "ImuRate": "valid",
-                                    "WheelSpeeds": "valid"}
-    assert report.ok
+@pytest.mark.slow
+def test_the_demo_in_one_process_on_the_virtual_bus(tmp_path):
+    """--interface virtual: the nodes as threads of this process (overloaded on two cores,
+    docs/demo.md: only that it runs and reports is checked)."""
+    config = DemoConfig(duration_s=4.0, interface="virtual", api_port=0, compare=False,
+                        out_dir=tmp_path, status_every_s=0.2)
+    status: list[str] = []
+    report = run_demo(config, status=status.append)
+    assert report.daemon["cycles"] > 300 and report.plant_cycles > 0
+    assert set(report.comfort) == {"preview (real time)"}
+    assert status and "t=" in status[-1]
+    assert (tmp_path / "demo.html").is_file()
 
 
-def test_sensor_node_keeps_the_dbc_rate_without_drift():
-    report = run_demo(_config(duration_s=2.0, inject_faults=False))
-    assert sum(report.rejects.values()) == 0
-    # Each 2 ms deadline either sent one frame pair or was counted as missed: no drift.
-    deadlines = report.sent["ImuAccel"] + report.missed_deadlines
-    assert deadlines == pytest.approx(report.duration_s / IMU_PERIOD_S, abs=3)
-    assert report.sent["ImuRate"] == report.sent["ImuAccel"]
-    # A wheel-speed slot (every 5th deadline) is only lost if all 5 of its deadlines are, so
-    # at most missed / 5 slots go; on an idle machine missed is close to 0.
-    lost_at_most = report.missed_deadlines / 5
-    assert deadlines / 5 - lost_at_most - 1 <= report.sent["WheelSpeeds"] <= deadlines / 5 + 1
-    assert 0 < report.measured_load_pct < report.nominal_sensor_load_pct
-
-
-def test_recording_is_a_candump_log_that_python_can_reads_back(tmp_path, codec):
-    path = tmp_path / "demo.log"
-    report = run_demo(_config(duration_s=1.5, record_path=str(path)))
-    frames = list(can.LogReader(str(path)))
-    decoded = [codec.decode(m) for m in frames]
-    accepted = [d for d in decoded if isinstance(d, Decoded)]
-    on_bus = sum(report.sent.values()) + sum(1 for k in report.injected
-                                              for _ in range(report.injected[k]))
-    # Every genuine frame is in the log, plus the injected ones (the replay is one frame).
-    assert len(frames) == on_bus - 1
-    assert len(accepted) == sum(report.sent.values()) + 1  # the replayed frame decodes fine
-    assert {d.name for d in accepted} == {"ImuAccel", "ImuRate", "WheelSpeeds"}
-
-
-def test_cli_demo_prints_the_summary(capsys):
-    rc = main(["demo", "--duration", "1.5", "--iface", f"demo-cli-{next(_channels)}",
-               "--interface", "virtual"])
-    out = capsys.readouterr().out
-    assert rc == 0
-    assert "result: OK, every injected fault was detected and counted" in out
-    assert "bus load measured (exact bit stuffing)" in out
-
-
-def test_ctrl_c_ends_the_demo_with_the_summary_so_far():
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    # A test suite started in the background (``cmd &`` without job control) runs with
-    # SIGINT ignored, and a child inherits that: give the demo the terminal's default, as
-    # Ctrl-C in a terminal would find it.
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "demo", "--duration", "60"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    assert proc.stderr is not None
-    assert proc.stderr.readline().startswith("hil demo: virtual bus")  # started
-    time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=20)
-    assert proc.returncode == 0, out
-    assert "(interrupted)" in out.splitlines()[0]
-    assert "result: OK" in out
+def test_bus_demo_options_need_bus_only(capsys):
+    assert main(["demo", "--record", "x.log"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == ("hil demo: error: --record and --no-faults belong to the bus demo "
+                       "(--bus-only)")

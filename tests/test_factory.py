@@ -87,3 +87,24 @@ def test_a_send_only_virtual_bus_keeps_no_copy_of_the_others_frames():
         assert fresh.recv(timeout=0.01) is None
     finally:
         fresh.shutdown()
+
+
+def test_udp_multicast_stays_on_this_host_and_takes_a_burst():
+    """hil demo's bus between processes: time to live 0 (never leaves the host) and the
+    enlarged receive buffer (the default one kept 256 of a 1,000-frame burst)."""
+    group = "239.74.250.17"
+    tx, rx = make_bus("udp_multicast", group), make_bus("udp_multicast", group)
+    try:
+        sock = rx._multicast._socket
+        assert tx._multicast._socket.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL) == 0
+        assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= 1 << 20
+        for k in range(1000):
+            tx.send(can.Message(arbitration_id=0x100, data=k.to_bytes(2, "big"),
+                                is_extended_id=False))
+        got = []
+        while (msg := rx.recv(timeout=0.5)) is not None:
+            got.append(int.from_bytes(msg.data, "big"))
+        assert got == list(range(1000))
+    finally:
+        tx.shutdown()
+        rx.shutdown()

@@ -85,9 +85,12 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
         sensors = make_bus("virtual", channel)
         sent = play(sensors, messages, MonotonicClock())
         sensors.shutdown()
-        # The last frames are in flight: let the daemon receive them before it stops.
+        # The last frames are in flight: let the daemon receive them, and a cycle use the
+        # last sample, before it stops.
         deadline = time.monotonic() + 2.0
-        while (daemon.store.stored["ImuAccel"] < len(drive.time_s)
+        while ((daemon.store.stored["ImuAccel"] < len(drive.time_s)
+                or not daemon.recent
+                or daemon.recent[-1].newest_sample < len(drive.time_s) - 1)
                and time.monotonic() < deadline):
             time.sleep(0.005)
         stop.set()

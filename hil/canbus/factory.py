@@ -50,6 +50,10 @@ def make_bus(
     if interface not in can.VALID_INTERFACES:
         known = ", ".join(sorted(can.VALID_INTERFACES))
         raise BusOpenError(f"unknown python-can interface {interface!r} (known: {known})")
+    if interface == "udp_multicast":
+        # python-can's bus over UDP multicast between processes of one host: a time to live
+        # of 0 keeps every frame on this host (its default, 1, reaches the whole LAN).
+        kwargs.setdefault("hop_limit", 0)
     try:
         bus = can.Bus(
             interface=interface,
@@ -61,7 +65,10 @@ def make_bus(
     except Exception as exc:  # python-can backends raise CanError, OSError, ValueError, ...
         raise BusOpenError(_open_error(interface, channel, exc)) from None
     if interface == "socketcan":
-        _enlarge_rcvbuf(bus, rcvbuf_bytes)
+        _enlarge_rcvbuf(getattr(bus, "socket", None), rcvbuf_bytes)
+    elif interface == "udp_multicast":  # its UDP socket (python-can keeps it private)
+        _enlarge_rcvbuf(getattr(getattr(bus, "_multicast", None), "_socket", None),
+                        rcvbuf_bytes)
     if send_only and interface == "virtual":
         _discard_received(bus)
     return bus
@@ -105,8 +112,7 @@ def _open_error(interface: str, channel: str, exc: Exception) -> str:
     return text
 
 
-def _enlarge_rcvbuf(bus: can.BusABC, rcvbuf_bytes: int) -> None:
-    sock = getattr(bus, "socket", None)
+def _enlarge_rcvbuf(sock: socket.socket | None, rcvbuf_bytes: int) -> None:
     if sock is None:
         return
     try:  # SO_RCVBUFFORCE ignores net.core.rmem_max but needs CAP_NET_ADMIN

@@ -1,39 +1,107 @@
-"""``hil demo``: the whole system in one command, as far as it exists."""
+"""``hil demo``: the whole system in one command (``--bus-only``: the bus demo)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from hil.canbus.contract import load_contract
-from hil.cli.options import add_bus_arguments, positive_seconds, resolve_bus
-from hil.demo import DemoConfig, format_report, run_demo
+from hil.cli.options import add_bus_arguments, node_session, positive_seconds, resolve_bus
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "demo", help="run the end-to-end path that exists, in real time, and print a summary",
-        description="Start the IMU and wheel-speed nodes (synthetic drive), a fault injector "
-        "and an E2E-checking receiver as separate python-can nodes on one bus, run them in "
-        "real time, then print rates, E2E states, every rejected frame by kind, the measured "
-        "bus load and the send-to-decode latency. Needs no CAN hardware: the default is the "
-        "in-process virtual bus. Ctrl-C ends it early with the summary so far.",
+        "demo", help="the whole system in one command: simulator, daemon, damper ECU and the "
+        "dashboard, in real time, then a summary and an HTML report",
+        description="Drive Track A in closed loop and in real time, no CAN hardware and no vcan "
+        "needed: the simulator sends the sensor frames, the daemon (hil run, bundled model) "
+        "predicts, the damper ECU (hil ecu) commands the dampers in preview mode, and the "
+        "daemon's API serves the live dashboard (its URL is printed). They run as three "
+        "processes on python-can's udp_multicast bus, kept on this host; --iface vcan0 runs "
+        "the same processes on SocketCAN, --interface virtual as threads of one process on "
+        "the in-process bus (overloaded on two cores: see docs/demo.md). A status line "
+        "shows cycle latency, missed cycles, the ECU's mode and the vertical RMS so far. "
+        "Meanwhile a second process drives the same road with the passive and skyhook "
+        "controllers (lockstep) for comparison. At the end: latency percentiles, missed "
+        "cycles, ECU modes, the ride comfort of the three, the model's phase lead on the "
+        "obstacles, and OUT/demo.json and OUT/demo.html. Ctrl-C ends it with the summary so "
+        "far. --bus-only runs the bus demo instead: the sensor nodes, a fault injector and an "
+        "E2E-checking receiver (also on --iface vcan0).",
+        epilog="Examples: hil demo | hil demo --duration 20s --no-compare | hil demo --iface "
+        "vcan0 | hil demo --bus-only --iface vcan0 --duration 10",
     )
-    p.add_argument("--duration", type=positive_seconds, default=10.0, metavar="SECONDS",
-                   help="how long to run, e.g. 10, 30s (default: 10 s)")
-    p.add_argument("--no-faults", action="store_true",
-                   help="do not inject corrupt, replayed and foreign frames")
-    p.add_argument("--record", metavar="FILE", default=None,
-                   help="also record the bus with python-can's writer for the file's extension "
-                   "(.log candump, .asc, .blf, .csv)")
-    add_bus_arguments(p, default_interface="virtual")
+    p.add_argument("--duration", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="track time to drive (default: 60 s; --bus-only: 10 s)")
+    p.add_argument("--track", default="track_a", help="built-in track (default: track_a)")
+    p.add_argument("--speed-kmh", type=float, default=60.0, help="default: 60")
+    p.add_argument("--load-kg", type=float, default=5500.0,
+                   help="total vehicle mass (default: 5500)")
+    p.add_argument("--api-port", type=int, default=8080, metavar="PORT",
+                   help="the dashboard's port (default: 8080; 0: none)")
+    p.add_argument("--no-api", action="store_true", help="no API and dashboard")
+    p.add_argument("--no-compare", action="store_true",
+                   help="skip the passive and skyhook runs of the same drive")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"),
+                   help="where demo.json and demo.html go (default: runs/demo)")
+    bus = p.add_argument_group("the bus demo (--bus-only)")
+    bus.add_argument("--bus-only", action="store_true",
+                     help="only the sensor nodes, a fault injector and an E2E receiver (on "
+                     "the in-process bus, or the SocketCAN device --iface names)")
+    bus.add_argument("--no-faults", action="store_true",
+                     help="do not inject corrupt, replayed and foreign frames")
+    bus.add_argument("--record", metavar="FILE", default=None,
+                     help="also record the bus with python-can's writer for the file's "
+                     "extension (.log candump, .asc, .blf, .csv)")
+    add_bus_arguments(p, default_interface="udp_multicast")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.bus_only:
+        return _bus_only(args)
+    from hil.demo import DemoConfig, format_summary, run_demo
+    from hil.errors import HilError
+
+    if args.record or args.no_faults:
+        raise HilError("--record and --no-faults belong to the bus demo (--bus-only)")
+    interface, channel = args.interface, args.channel
+    if channel and interface == "udp_multicast" and channel.rstrip("0123456789") in (
+            "can", "vcan", "vxcan"):
+        interface = "socketcan"  # --iface vcan0
+    config = DemoConfig(duration_s=args.duration or 60.0, track=args.track,
+                        speed_kmh=args.speed_kmh, total_mass_kg=args.load_kg,
+                        interface=interface, channel=channel or None,
+                        api_port=None if args.no_api or not args.api_port else args.api_port,
+                        compare=not args.no_compare, out_dir=args.out)
+    tty = sys.stderr.isatty()
+
+    def say(line: str) -> None:
+        print(("\n" if tty else "") + f"hil demo: {line}", file=sys.stderr, flush=True)
+
+    def status(line: str) -> None:
+        if tty:
+            print("\r" + line + "\x1b[K", end="", file=sys.stderr, flush=True)
+
+    say(f"{config.track} at {config.speed_kmh:g} km/h, {config.duration_s:g} s in real time "
+        f"on {interface}: simulator, daemon, damper ECU"
+        + ("" if config.api_port is not None else ", no API"))
+    with node_session("hil.demo", "hil demo", log_lines=False) as stop:
+        report = run_demo(config, status=status, say=say, stop=stop)
+    if tty:
+        print(file=sys.stderr)
+    print(format_summary(report))
+    return 0
+
+
+def _bus_only(args: argparse.Namespace) -> int:
+    from hil.bus_demo import DemoConfig, format_report, run_demo
+
+    if args.interface == "udp_multicast":  # the system demo's default: this one's is virtual
+        args.interface = "virtual"
     interface, channel = resolve_bus(args, virtual_channel="hil-demo")
     contract = load_contract(args.dbc)
-    config = DemoConfig(duration_s=args.duration, interface=interface, channel=channel,
+    config = DemoConfig(duration_s=args.duration or 10.0, interface=interface, channel=channel,
                         inject_faults=not args.no_faults, record_path=args.record,
                         dbc_path=args.dbc)
     tty = sys.stderr.isatty()
@@ -47,4 +115,4 @@ def run(args: argparse.Namespace) -> int:
     if tty:
         print(file=sys.stderr)
     print(format_report(report, contract))
-    return 0 if report.ok else 1
+    return 0

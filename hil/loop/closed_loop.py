@@ -368,11 +368,14 @@ def run_realtime(case: LoopCase, *, nodes: Sequence[str] = NODES, interface: str
                  channel: str | None = None, runner: ModelRunner | None = None,
                  ecu_config: EcuConfig | None = None,
                  daemon_config: DaemonConfig | None = None,
-                 stop: threading.Event | None = None) -> RealtimeResult:
+                 stop: threading.Event | None = None,
+                 on_start: Callable[[dict[str, Any]], None] | None = None) -> RealtimeResult:
     """The loop in real time: each node in ``nodes`` runs its own loop on a thread of this
     process, on the monotonic clock, over ``interface``/``channel`` (a python-can virtual
     channel by default; ``socketcan``/``vcan0`` with the other nodes as separate processes,
-    ``hil run`` and ``hil ecu``). The plant always runs here; the run ends with its track."""
+    ``hil run`` and ``hil ecu``). The plant always runs here; the run ends with its track.
+    ``on_start`` gets the nodes by name before they start (to serve the daemon's API,
+    watch them)."""
     import sys
 
     from hil.canbus.factory import kernel_filters, make_bus
@@ -409,6 +412,8 @@ def run_realtime(case: LoopCase, *, nodes: Sequence[str] = NODES, interface: str
                                     channel=channel, status_every_s=0.0, duration_s=None)
         daemon = Daemon(d_cfg, runner, clock=clock, contract=contract)
         local.append(daemon)
+    if on_start is not None:
+        on_start({"plant": plant, "daemon": daemon, "ecu": ecu})
     # The GIL is handed over every 5 ms by default: longer than a plant cycle.
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)

@@ -14,7 +14,8 @@ def test_demo_runs_on_vcan0_and_detects_every_injected_fault(vcan_channel, candu
     # Under the VM's software emulation the sensor node misses many 2 ms deadlines; that is
     # counted, not a failure. What must hold: frames cross the kernel, every fault is caught.
     out = subprocess.run(
-        [sys.executable, "-m", "hil", "demo", "--iface", vcan_channel, "--duration", "8"],
+        [sys.executable, "-m", "hil", "demo", "--bus-only", "--iface", vcan_channel,
+         "--duration", "8"],
         capture_output=True, text=True, timeout=600,
     )
     assert out.returncode == 0, out.stdout + out.stderr
