@@ -118,43 +118,62 @@ def _lockstep_metrics(config: DemoConfig, controller: str) -> dict[str, Any]:
             "time_s": result.record.time_s.astype(np.float32)}
 
 
-class StatusLine:
-    """The live one-liner: track time, cycle latency, missed cycles, ECU mode, comfort so
-    far (RMS of the IMU's vertical acceleration, gravity removed)."""
+class StatusLine(threading.Thread):
+    """The live one-liner, every ``every_s``: ``line()`` builds it (a failure skips one)."""
 
-    def __init__(self, nodes: dict[str, Any], emit: Callable[[str], None], every_s: float,
+    def __init__(self, line: Callable[[], str], emit: Callable[[str], None], every_s: float,
                  stop: threading.Event) -> None:
-        self.nodes, self.emit, self.every_s, self.stop = nodes, emit, every_s, stop
-        self.thread = threading.Thread(target=self._run, name="demo-status", daemon=True)
+        super().__init__(name="demo-status", daemon=True)
+        self.line, self.emit, self.every_s, self.stop_event = line, emit, every_s, stop
 
-    def start(self) -> None:
-        self.thread.start()
-
-    def line(self) -> str:
-        plant, daemon, ecu = self.nodes["plant"], self.nodes["daemon"], self.nodes["ecu"]
-        t_s = plant.time_at(plant.k)
-        parts = [f"t={t_s:6.1f} s"]
-        if daemon is not None:
-            e2e = daemon.latency.stages["end_to_end"]
-            missed = daemon.keeper.missed_total if daemon.keeper else 0
-            cycles = daemon.predictor.counters.cycles
-            p50 = f"{e2e.percentile(50) * 1e3:.1f}" if e2e.count else "-"
-            p99 = f"{e2e.percentile(99) * 1e3:.1f}" if e2e.count else "-"
-            parts.append(f"cycle p50 {p50} ms p99 {p99} ms, missed {missed}/{cycles}")
-        if ecu is not None and ecu.last is not None:
-            parts.append(f"ECU {ecu.last.mode.name.lower()}")
-        chunks = list(plant._parts["imu_accel"])  # appended by the plant's thread
-        if chunks:
-            z = np.concatenate(chunks)[:, 2] - 9.80665
-            parts.append(f"vertical RMS {float(np.sqrt(np.mean(z * z))):.2f} m/s²")
-        return " | ".join(parts)
-
-    def _run(self) -> None:
-        while not self.stop.wait(self.every_s):
+    def run(self) -> None:
+        while not self.stop_event.wait(self.every_s):
             try:
                 self.emit(self.line())
             except Exception:  # a status line must never end the demo
                 continue
+
+
+def _comfort_so_far(plant) -> str | None:  # type: ignore[no-untyped-def]
+    """RMS of the IMU's vertical acceleration so far, gravity removed."""
+    chunks = list(plant._parts["imu_accel"])  # appended by the plant's thread
+    if not chunks:
+        return None
+    z = np.concatenate(chunks)[:, 2] - 9.80665
+    return f"vertical RMS {float(np.sqrt(np.mean(z * z))):.2f} m/s²"
+
+
+def _local_line(nodes: dict[str, Any]) -> str:
+    """Track time, cycle latency and missed cycles, ECU mode, comfort: all nodes here."""
+    plant, daemon, ecu = nodes["plant"], nodes["daemon"], nodes["ecu"]
+    parts = [f"t={plant.time_at(plant.k):6.1f} s"]
+    if daemon is not None:
+        e2e = daemon.latency.stages["end_to_end"]
+        p50, p99 = (e2e.percentile(50), e2e.percentile(99)) if e2e.count else (None, None)
+        parts.append(f"cycle p50 {_ms(p50)} ms p99 {_ms(p99)} ms, missed "
+                     f"{daemon.keeper.missed_total if daemon.keeper else 0}/"
+                     f"{daemon.predictor.counters.cycles}")
+    if ecu is not None and ecu.last is not None:
+        parts.append(f"ECU {ecu.last.mode.name.lower()}")
+    return " | ".join(p for p in (*parts, _comfort_so_far(plant)) if p)
+
+
+def _remote_line(plant, api_url: str | None, ecu: _Node) -> str:  # type: ignore[no-untyped-def]
+    """The same with the daemon and ECU as processes: the daemon's numbers from its API,
+    the ECU's mode from its last logged transition."""
+    import urllib.request
+
+    parts = [f"t={plant.time_at(plant.k):6.1f} s"]
+    if api_url:
+        with urllib.request.urlopen(api_url + "stats?histograms=false", timeout=1) as resp:
+            st = json.loads(resp.read())
+        e2e = st["latency_since_start"]["end_to_end"]
+        parts.append(f"cycle p50 {_ms(e2e.get('p50_s'))} ms p99 {_ms(e2e.get('p99_s'))} ms, "
+                     f"missed {st['missed_cycles']}/{st['cycles']}")
+    modes = re.findall(r"mode \w+ -> (\w+)", ecu.text())
+    if modes:
+        parts.append(f"ECU {modes[-1]}")
+    return " | ".join(p for p in (*parts, _comfort_so_far(plant)) if p)
 
 
 def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
@@ -225,7 +244,8 @@ def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def
             api_url[0] = f"http://{config.api_host}:{api.bound_port}/"
             say(f"dashboard: {api_url[0]}  (API docs at {api_url[0]}docs)")
         if status is not None:
-            StatusLine(nodes, status, config.status_every_s, watch_stop).start()
+            StatusLine(lambda: _local_line(nodes), status, config.status_every_s,
+                       watch_stop).start()
 
     try:
         result = run_realtime(case, interface="virtual", channel=config.channel,
@@ -316,8 +336,8 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
 
         def on_start(local: dict[str, Any]) -> None:
             if status is not None:
-                _RemoteStatus(local["plant"], api_url, ecu, status, config.status_every_s,
-                              watch_stop).start()
+                StatusLine(lambda: _remote_line(local["plant"], api_url, ecu), status,
+                           config.status_every_s, watch_stop).start()
 
         result = run_realtime(case, nodes=("plant",), interface=config.interface,
                               channel=channel, stop=stop, on_start=on_start)
@@ -338,44 +358,6 @@ def _free_port(host: str) -> int:
     with socket.socket() as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
-
-
-class _RemoteStatus(threading.Thread):
-    """The status line when the daemon and ECU are processes: the daemon's numbers from its
-    API, the ECU's mode from its last logged transition, comfort from the plant here."""
-
-    def __init__(self, plant, api_url, ecu, emit, every_s, stop) -> None:  # type: ignore[no-untyped-def]
-        super().__init__(name="demo-status", daemon=True)
-        self.plant, self.api_url, self.ecu, self.emit = plant, api_url, ecu, emit
-        self.every_s, self.stop_event = every_s, stop
-
-    def line(self) -> str:
-        parts = [f"t={self.plant.time_at(self.plant.k):6.1f} s"]
-        if self.api_url:
-            import urllib.request
-
-            with urllib.request.urlopen(self.api_url + "stats?histograms=false",
-                                        timeout=1) as resp:
-                st = json.loads(resp.read())
-            e2e = st["latency_since_start"]["end_to_end"]
-            p50, p99 = e2e.get("p50_s"), e2e.get("p99_s")
-            parts.append(f"cycle p50 {_ms(p50)} ms p99 {_ms(p99)} ms, missed "
-                         f"{st['missed_cycles']}/{st['cycles']}")
-        modes = re.findall(r"mode \w+ -> (\w+)", self.ecu.text())
-        if modes:
-            parts.append(f"ECU {modes[-1]}")
-        chunks = list(self.plant._parts["imu_accel"])
-        if chunks:
-            z = np.concatenate(chunks)[:, 2] - 9.80665
-            parts.append(f"vertical RMS {float(np.sqrt(np.mean(z * z))):.2f} m/s²")
-        return " | ".join(parts)
-
-    def run(self) -> None:
-        while not self.stop_event.wait(self.every_s):
-            try:
-                self.emit(self.line())
-            except Exception:  # a status line must never end the demo
-                continue
 
 
 def phase_lead(record) -> tuple[dict[str, Any], Any]:  # type: ignore[no-untyped-def]
