@@ -308,9 +308,11 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
         f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
         f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
         encoding="utf-8")
-    port = config.api_port or _free_port(config.api_host)  # 0: any free one
-    api = (["--api-host", config.api_host, "--api-port", str(port)]
-           if config.api_port is not None else ["--no-api"])
+    if config.api_port is None:
+        api = ["--no-api"]
+    else:  # 0: any free port (hil run's own 0 means no API)
+        port = config.api_port or _free_port(config.api_host)
+        api = ["--api-host", config.api_host, "--api-port", str(port)]
     env = dict(os.environ)
     if config.api_token:
         env["HIL_API_TOKEN"] = config.api_token
