@@ -90,3 +90,21 @@ def test_bus_demo_options_need_bus_only(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == ("hil demo: error: --record and --no-faults belong to the bus demo "
                        "(--bus-only)")
+
+
+@pytest.mark.slow
+def test_a_taken_dashboard_port_is_one_clear_error(tmp_path):
+    import socket
+
+    from hil.errors import HilError
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        config = DemoConfig(duration_s=2.0, api_port=port, compare=False, out_dir=tmp_path)
+        with pytest.raises(HilError) as err:
+            run_demo(config)
+    message = str(err.value)
+    assert message.startswith("hil run did not start") and str(port) in message
+    assert "daemon.log" in message
