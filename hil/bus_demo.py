@@ -89,6 +89,7 @@ class SensorNode(threading.Thread):
         self.sent: Counter[str] = Counter()
         self.keeper = RateKeeper(IMU_PERIOD_S, clock)
         self.error: BaseException | None = None
+        self.span_s = 0.0  # from the first deadline to the one it stopped at
 
     def run(self) -> None:
         t0 = self.keeper.deadline_s
@@ -103,6 +104,10 @@ class SensorNode(threading.Thread):
                     wheel_slot = tick // WHEEL_EVERY_N_IMU
                     self._send("WheelSpeeds", self.drive.wheels(t_s))
                 tick += 1 + self.keeper.wait()
+            # Deadlines that passed while it slept through the stop (a stalled thread) are
+            # missed ones too: every deadline up to now is either sent or counted.
+            self.keeper.advance()
+            self.span_s = self.keeper.deadline_s - t0
         except BaseException as exc:  # reported in the summary, never silently lost
             self.error = exc
 
@@ -224,6 +229,7 @@ class DemoReport:
     nominal_sensor_load_pct: float
     latency_ms: dict[str, float]
     missed_deadlines: int
+    sensor_span_s: float = 0.0  # the sensor node's own run, first deadline to its stop
     errors: list[str] = field(default_factory=list)
     interrupted: bool = False
 
@@ -315,6 +321,7 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
         latency_ms={"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                     "max": float(lat.max())},
         missed_deadlines=sensor.keeper.missed_total,
+        sensor_span_s=sensor.span_s,
         errors=errors,
         interrupted=interrupted,
     )

@@ -41,9 +41,11 @@ def test_every_injected_fault_is_detected_and_counted_once():
 def test_sensor_node_keeps_the_dbc_rate_without_drift():
     report = run_demo(_config(duration_s=2.0, inject_faults=False))
     assert sum(report.rejects.values()) == 0
-    # Each 2 ms deadline either sent one frame pair or was counted as missed: no drift.
+    # Each 2 ms deadline of the node's run either sent one frame pair or was counted as
+    # missed: no drift (to the one deadline it woke at and found the stop).
     deadlines = report.sent["ImuAccel"] + report.missed_deadlines
-    assert deadlines == pytest.approx(report.duration_s / IMU_PERIOD_S, abs=3)
+    assert 0 <= round(report.sensor_span_s / IMU_PERIOD_S) - deadlines <= 1
+    assert report.sensor_span_s == pytest.approx(report.duration_s, abs=0.5)
     assert report.sent["ImuRate"] == report.sent["ImuAccel"]
     # A wheel-speed slot (every 5th deadline) is only lost if all 5 of its deadlines are, so
     # at most missed / 5 slots go; on an idle machine missed is close to 0.
