@@ -22,6 +22,7 @@ from hil.trace.recorder import Recorder
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from tests.cli_run import run_cli
+from tests.waiting import wait_until
 
 DRIVE_S = 9.0  # the target needs 2.45 s at both ends, the model 1.35 s of history
 
@@ -51,6 +52,12 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
             sensors = make_bus("virtual", channel)
             report = Player(sensors, lambda: read_trace(trace), MonotonicClock()).run()
             sensors.shutdown()
+            # The last frames are in flight: let the daemon store them, and a cycle send
+            # its prediction, before it stops (a loaded CI run stopped it 2 frames early).
+            wait_until(lambda: daemon.store.stored["ImuAccel"] >= round(DRIVE_S * 500),
+                       timeout_s=5.0)
+            cycles = daemon.predictor.counters.cycles
+            wait_until(lambda: daemon.predictor.counters.cycles > cycles, timeout_s=5.0)
         finally:
             stop_daemon.set()
             threads[0].join(30)
