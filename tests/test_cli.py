@@ -105,3 +105,18 @@ def test_dbc_vectors_match_the_library(capsys, contract):
     ("10", 10.0), ("2.5s", 2.5), ("500ms", 0.5), (" 3S ", 3.0)])
 def test_durations_parse_with_units(text, seconds):
     assert positive_seconds(text) == pytest.approx(seconds)
+
+
+def test_a_socketcan_name_on_a_host_only_bus_means_socketcan():
+    import argparse
+
+    from hil.cli.options import UDP_MULTICAST_GROUP, resolve_bus
+
+    def bus(interface, channel):  # type: ignore[no-untyped-def]
+        return resolve_bus(argparse.Namespace(interface=interface, channel=channel), "local")
+
+    assert bus("virtual", "vcan0") == bus("udp_multicast", "vcan0") == ("socketcan", "vcan0")
+    assert bus("udp_multicast", None) == ("udp_multicast", UDP_MULTICAST_GROUP)
+    assert bus("udp_multicast", "239.74.1.2") == ("udp_multicast", "239.74.1.2")
+    assert bus("virtual", None) == ("virtual", "local")
+    assert bus("socketcan", None) == ("socketcan", "vcan0")

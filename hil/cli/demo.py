@@ -65,13 +65,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.record or args.no_faults:
         raise HilError("--record and --no-faults belong to the bus demo (--bus-only)")
-    interface, channel = args.interface, args.channel
-    if channel and interface == "udp_multicast" and channel.rstrip("0123456789") in (
-            "can", "vcan", "vxcan"):
-        interface = "socketcan"  # --iface vcan0
+    interface, channel = resolve_bus(args, virtual_channel="")
     config = DemoConfig(duration_s=args.duration or 60.0, track=args.track,
                         speed_kmh=args.speed_kmh, total_mass_kg=args.load_kg,
-                        interface=interface, channel=channel or None,
+                        # No channel given: the demo draws a fresh one (a multicast group).
+                        interface=interface, channel=channel if args.channel else None,
                         api_port=None if args.no_api or not args.api_port else args.api_port,
                         compare=not args.no_compare, out_dir=args.out)
     tty = sys.stderr.isatty()

@@ -11,7 +11,11 @@ import sys
 import threading
 from collections.abc import Iterator
 
+from can.interfaces.udp_multicast import UdpMulticastBus
+
 from hil.canbus.factory import DEFAULT_CHANNEL
+
+UDP_MULTICAST_GROUP = UdpMulticastBus.DEFAULT_GROUP_IPv4
 
 
 def positive_seconds(text: str) -> float:
@@ -70,19 +74,24 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, default_interface: str
                        "device, virtual for an in-process bus (default: %(default)s)")
     group.add_argument("--iface", "--channel", dest="channel", default=None, metavar="CHANNEL",
                        help=f"channel, e.g. vcan0 or can0 (default: {DEFAULT_CHANNEL} for "
-                       "socketcan, an in-process channel for virtual); naming a SocketCAN "
-                       "device implies --interface socketcan")
+                       "socketcan, an in-process channel for virtual, python-can's group "
+                       f"{UDP_MULTICAST_GROUP} for udp_multicast); naming a SocketCAN device "
+                       "implies --interface socketcan")
     group.add_argument("--dbc", default=None, metavar="FILE",
                        help="CAN database (default: the bundled dbc/pigcnn_bus.dbc)")
 
 
 def resolve_bus(args: argparse.Namespace, virtual_channel: str) -> tuple[str, str]:
-    """Interface and channel from the shared arguments."""
+    """Interface and channel from the shared arguments. A SocketCAN device name given with
+    a host-only software bus (``virtual``, ``udp_multicast``: the usual defaults) means
+    SocketCAN, as no such bus has channels by that name."""
     interface, channel = args.interface, args.channel
-    if channel is not None and interface == "virtual" and _looks_like_socketcan(channel):
+    if (channel is not None and interface in ("virtual", "udp_multicast")
+            and _looks_like_socketcan(channel)):
         interface = "socketcan"
     if channel is None:
-        channel = virtual_channel if interface == "virtual" else DEFAULT_CHANNEL
+        channel = {"virtual": virtual_channel,
+                   "udp_multicast": UDP_MULTICAST_GROUP}.get(interface, DEFAULT_CHANNEL)
     return interface, channel
 
 
