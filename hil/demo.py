@@ -136,10 +136,10 @@ class StatusLine(threading.Thread):
 
 def _comfort_so_far(plant) -> str | None:  # type: ignore[no-untyped-def]
     """RMS of the IMU's vertical acceleration so far, gravity removed."""
-    chunks = list(plant._parts["imu_accel"])  # appended by the plant's thread
-    if not chunks:
+    accel = plant.imu_accel_so_far()
+    if accel is None:
         return None
-    z = np.concatenate(chunks)[:, 2] - 9.80665
+    z = accel[:, 2] - 9.80665
     return f"vertical RMS {float(np.sqrt(np.mean(z * z))):.2f} m/s²"
 
 

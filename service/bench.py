@@ -105,7 +105,9 @@ def format_inference(r: dict[str, Any]) -> str:
             f"{r['idle_p50_s'] * 1e3:.3f} ms p99 {r['idle_p99_s'] * 1e3:.3f}")
 
 
-def bench_cwt(cycles: int = 500) -> dict[str, Any]:
+def bench_cwt(cycles: int = 500, methods: tuple[str, ...] = ("fft",)) -> dict[str, Any]:
+    """The incremental CWT per cycle against PyWavelets' CWT of the same window with each of
+    ``methods`` ("fft", "conv"), and its largest difference from the offline map."""
     import pywt
 
     from hil.model.bundled import default_model_card
@@ -126,22 +128,25 @@ def bench_cwt(cycles: int = 500) -> dict[str, Any]:
         inc.push(accel[i:i + 5], rate[i:i + 5])
         inc.maps()
     incremental_s = (time.perf_counter() - t0) / cycles
-    # The reference: PyWavelets' FFT CWT of the whole window (3 channels, 60 scales).
+    # The reference: PyWavelets' CWT of the whole window (3 channels, 60 scales).
     window = input_modes(accel[-cfg.history_samples:], rate[-cfg.history_samples:], cfg)
     scales = cfg.cwt.scales()
-    reps = max(20, cycles // 10)
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        pywt.cwt(window, scales, cfg.cwt.wavelet, sampling_period=1 / cfg.sample_rate_hz,
-                 method="fft", axis=-1)
-    pywt_s = (time.perf_counter() - t0) / reps
+    pywt_s: dict[str, float] = {}
+    for method in methods:
+        reps = max(20, cycles // 10) if method == "fft" else 10  # conv is ~5x slower
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            pywt.cwt(window, scales, cfg.cwt.wavelet, sampling_period=1 / cfg.sample_rate_hz,
+                     method=method, axis=-1)
+        pywt_s[method] = (time.perf_counter() - t0) / reps
     offline = power_map(input_modes(accel, rate, cfg), cfg)
     cols = np.arange(n - 1 - (cfg.n_columns - 1) * cfg.column_step, n, cfg.column_step)
     online = inc.power_window()
     ref = offline[:, :, cols].astype(np.float64)
     rel = float(np.max(np.abs(online - ref)) / np.max(np.abs(ref)))
-    return {"incremental_per_cycle_s": incremental_s, "pywt_cwt_fft_per_window_s": pywt_s,
-            "speed_up": pywt_s / incremental_s, "max_rel_diff_vs_offline": rel,
+    return {"incremental_per_cycle_s": incremental_s,
+            **{f"pywt_cwt_{m}_per_window_s": s for m, s in pywt_s.items()},
+            "speed_up": pywt_s[methods[0]] / incremental_s, "max_rel_diff_vs_offline": rel,
             "window_samples": cfg.history_samples, "scales": cfg.n_scales, "channels": 3}
 
 
@@ -343,10 +348,19 @@ class _Swapper:
                 "swap_cycle_max_s": float(cycle_s.max()) if log else None,
                 "cycles": [{"lag_ms": r.start_lag_s * 1e3, "cycle_ms": r.cycle_s * 1e3,
                             "inference_ms": r.inference_s * 1e3,
-                            "missed": (r.missed_after or r.missed_before) - r.missed_before}
-                           for r in log],
-                "swap_cycles_with_a_miss": sum(r.missed_after not in (None, r.missed_before)
-                                               for r in log)}
+                            "missed": r.missed} for r in log],
+                "swap_cycles_with_a_miss": sum(r.missed > 0 for r in log)}
+
+
+def format_swaps(sw: dict[str, Any]) -> str:
+    rate = sw["in_swap_miss_rate"]
+    return (f"swaps {sw['swaps']} ({len(sw['failed'])} refused), swap cycle p50 "
+            f"{sw['swap_cycle_p50_s'] * 1e3:.3f} ms, max {sw['swap_cycle_max_s'] * 1e3:.3f} ms,"
+            f" swap cycles with a missed deadline {sw['swap_cycles_with_a_miss']}, API "
+            f"requests {sw['requests']}\nwhile a swap was in flight ({sw['in_swap_s']:.1f} s, "
+            f"from the request to two cycles after the answer): {sw['in_swap_missed']} "
+            "deadlines missed (" + ("n/a" if rate is None else f"{100 * rate:.2f} %")
+            + f" of its cycles); the rest of the run {100 * (sw['outside_miss_rate'] or 0):.2f} %")
 
 
 def format_daemon(result: dict[str, Any]) -> str:

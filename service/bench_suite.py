@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from service.bench import bench_cwt
+
 SEED_CWT_S = 0.03e-3
 SEED_CNN_S = 0.22e-3
 SEED_TOTAL_S = 0.25e-3
@@ -46,31 +48,6 @@ class SuiteConfig:
 def _percentiles(times_s: list[float]) -> dict[str, float]:
     t = np.asarray(times_s)
     return {"p50_s": float(np.median(t)), "p99_s": float(np.percentile(t, 99))}
-
-
-def bench_cwt_methods(cycles: int) -> dict[str, Any]:
-    """The incremental CWT per cycle against PyWavelets' fft and conv CWTs of the window."""
-    import pywt
-
-    from hil.model.bundled import default_model_card
-    from hil.model.card import read_card
-    from hil.model.features import FeatureConfig, input_modes
-    from service.bench import bench_cwt
-
-    out = bench_cwt(cycles)
-    cfg = FeatureConfig.from_dict(read_card(default_model_card())["features"])
-    rng = np.random.default_rng(1)
-    n = cfg.history_samples
-    window = input_modes(rng.normal(0, 1, (n, 3)) + [0, 0, 9.81], rng.normal(0, 0.05, (n, 3)),
-                         cfg)
-    scales = cfg.cwt.scales()
-    reps = 10
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        pywt.cwt(window, scales, cfg.cwt.wavelet, sampling_period=1 / cfg.sample_rate_hz,
-                 method="conv", axis=-1)
-    out["pywt_cwt_conv_per_window_s"] = (time.perf_counter() - t0) / reps
-    return out
 
 
 def bench_inference_backends(calls: int, batch: int) -> dict[str, Any]:
@@ -194,7 +171,7 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
                     "cpus": os.cpu_count(), "processor": platform.processor() or None},
         "config": config.__dict__, "started_unix_s": time.time()}
     say("CWT: incremental vs pywt fft and conv")
-    out["cwt"] = bench_cwt_methods(config.cwt_cycles)
+    out["cwt"] = bench_cwt(config.cwt_cycles, methods=("fft", "conv"))
     say("inference: ONNX Runtime, PyTorch eager, TorchScript")
     out["inference"] = bench_inference_backends(config.inference_calls, config.batch)
     out["model"] = model_size()

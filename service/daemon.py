@@ -91,6 +91,11 @@ class SwapRecord:
     missed_before: int
     missed_after: int | None = None
 
+    @property
+    def missed(self) -> int:
+        """Deadlines missed by the swap cycle (0 until the next cycle has counted them)."""
+        return 0 if self.missed_after is None else self.missed_after - self.missed_before
+
 
 class Daemon:
     def __init__(self, config: DaemonConfig, runner: ModelRunner, *,

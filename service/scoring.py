@@ -13,8 +13,9 @@ trained and evaluated on (docs/model.md): its absolute R is not the offline tabl
 fall in it is the drift a bench engineer needs to see. A window restart (an IMU gap) drops
 the predictions still waiting, since the samples between were never seen.
 
-The cycle thread only appends (:meth:`observe`, a few microseconds after the frames are
-sent); the scores are computed on request by the reader (:meth:`score`).
+The cycle thread only feeds it, after the frames are sent (:meth:`push_band_power`,
+:meth:`add_prediction`, :meth:`mature`); the scores are computed on request by the reader
+(:meth:`score`).
 """
 
 from __future__ import annotations

@@ -229,7 +229,7 @@ def test_repeated_swaps_under_load_land_one_cycle_each_and_lose_no_frame(running
     work = {k: d.latency.stages[k].percentile(99) for k in ("feature", "inference", "encode",
                                                                   "send")}
     print("swap cycles (ms):", [round(r.cycle_s * 1e3, 2) for r in d.swap_log],
-          "missed at swaps:", sum(r.missed_after != r.missed_before for r in d.swap_log),
+          "missed at swaps:", sum(r.missed > 0 for r in d.swap_log),
           "missed during the run:", d.keeper.missed_total, "of", d.predictor.counters.cycles,
           "p99 per stage (ms):", {k: round(v * 1e3, 3) for k, v in work.items()})
 

@@ -22,10 +22,16 @@ def test_swap_bench_swaps_through_the_real_api_server():
     """``hil bench swap`` for a few seconds: uvicorn on loopback, the client's uploads and
     rollbacks all accepted and each swapped in at one cycle (timing is the bench's report,
     not asserted here)."""
-    from service.bench import bench_daemon
+    from service.bench import bench_daemon, format_swaps
 
     result = bench_daemon(5.0, cpu=None, swap_every_s=0.5)
     sw = result["swaps"]
     assert sw["failed"] == [] and sw["swaps"] >= 4 and sw["requests"] > 20
     assert 0 < sw["swap_cycle_p50_s"] <= sw["swap_cycle_max_s"]
+    # One in-flight window per request (each from the request to after the swap cycle).
+    windows = sw["in_swap_windows"]
+    assert len(windows) == sw["swaps"]
+    assert [w["request"] for w in windows[:2]] == ["upload", "rollback"]
+    assert sw["in_swap_missed"] == sum(w["missed"] for w in windows)
+    assert "while a swap was in flight" in format_swaps(sw)
     assert result["not_received"] == 0 and result["cycles"] > 300

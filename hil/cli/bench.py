@@ -92,16 +92,7 @@ def run(args: argparse.Namespace) -> int:
             api_nice=args.api_nice)
         print(bench.format_daemon(result))
         if args.case == "swap":
-            sw = result["swaps"]
-            print(f"swaps {sw['swaps']} ({len(sw['failed'])} refused), swap cycle p50 "
-                  f"{sw['swap_cycle_p50_s'] * 1e3:.3f} ms, max {sw['swap_cycle_max_s'] * 1e3:.3f}"
-                  f" ms, swap cycles with a missed deadline {sw['swap_cycles_with_a_miss']}, "
-                  f"API requests {sw['requests']}")
-            rate = sw["in_swap_miss_rate"]
-            print(f"while a swap was in flight ({sw['in_swap_s']:.1f} s, from the request to "
-                  f"two cycles after the answer): {sw['in_swap_missed']} deadlines missed ("
-                  + ("n/a" if rate is None else f"{100 * rate:.2f} %") + " of its cycles); "
-                  f"the rest of the run {100 * (sw['outside_miss_rate'] or 0):.2f} %")
+            print(bench.format_swaps(result["swaps"]))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=1)

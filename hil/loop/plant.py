@@ -234,6 +234,12 @@ class PlantNode:
         return zr[i:i + n + 1], speed[i:i + n + 1], accel[i:i + n + 1], moment[i:i + n + 1]
 
     # -------------------------------------------------------------- record
+    def imu_accel_so_far(self) -> np.ndarray | None:
+        """(N, 3) the IMU accelerations sampled on the track so far (any thread: a copy of
+        the chunk list, then one concatenation); None before the first."""
+        chunks = list(self._parts["imu_accel"])
+        return np.concatenate(chunks) if chunks else None
+
     def record(self, meta: dict[str, object] | None = None) -> DriveRecord:
         """The track from time 0 as a :class:`DriveRecord` (as far as the plant got)."""
         parts = {n: np.concatenate(p) if p else np.zeros((0,)) for n, p in self._parts.items()}

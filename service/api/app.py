@@ -30,6 +30,12 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("hil.run")
 STATIC = Path(str(resources.files("service.api") / "static"))
+#: A model upload's two parts, and what a bad one gets (POST /model, POST /model/shadow).
+CardUpload = Annotated[UploadFile, File(description="model.json")]
+OnnxUpload = Annotated[UploadFile, File(description="model.onnx")]
+UPLOAD_ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"description": "the model failed validation"},
+    413: {"description": "over the upload limit"}}
 
 
 def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) -> FastAPI:
@@ -82,11 +88,8 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
     @app.post("/model", status_code=202, dependencies=[Depends(require_token)],
               summary="upload a model (its card model.json and the ONNX graph it names); "
               "validated here, swapped in at the next cycle boundary",
-              responses={400: {"description": "the model failed validation"},
-                         413: {"description": "over the upload limit"}})
-    async def post_model(card: Annotated[UploadFile, File(description="model.json")],
-                         onnx: Annotated[UploadFile, File(description="model.onnx")]
-                         ) -> dict[str, Any]:
+              responses=UPLOAD_ERRORS)
+    async def post_model(card: CardUpload, onnx: OnnxUpload) -> dict[str, Any]:
         model = await _validated(card, onnx, daemon.models.install_upload)
         active = await _until_taken(model)
         return {"accepted": model.describe(), "active": active,
@@ -123,11 +126,8 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
     @app.post("/model/shadow", status_code=202, dependencies=[Depends(require_token)],
               summary="upload a candidate to run beside the active model (off the cycle's "
               "critical path), scored and timed side by side",
-              responses={400: {"description": "the model failed validation"},
-                         413: {"description": "over the upload limit"}})
-    async def post_shadow(card: Annotated[UploadFile, File(description="model.json")],
-                          onnx: Annotated[UploadFile, File(description="model.onnx")]
-                          ) -> dict[str, Any]:
+              responses=UPLOAD_ERRORS)
+    async def post_shadow(card: CardUpload, onnx: OnnxUpload) -> dict[str, Any]:
         model = await _validated(card, onnx, daemon.models.prepare_upload, source="shadow")
         daemon.set_shadow(model)
         return {"shadow": model.describe(), "note": "runs beside the active model from the "
