@@ -36,6 +36,15 @@ class DaemonConfig:
     imu_gap_limit_ms: float = 20.0
     #: Wheel-speed silence longer than this marks it invalid too (5 frame periods).
     wheel_timeout_ms: float = 50.0
+    #: An IMU channel repeating one value this long is a stuck sensor (ReasonInputStuck).
+    stuck_limit_ms: float = 20.0
+    #: The IMU's full scale: a sample at it is clipped (ReasonInputSaturated); None = the
+    #: range of the DBC's ImuAccel / ImuRate signals.
+    accel_full_scale_mps2: float | None = None
+    rate_full_scale_dps: float | None = None
+    #: How far (fraction) a stream's time stamps may advance faster or slower than its
+    #: alive counter says, over its last 16 frames, before it is ReasonInputTiming.
+    rate_tolerance: float = 0.5
     #: Pass only the input frames in the kernel (SocketCAN filters). Off: every frame
     #: reaches the daemon, and the unrelated ones are counted as rejects.
     kernel_filters: bool = True
@@ -91,7 +100,7 @@ class DaemonConfig:
 
 _POSITIVE = ("cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "reconnect_interval_s",
              "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz", "score_window_s",
-             "shadow_max_p99_ms")
+             "shadow_max_p99_ms", "stuck_limit_ms", "rate_tolerance")
 
 
 def _check_keys(values: dict[str, Any], source: str) -> None:
@@ -121,6 +130,10 @@ def validated(config: DaemonConfig, source: str) -> DaemonConfig:
     for key in _POSITIVE:
         value = float(getattr(config, key))
         if not (value > 0 and math.isfinite(value)):
+            raise InputFileError(f"{source}: {key} must be a positive number, got {value!r}")
+    for key in ("accel_full_scale_mps2", "rate_full_scale_dps"):
+        value = getattr(config, key)
+        if value is not None and not (value > 0 and math.isfinite(value)):
             raise InputFileError(f"{source}: {key} must be a positive number, got {value!r}")
     if config.duration_s is not None and not config.duration_s > 0:
         raise InputFileError(f"{source}: duration_s must be positive, got {config.duration_s!r}")

@@ -35,6 +35,7 @@ from hil.errors import HilError
 from hil.model.runner import ModelRunner
 from hil.ratekeeper import RateKeeper
 from hil.slackgc import SlackCollector
+from hil.units import DEG_PER_RAD
 from service.config import DaemonConfig
 from service.frames import HEARTBEAT_MESSAGE, OutputEncoder, PredictorState
 from service.inputs import InputListener, InputStore
@@ -69,6 +70,26 @@ def model_version(runner: ModelRunner) -> int:
     """ModelVersion of PredStatus: the first byte of the model file's SHA-256."""
     digest = (runner.card.get("onnx") or {}).get("sha256") or runner.card["weights_sha256"]
     return int(digest[:2], 16)
+
+
+def step_config(config: DaemonConfig, contract: BusContract, *, degraded: bool) -> StepConfig:
+    """The cycle's limits: the daemon's config, and the DBC for what it leaves open (the
+    IMU's full scale is the range of its signals)."""
+    # A sample within one bus LSB of full scale is at it (the sensor's rail, quantised).
+    accel_sig = contract.cantools_message("ImuAccel").get_signal_by_name("AccelX_mps2")
+    rate_sig = contract.cantools_message("ImuRate").get_signal_by_name("RateX_dps")
+    accel = (config.accel_full_scale_mps2 or _range_max(accel_sig)) - accel_sig.scale
+    rate_dps = (config.rate_full_scale_dps or _range_max(rate_sig)) - rate_sig.scale
+    return StepConfig(imu_gap_limit_s=config.imu_gap_limit_ms * 1e-3,
+                      wheel_timeout_s=config.wheel_timeout_ms * 1e-3, degraded=degraded,
+                      stuck_limit_s=config.stuck_limit_ms * 1e-3,
+                      accel_full_scale_mps2=accel, rate_full_scale_radps=rate_dps / DEG_PER_RAD,
+                      rate_tolerance=config.rate_tolerance,
+                      wheel_period_s=contract.message(WHEEL_MESSAGE).cycle_time_s)
+
+
+def _range_max(signal) -> float:  # type: ignore[no-untyped-def]
+    return float(min(abs(signal.minimum), abs(signal.maximum)))
 
 
 def bus_factory(config: DaemonConfig, contract: BusContract) -> Callable[[], can.BusABC]:
@@ -119,10 +140,9 @@ class Daemon:
         self.store = InputStore(rates_hz=rates)
         self.listener = InputListener(self.receiver, self.store, self.clock, wall=wall,
                                       frame_timestamps=config.frame_timestamps)
-        self.predictor = Predictor(runner, StepConfig(
-            imu_gap_limit_s=config.imu_gap_limit_ms * 1e-3,
-            wheel_timeout_s=config.wheel_timeout_ms * 1e-3,
-            degraded=runner.backend != "onnxruntime"), timer=timer)
+        self.predictor = Predictor(runner, step_config(config, self.contract,
+                                                       degraded=runner.backend != "onnxruntime"),
+                                   timer=timer)
         self.encoder = OutputEncoder(self.codec, model_version(runner), HORIZON_S * 1e3)
         self.models = ModelSlot(LoadedModel(runner, runner.card_path, onnx_sha256(runner),
                                             wall(), "start"))

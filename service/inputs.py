@@ -101,6 +101,7 @@ class InputSnapshot:
     imu_rate: Entries
     wheel_latest: tuple[float, np.ndarray] | None  # newest WheelSpeeds (frame time, values)
     faults: tuple[Fault, ...]
+    wheel_speeds: Entries | None = None  # the new WheelSpeeds frames (their timing)
 
 
 class InputStore:
@@ -147,7 +148,7 @@ class InputStore:
             got[name] = entries
         faults, self._faults = tuple(self._faults), []
         return InputSnapshot(got["ImuAccel"], got["ImuRate"],
-                             self.rings["WheelSpeeds"].latest(), faults)
+                             self.rings["WheelSpeeds"].latest(), faults, got["WheelSpeeds"])
 
 
 def rejected_message(receiver: FrameReceiver, msg: can.Message, rejected: Rejected

@@ -9,6 +9,11 @@ turn its output into dB per band. What makes a prediction invalid:
 * **an input fault** (a CRC, DLC, alive-counter or timestamp-order error of an input
   stream: ReasonInputE2EError; an out-of-range value: ReasonInputOutOfRange), for one full
   input window after the fault, as the DBC defines it;
+* **an implausible stream** (:mod:`service.input_checks`): an IMU channel stuck at one
+  value for ``stuck_limit_s`` (ReasonInputStuck), an IMU sample at the sensor's full scale
+  (ReasonInputSaturated), a stream whose time stamps run off its alive counter (half or
+  double rate, a jump of the time stamps, or a quarter of its frames lost:
+  ReasonInputTiming), for one full window after the last offending sample;
 * **warming up** (ReasonWarmingUp) until a full window of healthy IMU samples has arrived
   since start or since the last IMU fault or gap, which restart the window.
 
@@ -32,7 +37,9 @@ from hil.canbus.codec import RejectKind
 from hil.model.features import from_model_space
 from hil.model.incremental import IncrementalFeatures
 from hil.model.runner import ModelRunner
+from hil.units import DEG_PER_RAD
 from service.align import ImuAligner, ImuSamples, vehicle_speed_mps
+from service.input_checks import StreamTiming, StuckDetector, TimingConfig, at_full_scale
 from service.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputSnapshot
 
 #: The predicted-energy frames' range (dB).
@@ -50,18 +57,22 @@ class Reason(StrEnum):
     SATURATED = "ReasonSaturated"
     WARMING_UP = "ReasonWarmingUp"
     INPUT_OUT_OF_RANGE = "ReasonInputOutOfRange"
+    INPUT_STUCK = "ReasonInputStuck"
+    INPUT_SATURATED = "ReasonInputSaturated"
+    INPUT_TIMING = "ReasonInputTiming"
 
 
 #: Reasons that make PredValid 0.
 INVALIDATING = frozenset({Reason.STALE_INPUT, Reason.INPUT_E2E, Reason.WARMING_UP,
-                          Reason.INPUT_OUT_OF_RANGE, Reason.MODEL_SWAPPING})
+                          Reason.INPUT_OUT_OF_RANGE, Reason.MODEL_SWAPPING,
+                          Reason.INPUT_STUCK, Reason.INPUT_SATURATED, Reason.INPUT_TIMING})
 
 _FAULT_REASON = {
     RejectKind.BAD_CRC.value: Reason.INPUT_E2E,
     RejectKind.WRONG_DLC.value: Reason.INPUT_E2E,
     RejectKind.COUNTER_JUMP.value: Reason.INPUT_E2E,
     RejectKind.REPEATED.value: Reason.INPUT_E2E,
-    OUT_OF_ORDER: Reason.INPUT_E2E,
+    OUT_OF_ORDER: Reason.INPUT_TIMING,
     RING_OVERFLOW: Reason.INPUT_E2E,
     RejectKind.OUT_OF_RANGE.value: Reason.INPUT_OUT_OF_RANGE,
 }
@@ -72,6 +83,15 @@ class StepConfig:
     imu_gap_limit_s: float = 0.020
     wheel_timeout_s: float = 0.050
     degraded: bool = False  # running on the fallback backend
+    #: An IMU channel repeating one value this long is stuck.
+    stuck_limit_s: float = 0.020
+    #: A sample at or beyond this is at the IMU's full scale, clipped (the daemon sets the
+    #: DBC signals' range less one LSB).
+    accel_full_scale_mps2: float = 156.9
+    rate_full_scale_radps: float = 1999.9 / DEG_PER_RAD
+    #: How far a stream's time stamps may run off its alive counter (fraction).
+    rate_tolerance: float = 0.5
+    wheel_period_s: float = 0.010
 
 
 @dataclass(frozen=True)
@@ -120,6 +140,18 @@ class Predictor:
         # Fill at most what the gap limit allows; longer holes restart the window.
         self.aligner = ImuAligner(max_fill=max(0, int(self.config.imu_gap_limit_s * fs) - 1))
         self.counters = StepCounters()
+        cfg = self.config
+        self.stuck = StuckDetector(6, max(2, round(cfg.stuck_limit_s * fs)))
+        self._full_scale = np.array([cfg.accel_full_scale_mps2] * 3
+                                    + [cfg.rate_full_scale_radps] * 3)
+        self.timing = {
+            "ImuAccel": StreamTiming(TimingConfig(1.0 / fs, tolerance=cfg.rate_tolerance)),
+            "ImuRate": StreamTiming(TimingConfig(1.0 / fs, tolerance=cfg.rate_tolerance)),
+            "WheelSpeeds": StreamTiming(TimingConfig(cfg.wheel_period_s,
+                                                     tolerance=cfg.rate_tolerance)),
+        }
+        self._timing_off: set[str] = set()  # streams whose timing was off last cycle
+        self._implausible: set[str] = set()  # "stuck", "saturated" in the last IMU block
         self._latched_until: dict[Reason, float] = {}
         self._last_imu_frame_s: float | None = None
         self._last_wheel_frame_s: float | None = None
@@ -154,15 +186,42 @@ class Predictor:
                 c.ignored[fault.kind] += 1
                 continue
             c.faults[fault.kind] += 1
+            # The stream's timing is judged afresh after its own fault (not twice for one).
+            self.timing[fault.stream].reset()
             self._latched_until[reason] = max(self._latched_until.get(reason, -math.inf),
                                               fault.rx_time_s + self.window_s)
             imu_fault |= fault.stream in IMU_STREAMS
+        timing_off = {name for name, entries in (("ImuAccel", inputs.imu_accel),
+                                                 ("ImuRate", inputs.imu_rate),
+                                                 ("WheelSpeeds", inputs.wheel_speeds))
+                      if entries is not None and self.timing[name].feed(entries)}
+        for name in timing_off - self._timing_off:  # counted once per stream and episode
+            c.faults[f"timing_{name}"] += 1
+        self._timing_off = timing_off
+        if timing_off:
+            self._latch(Reason.INPUT_TIMING, now_s)
+            imu_fault |= bool(timing_off & set(IMU_STREAMS))
         if imu_fault:
             self.restart_window()
 
         samples = self.aligner.feed(inputs.imu_accel, inputs.imu_rate)
         if samples.discontinuity:
             self.restart_window()
+        if len(samples.accel_mps2):
+            block = np.hstack([samples.accel_mps2, samples.rate_radps])
+            hits = {kind for kind, hit in (("stuck", self.stuck.feed(block)),
+                                           ("saturated", at_full_scale(block, self._full_scale)))
+                    if hit}
+            for kind in hits - self._implausible:  # counted once per episode
+                c.faults[kind] += 1
+            self._implausible = hits
+            for kind in hits:
+                self._latch(Reason.INPUT_STUCK if kind == "stuck" else Reason.INPUT_SATURATED,
+                            now_s)
+            if hits:  # the window holds the bad samples: start a new one after them
+                self.restart_window()
+                samples = ImuSamples(samples.accel_mps2[:0], samples.rate_radps[:0], 0, True,
+                                     samples.newest_rx_s, samples.newest_delay_s)
         if samples.newest_frame_s is not None:  # judged on the frame's own time: a
             self._last_imu_frame_s = samples.newest_frame_s  # backlog of old frames is stale
         if inputs.wheel_latest is not None:
@@ -199,6 +258,11 @@ class Predictor:
         return CycleOutput(now_s, valid, frozenset(reasons), energy_db, gate, speed,
                            self._sample_index if self.features.ready else -1,
                            len(samples.accel_mps2), samples.newest_frame_s, t1 - t0, t2 - t1)
+
+    def _latch(self, reason: Reason, now_s: float) -> None:
+        """Set ``reason`` for one window from now (the window then holds no bad sample)."""
+        self._latched_until[reason] = max(self._latched_until.get(reason, -math.inf),
+                                          now_s + self.window_s)
 
     def _push(self, samples: ImuSamples) -> None:
         n = len(samples.accel_mps2)

@@ -177,9 +177,10 @@ def test_nominal_load_total(contract) -> None:
     assert report.bitrate_bps == 500_000
     assert report.load_pct == pytest.approx(100.0 * expected_fraction, rel=1e-12)
     # Above 50 % worst case since SuspensionTravel (8 bytes every 5 ms, 5.40 %) joined the bus;
-    # docs/bus-contract.md states the headroom. A further message must raise this on purpose.
+    # docs/bus-contract.md states the headroom. A further message must raise this on purpose
+    # (PredStatus grew from 6 to 8 bytes in contract 1.1: +0.40 %).
     assert report.load_pct < 55.0
-    assert report.load_pct == pytest.approx(52.04, abs=0.01)
+    assert report.load_pct == pytest.approx(52.44, abs=0.01)
 
 
 def test_nominal_load_default_bitrate_and_scaling(contract) -> None:

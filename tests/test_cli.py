@@ -82,7 +82,7 @@ def test_dbc_table_shows_the_worst_case_bus_load(capsys):
     rc, out, _ = run_cli(capsys, "dbc")
     assert rc == 0
     assert "ImuAccel         0x0A0   8      2ms IMU" in out
-    assert out.rstrip().splitlines()[-2].endswith("260200 bit/s = 52.04%")
+    assert out.rstrip().splitlines()[-2].endswith("262200 bit/s = 52.44%")
 
 
 def test_dbc_json_and_bitrate(capsys):
@@ -90,7 +90,7 @@ def test_dbc_json_and_bitrate(capsys):
     assert rc == 0
     doc = json.loads(out)
     assert doc["bitrate_bps"] == 1_000_000
-    assert doc["load_pct"] == pytest.approx(26.02)
+    assert doc["load_pct"] == pytest.approx(26.22)
     assert {m["name"] for m in doc["messages"]} >= {"ImuAccel", "PredStatus", "DamperCmd"}
 
 

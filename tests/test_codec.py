@@ -271,7 +271,8 @@ def test_all_energy_bands_sna(codec: Codec) -> None:
 def test_gate_level_sna_decodes_as_not_available(contract: BusContract, codec: Codec) -> None:
     raw = {"PredValid": 0, "ReasonStaleInput": 0, "ReasonInputE2EError": 0, "ReasonDegraded": 0,
            "ReasonModelSwapping": 0, "ReasonSaturated": 0, "ReasonWarmingUp": 0,
-           "ReasonInputOutOfRange": 0, "ModelVersion": 7, "GateLevel": 255, "Horizon_ms": 20,
+           "ReasonInputOutOfRange": 0, "ReasonInputStuck": 0, "ReasonInputSaturated": 0,
+           "ReasonInputTiming": 0, "ModelVersion": 7, "GateLevel": 255, "Horizon_ms": 20,
            "InputCounter": 3}
     decoded = codec.decode(_msg(0x203, _raw_frame(contract, "PredStatus", raw, 1)))
     assert isinstance(decoded, Decoded), decoded
@@ -309,13 +310,13 @@ def test_reject_short_frame(codec: Codec, length: int) -> None:
 
 
 def test_reject_long_frame(contract: BusContract, codec: Codec) -> None:
-    # PredStatus is 6 bytes; an 8-byte frame with a correct CRC over 8 bytes is still wrong
-    spec = contract.message("PredStatus")
+    # DamperStatus is 4 bytes; an 8-byte frame with a correct CRC over 8 bytes is still wrong
+    spec = contract.message("DamperStatus")
     data = bytes(e2e.protect(bytes(8), 0, spec.data_ids))
-    result = codec.decode(_msg(0x203, data))
+    result = codec.decode(_msg(0x220, data))
     assert isinstance(result, Rejected)
     assert result.kind is RejectKind.WRONG_DLC
-    _assert_one_line_naming(result, "PredStatus", "0x203", "8 data bytes", "expected 6")
+    _assert_one_line_naming(result, "DamperStatus", "0x220", "8 data bytes", "expected 4")
     # and 9 bytes for an 8-byte message (only possible as a malformed object)
     result = codec.decode(_msg(0x0A0, bytes(_good(codec).data) + b"\x00"))
     assert isinstance(result, Rejected) and result.kind is RejectKind.WRONG_DLC

@@ -1,0 +1,134 @@
+"""Plausibility of input streams that pass every frame check: a sensor can keep sending
+well-formed frames and still be broken.
+
+* **Stuck** (:class:`StuckDetector`): an IMU channel that repeats the same value for longer
+  than a limit. A working MEMS IMU's noise is several LSBs of the bus resolution (the
+  simulator's: 20 LSB in acceleration, 5 in rate), so even at standstill its values change
+  from sample to sample; a frozen ADC or a sender repeating its last frame does not.
+* **Saturated** (:func:`at_full_scale`): a sample at the sensor's full scale, so the motion it
+  should show is clipped.
+* **Timing** (:class:`StreamTiming`): a stream whose time stamps do not advance as its alive
+  counter says, over its last frames: a sensor clock at half or double rate, or a jump of
+  the time stamps, or a stream that loses more than a quarter of its frames.
+
+Each check is O(frames) per cycle and keeps a fixed amount of state.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.canbus.e2e import COUNTER_MODULO
+from service.inputs import Entries
+
+
+class StuckDetector:
+    """Per channel, how many consecutive samples had exactly the same value."""
+
+    def __init__(self, channels: int, limit_samples: int) -> None:
+        self.limit_samples = limit_samples
+        self._last = np.full(channels, np.nan)
+        self._run = np.zeros(channels, dtype=np.int64)
+
+    def reset(self) -> None:
+        self._last[:] = np.nan
+        self._run[:] = 0
+
+    def feed(self, block: np.ndarray) -> bool:
+        """``block``: (n, channels) new samples; True when a channel's run reached the
+        limit within it."""
+        stuck = False
+        for row in block:
+            same = row == self._last
+            self._run = np.where(same, self._run + 1, 1)
+            self._last = row.copy()
+            stuck |= bool(np.any(self._run >= self.limit_samples))
+        return stuck
+
+    @property
+    def longest_run(self) -> int:
+        return int(self._run.max()) if self._run.size else 0
+
+
+def at_full_scale(block: np.ndarray, full_scale: np.ndarray) -> bool:
+    """True when a sample of ``block`` (n, channels) is at or beyond its channel's full
+    scale (``full_scale``: (channels,), positive)."""
+    return bool(block.size) and bool(np.any(np.abs(block) >= full_scale))
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    #: The stream's nominal frame period.
+    period_s: float
+    #: Frames (intervals) the rate is judged over: long enough that one late frame (a
+    #: sender's stall of up to ``intervals`` x ``tolerance`` periods) is no fault.
+    intervals: int = 16
+    #: The time stamps may advance this fraction faster or slower than the counter says.
+    tolerance: float = 0.5
+    #: Frames lost (counter steps the receiver passed as "some lost") of those intervals.
+    max_lost_fraction: float = 0.25
+    #: A silence this many periods long on arrival is a gap (reported as stale input by the
+    #: caller): the judgement starts again after it, as the counter cannot span it.
+    gap_periods: float = 6.0
+
+
+class StreamTiming:
+    """Judges a stream's last ``intervals`` frames: ratio of time-stamp span to counter span
+    (1.0 = nominal), and the fraction of counter steps lost."""
+
+    def __init__(self, config: TimingConfig) -> None:
+        self.config = config
+        self._frame_s: deque[float] = deque(maxlen=config.intervals + 1)
+        self._count: deque[int] = deque(maxlen=config.intervals + 1)
+        self._last_rx_s: float | None = None
+        self._last_counter = 0
+        self.ratio: float | None = None  # the last judgement's time ratio
+        self.lost_fraction: float | None = None
+        self.off = False  # the last judgement (kept through cycles without a frame)
+
+    def reset(self) -> None:
+        self._frame_s.clear()
+        self._count.clear()
+        self._last_rx_s = None
+        self.ratio = self.lost_fraction = None
+        self.off = False
+
+    def feed(self, entries: Entries) -> bool:
+        """Add the stream's new frames; True when its timing was off at one of them, or,
+        without a new frame, at the last judgement."""
+        c = self.config
+        if not len(entries):
+            return self.off
+        off = False
+        for frame_s, rx_s, counter in zip(entries.frame_time_s.tolist(),
+                                          entries.rx_time_s.tolist(),
+                                          entries.counter.tolist(), strict=True):
+            if self._last_rx_s is not None and (
+                    rx_s - self._last_rx_s > c.gap_periods * c.period_s
+                    or frame_s < self._frame_s[-1]):
+                # A gap (stale input), or a step back of the time stamps (the input store
+                # has flagged it as out of order): judge afresh from here.
+                self.reset()
+            if self._count:
+                step = (int(counter) - self._last_counter) % COUNTER_MODULO
+                self._count.append(self._count[-1] + max(step, 1))
+            else:
+                self._count.append(0)
+            self._frame_s.append(frame_s)
+            self._last_rx_s, self._last_counter = rx_s, int(counter)
+            off |= self._judge()
+        return off
+
+    def _judge(self) -> bool:
+        c = self.config
+        if len(self._count) <= c.intervals:
+            return False
+        counted = self._count[-1] - self._count[0]
+        self.ratio = (self._frame_s[-1] - self._frame_s[0]) / (counted * c.period_s)
+        self.lost_fraction = (counted - c.intervals) / counted
+        self.off = (not (1.0 / (1.0 + c.tolerance) <= self.ratio <= 1.0 + c.tolerance)
+                    or self.lost_fraction > c.max_lost_fraction)
+        return self.off
