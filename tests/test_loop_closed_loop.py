@@ -8,7 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.loop.closed_loop import FaultInjection, LoopCase, run_case
+from hil.canbus.contract import load_contract
+from hil.faults.spec import parse_faults
+from hil.loop.closed_loop import LoopCase, run_case
 from hil.model.bundled import default_model_card
 from hil.model.runner import ModelRunner
 from hil.sim.mr_damper import MRDamperParams
@@ -61,9 +63,11 @@ def test_preview_runs_on_the_whole_track_and_its_currents_reach_the_dampers(clea
                                        ("invalid", "FaultPredInvalid")])
 def test_a_prediction_fault_drops_to_skyhook_within_one_cycle(runner, clean, kind, bit):
     start, end = 0.5, 0.505 if kind == "corrupt" else 0.7
-    case = LoopCase(SCENARIO, "preview", MRDamperParams(), (FaultInjection(kind, start, end),))
+    text = f"{kind}@{start}-{end}"
+    case = LoopCase(SCENARIO, "preview", MRDamperParams(),
+                    tuple(parse_faults(text, load_contract())))
     run = run_case(case, runner=runner)
-    assert run.injected[kind] >= 1
+    assert run.injected[text] >= 1
     assert run.record.n_samples == clean.record.n_samples  # the loop ran on to the end
     drop = next(h for h in run.history if h.time_s >= start and h.mode.name == "SKYHOOK")
     # Seen: the first faulty frame (sent at 0.5 s) or, stale, 50 ms after the last good one.

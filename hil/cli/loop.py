@@ -34,17 +34,17 @@ def _controllers(text: str) -> tuple[str, ...]:
     return names
 
 
-def _fault(text: str):  # type: ignore[no-untyped-def]
-    from hil.loop.closed_loop import FAULT_KINDS, FaultInjection
+def _faults(text: str):  # type: ignore[no-untyped-def]
+    from hil.canbus.contract import load_contract
+    from hil.faults.spec import FaultSpecError, parse_faults
 
     try:
-        kind, span = text.split("@", 1)
-        start, end = (float(v.rstrip("s")) for v in span.split("-", 1))
-        return FaultInjection(kind, start, end)
-    except ValueError:
+        return parse_faults(text, load_contract())
+    except FaultSpecError as exc:
         raise argparse.ArgumentTypeError(
-            f"not a fault: {text!r} (KIND@START-END in seconds of track time, KIND one of "
-            f"{', '.join(FAULT_KINDS)}; e.g. stale@10-10.5)") from None
+            f"not a fault: {exc.text!r}: {exc.why} (KIND:TARGET[=ARG]@START[+DURATION] in "
+            "seconds of track "
+            "time, e.g. drop:ImuAccel@10+0.2; or stale|corrupt|invalid@T0-T1)") from None
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -83,9 +83,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="another road and sensor-noise seed than the track's own")
     p.add_argument("--ecu-config", metavar="FILE",
                    help="the ECU's TOML configuration (laws, timeouts); default: built-in")
-    p.add_argument("--inject", type=_fault, action="append", default=[], metavar="FAULT",
-                   help="a predictor fault in preview runs: stale@T0-T1, corrupt@T0-T1 or "
-                   "invalid@T0-T1 (track seconds); repeatable")
+    p.add_argument("--inject", type=_faults, action="append", default=[], metavar="FAULT",
+                   help="a fault in what the nodes send, KIND:TARGET[=ARG]@START[+DURATION] "
+                   "in track seconds: drop, delay (=30ms), repeat (=N), freeze-counter, "
+                   "corrupt-crc, stick (MSG.SIGNAL[=VALUE]), slow (=2: a sensor clock at "
+                   "half rate) of a DBC message, or burst:ID=FRAMES_PER_S; e.g. "
+                   "drop:ImuAccel@10+0.2, stick:ImuRate.RateY_dps@10+0.5, "
+                   "burst:0x7E0=4000@10+1. The first forms, stale|corrupt|invalid@T0-T1, "
+                   "fault the daemon's predictions. Repeatable; the runs report when the "
+                   "daemon flagged each and the ECU fell back (docs/faults.md)")
     rt = p.add_argument_group("real time (one case)")
     rt.add_argument("--realtime", action="store_true",
                     help="run in real time, each node on its own thread, instead of lockstep "
@@ -126,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
     matrix = dataclasses.replace(matrix, **{k: v for k, v in changes.items() if v is not None})
     cases = matrix.cases()
     if args.inject:
-        cases = [dataclasses.replace(c, faults=tuple(args.inject))
-                 if c.controller == "preview" else c for c in cases]
+        faults = tuple(f for group in args.inject for f in group)
+        cases = [dataclasses.replace(c, faults=faults) for c in cases]
     ecu_config = load_config(args.ecu_config)
     if args.realtime:
         return _realtime(args, cases, ecu_config)
@@ -156,8 +162,11 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     for r in results:
         if r.case.faults:
-            print(f"{r.case.label}: injected {dict(r.injected)}; ECU transitions "
+            from hil.faults.monitor import format_outcomes
+
+            print(f"{r.case.label}: ECU transitions "
                   + "; ".join(f"{t['to']}@{t['time_s']:.3f}s" for t in r.ecu["transitions"]))
+            print(format_outcomes(r.fault_outcomes))
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
 

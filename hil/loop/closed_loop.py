@@ -29,11 +29,15 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
-from hil.canbus.codec import Codec, Decoded
+from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.link import BusLink
 from hil.clock import Clock, ManualClock
 from hil.drive import DriveRecord
+from hil.faults.bus import FaultBus
+from hil.faults.injector import FaultInjector
+from hil.faults.monitor import FaultMonitor, FaultOutcome
+from hil.faults.spec import FaultSpec
 from hil.loop.plant import PlantNode
 from hil.metrics.ride import RideMetrics, ride_metrics
 from hil.model.runner import ModelRunner
@@ -69,66 +73,6 @@ class StampedVirtualBus(VirtualBus):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         msg.timestamp = self._clock.now()
-        super().send(msg, timeout)
-
-
-FAULT_KINDS = ("stale", "corrupt", "invalid")
-PREDICTOR_FRAMES = frozenset({"PredHeave", "PredPitch", "PredRoll", "PredStatus",
-                              "PredHeartbeat"})
-
-
-@dataclass(frozen=True)
-class FaultInjection:
-    """A fault in the predictor's transmissions between ``start_s`` and ``end_s`` (bus time):
-    ``stale`` drops them, ``corrupt`` flips a payload bit of PredHeave (its CRC no longer
-    matches), ``invalid`` re-encodes PredStatus with PredValid = 0 (CRC and counter intact)."""
-
-    kind: str
-    start_s: float
-    end_s: float
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValueError(f"fault {self.kind!r} is not one of {', '.join(FAULT_KINDS)}")
-        if not self.end_s > self.start_s:
-            raise ValueError("a fault must end after it starts")
-
-
-class InjectingVirtualBus(StampedVirtualBus):
-    """The daemon's bus in a fault-injection run: its predictor frames are faulted on the way
-    out, as a failing transmitter would; everything else passes."""
-
-    def __init__(self, clock: Clock, codec: Codec, faults: Sequence[FaultInjection],
-                 **kwargs: Any) -> None:
-        super().__init__(clock, **kwargs)
-        self._codec = codec
-        self._faults = tuple(faults)
-        self.injected: Counter[str] = Counter()
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        now_s = self._clock.now()
-        spec = self._codec.contract.by_id(msg.arbitration_id)
-        for fault in self._faults:
-            if not (fault.start_s <= now_s < fault.end_s) or spec is None \
-                    or spec.name not in PREDICTOR_FRAMES:
-                continue
-            if fault.kind == "stale":
-                self.injected["stale"] += 1
-                return
-            if fault.kind == "corrupt" and spec.name == "PredHeave":
-                data = bytearray(msg.data)
-                data[3] ^= 0x10
-                msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
-                                  data=bytes(data))
-                self.injected["corrupt"] += 1
-            if fault.kind == "invalid" and spec.name == "PredStatus":
-                decoded = self._codec.decode(msg)
-                assert isinstance(decoded, Decoded)
-                values = dict(decoded.values) | dict.fromkeys(decoded.not_available, math.nan)
-                values["PredValid"] = 0.0
-                msg = self._codec.encode(spec.name, values, decoded.counter,
-                                         saturate=True).message
-                self.injected["invalid"] += 1
         super().send(msg, timeout)
 
 
@@ -206,7 +150,8 @@ class LoopCase:
     scenario: Scenario
     controller: str  # passive | skyhook | preview
     damper: MRDamperParams  # the plant's dampers (lag, delay)
-    faults: tuple[FaultInjection, ...] = ()
+    #: Faults injected into what the nodes send (track time; hil.faults).
+    faults: tuple[FaultSpec, ...] = ()
 
     @property
     def label(self) -> str:
@@ -226,7 +171,9 @@ class LoopResult:
     wall_s: float
     cycles: int
     history: list[EcuCycle] = dataclasses.field(default_factory=list, repr=False)
-    injected: Counter[str] = dataclasses.field(default_factory=Counter)
+    injected: Counter[str] = dataclasses.field(default_factory=Counter)  # frames, by fault
+    #: Per injected fault: when the daemon flagged it and the ECU fell back, and recovered.
+    fault_outcomes: list[FaultOutcome] = dataclasses.field(default_factory=list)
     #: The share of the ECU's cycles on the track (time >= 0) that ran in preview.
     preview_share: float = 0.0
 
@@ -276,11 +223,17 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     clock = ManualClock(plant_start)
     channel = f"hil-loop-{next(_channels)}"
 
+    codec = Codec(contract)
+    injector = FaultInjector.of(codec, case.faults) if case.faults else None
+
     def bus() -> can.BusABC:
         # No filters: python-can filters a virtual bus in recv(), and a zero-timeout recv
         # that meets a filtered frame returns None with frames still queued behind it. The
         # nodes count and ignore frames they do not read.
-        return StampedVirtualBus(clock, channel=channel)
+        plain = StampedVirtualBus(clock, channel=channel)
+        # With faults, every node sends through the one injector: each fault acts on the
+        # frames of its message, whoever sends them, on the track's time line.
+        return plain if injector is None else FaultBus(plain, injector, clock, origin_s=0.0)
 
     plant = PlantNode(case.scenario, case.damper, open_bus=bus, clock=clock,
                       contract=contract)
@@ -295,7 +248,6 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
                   wall=clock.now, keep_history=True)
     nodes: list[Any] = [plant]
     daemon = None
-    injectors: list[InjectingVirtualBus] = []
     if case.controller == "oracle":
         reference = run_case(dataclasses.replace(case, controller="skyhook", faults=()),
                              ecu_config=ecu_config, contract=contract).record
@@ -306,21 +258,20 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
             raise ValueError("the preview controller needs the predictor's model (runner)")
         d_cfg = dataclasses.replace(daemon_config or DaemonConfig(), interface="virtual",
                                     channel=channel, status_every_s=0.0, duration_s=None)
-        daemon_bus: Callable[[], can.BusABC] = bus
-        if case.faults:
-            def daemon_bus() -> can.BusABC:
-                injector = InjectingVirtualBus(clock, Codec(contract), case.faults,
-                                               channel=channel)
-                injectors.append(injector)
-                return injector
-        daemon = Daemon(d_cfg, runner, open_bus=daemon_bus, clock=clock,
+        daemon = Daemon(d_cfg, runner, open_bus=bus, clock=clock,
                         contract=contract, wall=clock.now)
         nodes.append(daemon)
     nodes.append(ecu)
     total = plant.setup.n_steps
     last = [0.0]
 
+    monitor = FaultMonitor(codec, clock.now) if injector is not None else None
+    watch = StampedVirtualBus(clock, channel=channel) if monitor is not None else None
+
     def tick() -> None:
+        if watch is not None:
+            while (msg := watch.recv(0)) is not None:
+                monitor.observe(msg, msg.timestamp)
         if progress is not None:
             done = plant.k / total
             if done - last[0] >= 0.01:
@@ -328,7 +279,12 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
                 progress(done)
 
     t0 = time.perf_counter()
-    cycles = run_lockstep(clock, nodes, lambda: plant.done, tick)
+    try:
+        cycles = run_lockstep(clock, nodes, lambda: plant.done, tick)
+    finally:
+        if watch is not None:
+            tick()
+            watch.shutdown()
     wall_s = time.perf_counter() - t0
     record = plant.record(meta={"closed_loop": {
         "controller": case.controller, "damper": dataclasses.asdict(case.damper),
@@ -338,7 +294,9 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     return LoopResult(case, record, ride_metrics(record), ecu.summary_dict(),
                       summary_dict(daemon) if daemon is not None else None, wall_s, cycles,
                       history=ecu.history,
-                      injected=sum((i.injected for i in injectors), Counter()),
+                      injected=injector.injected if injector else Counter(),
+                      fault_outcomes=monitor.outcomes(injector.states)
+                      if injector and monitor else [],
                       preview_share=_preview_share(ecu.history))
 
 
