@@ -36,8 +36,10 @@ class DaemonConfig:
     imu_gap_limit_ms: float = 20.0
     #: Wheel-speed silence longer than this marks it invalid too (5 frame periods).
     wheel_timeout_ms: float = 50.0
-    #: An IMU channel repeating one value this long is a stuck sensor (ReasonInputStuck).
+    #: The accelerometer's (or the gyro's) three axes repeating their values this long are
+    #: a stuck sensor (ReasonInputStuck); one axis alone, ``stuck_axis_limit_ms``.
     stuck_limit_ms: float = 20.0
+    stuck_axis_limit_ms: float = 250.0
     #: The IMU's full scale: a sample at it is clipped (ReasonInputSaturated); None = the
     #: range of the DBC's ImuAccel / ImuRate signals.
     accel_full_scale_mps2: float | None = None
@@ -100,7 +102,8 @@ class DaemonConfig:
 
 _POSITIVE = ("cycle_ms", "imu_gap_limit_ms", "wheel_timeout_ms", "reconnect_interval_s",
              "phase_lock_margin_ms", "api_max_upload_mb", "api_stream_hz", "score_window_s",
-             "shadow_max_p99_ms", "stuck_limit_ms", "rate_tolerance")
+             "shadow_max_p99_ms", "stuck_limit_ms", "stuck_axis_limit_ms",
+             "rate_tolerance")
 
 
 def _check_keys(values: dict[str, Any], source: str) -> None:

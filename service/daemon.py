@@ -83,6 +83,7 @@ def step_config(config: DaemonConfig, contract: BusContract, *, degraded: bool) 
     return StepConfig(imu_gap_limit_s=config.imu_gap_limit_ms * 1e-3,
                       wheel_timeout_s=config.wheel_timeout_ms * 1e-3, degraded=degraded,
                       stuck_limit_s=config.stuck_limit_ms * 1e-3,
+                      stuck_axis_limit_s=config.stuck_axis_limit_ms * 1e-3,
                       accel_full_scale_mps2=accel, rate_full_scale_radps=rate_dps / DEG_PER_RAD,
                       rate_tolerance=config.rate_tolerance,
                       wheel_period_s=contract.message(WHEEL_MESSAGE).cycle_time_s)

@@ -1,10 +1,13 @@
 """Plausibility of input streams that pass every frame check: a sensor can keep sending
 well-formed frames and still be broken.
 
-* **Stuck** (:class:`StuckDetector`): an IMU channel that repeats the same value for longer
-  than a limit. A working MEMS IMU's noise is several LSBs of the bus resolution (the
-  simulator's: 20 LSB in acceleration, 5 in rate), so even at standstill its values change
-  from sample to sample; a frozen ADC or a sender repeating its last frame does not.
+* **Stuck** (:class:`StuckDetector`): all channels of one message (the three axes of the
+  accelerometer, or of the gyro) repeating their values for longer than a limit, as a frozen
+  ADC or a sender repeating its last frame does; or one channel alone for a longer one (a
+  dead axis). A working MEMS IMU's noise is several LSBs of the bus resolution (the
+  simulator's: 20 in acceleration, 5 in rate), so even at standstill its values change; a
+  drive resampled from 100 Hz (PVS) is smoother, which is why one channel alone gets the
+  longer limit.
 * **Saturated** (:func:`at_full_scale`): a sample at the sensor's full scale, so the motion it
   should show is clipped.
 * **Timing** (:class:`StreamTiming`): a stream whose time stamps do not advance as its alive
@@ -26,10 +29,16 @@ from service.inputs import Entries
 
 
 class StuckDetector:
-    """Per channel, how many consecutive samples had exactly the same value."""
+    """Per channel, how many consecutive samples had exactly the same value; stuck when all
+    channels of a group have for ``limit_samples``, or one channel for
+    ``axis_limit_samples``."""
 
-    def __init__(self, channels: int, limit_samples: int) -> None:
+    def __init__(self, groups: tuple[tuple[int, ...], ...], limit_samples: int,
+                 axis_limit_samples: int) -> None:
+        self.groups = [np.array(g) for g in groups]
         self.limit_samples = limit_samples
+        self.axis_limit_samples = axis_limit_samples
+        channels = 1 + max(max(g) for g in groups)
         self._last = np.full(channels, np.nan)
         self._run = np.zeros(channels, dtype=np.int64)
 
@@ -38,19 +47,16 @@ class StuckDetector:
         self._run[:] = 0
 
     def feed(self, block: np.ndarray) -> bool:
-        """``block``: (n, channels) new samples; True when a channel's run reached the
+        """``block``: (n, channels) new samples; True when a group or a channel reached its
         limit within it."""
         stuck = False
         for row in block:
             same = row == self._last
             self._run = np.where(same, self._run + 1, 1)
             self._last = row.copy()
-            stuck |= bool(np.any(self._run >= self.limit_samples))
+            stuck |= bool(np.any(self._run >= self.axis_limit_samples)) or any(
+                self._run[g].min() >= self.limit_samples for g in self.groups)
         return stuck
-
-    @property
-    def longest_run(self) -> int:
-        return int(self._run.max()) if self._run.size else 0
 
 
 def at_full_scale(block: np.ndarray, full_scale: np.ndarray) -> bool:

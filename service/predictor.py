@@ -9,8 +9,9 @@ turn its output into dB per band. What makes a prediction invalid:
 * **an input fault** (a CRC, DLC, alive-counter or timestamp-order error of an input
   stream: ReasonInputE2EError; an out-of-range value: ReasonInputOutOfRange), for one full
   input window after the fault, as the DBC defines it;
-* **an implausible stream** (:mod:`service.input_checks`): an IMU channel stuck at one
-  value for ``stuck_limit_s`` (ReasonInputStuck), an IMU sample at the sensor's full scale
+* **an implausible stream** (:mod:`service.input_checks`): the accelerometer's or the
+  gyro's three axes stuck at their values for ``stuck_limit_s``, or one axis for
+  ``stuck_axis_limit_s`` (ReasonInputStuck), an IMU sample at the sensor's full scale
   (ReasonInputSaturated), a stream whose time stamps run off its alive counter (half or
   double rate, a jump of the time stamps, or a quarter of its frames lost:
   ReasonInputTiming), for one full window after the last offending sample;
@@ -83,8 +84,10 @@ class StepConfig:
     imu_gap_limit_s: float = 0.020
     wheel_timeout_s: float = 0.050
     degraded: bool = False  # running on the fallback backend
-    #: An IMU channel repeating one value this long is stuck.
+    #: The three axes of the accelerometer (or of the gyro) repeating their values this
+    #: long are stuck; one axis alone, ``stuck_axis_limit_s``.
     stuck_limit_s: float = 0.020
+    stuck_axis_limit_s: float = 0.250
     #: A sample at or beyond this is at the IMU's full scale, clipped (the daemon sets the
     #: DBC signals' range less one LSB).
     accel_full_scale_mps2: float = 156.9
@@ -141,7 +144,8 @@ class Predictor:
         self.aligner = ImuAligner(max_fill=max(0, int(self.config.imu_gap_limit_s * fs) - 1))
         self.counters = StepCounters()
         cfg = self.config
-        self.stuck = StuckDetector(6, max(2, round(cfg.stuck_limit_s * fs)))
+        self.stuck = StuckDetector(((0, 1, 2), (3, 4, 5)), max(2, round(cfg.stuck_limit_s * fs)),
+                                   max(2, round(cfg.stuck_axis_limit_s * fs)))
         self._full_scale = np.array([cfg.accel_full_scale_mps2] * 3
                                     + [cfg.rate_full_scale_radps] * 3)
         self.timing = {

@@ -76,3 +76,42 @@ def test_a_prediction_fault_drops_to_skyhook_within_one_cycle(runner, clean, kin
     assert bit in drop.faults
     back = next(h for h in run.history if h.time_s > drop.time_s and h.mode.name == "PREVIEW")
     assert back.time_s >= end + 0.5 - 0.01  # a healthy half second first
+
+
+# Sensor faults, injected into the plant's frames: the daemon flags each at the first cycle
+# its check can tell (stuck: 20 ms of the same three values; a silence: 20 ms; a slow clock: 8 of 16
+# intervals stretched), and the ECU follows within one of its 5 ms cycles: to skyhook when
+# only the prediction is gone, to the fail-safe current when its own IMU input is.
+SENSOR_FAULTS = [
+    ("stick:ImuAccel.AccelX_mps2@0.5+0.2,stick:ImuAccel.AccelY_mps2@0.5+0.2,"
+     "stick:ImuAccel.AccelZ_mps2@0.5+0.2", "InputStuck", 0.018, "skyhook"),
+    ("stick:ImuAccel.AccelZ_mps2=156.905@0.5+0.01", "InputSaturated", 0.0, "skyhook"),
+    ("slow:ImuAccel=2@0.5+0.3,slow:ImuRate=2@0.5+0.3", "InputTiming", 0.032, "skyhook"),
+    ("drop:WheelSpeeds@0.5+0.3", "StaleInput", 0.040, "skyhook"),
+    ("drop:ImuAccel@0.5+0.1", "StaleInput", 0.018, "failsafe"),
+    ("corrupt-crc:ImuRate@0.5+0.004", "InputE2EError", 0.0, "failsafe"),
+]
+
+
+@pytest.mark.parametrize(("faults", "reason", "decidable_s", "mode"), SENSOR_FAULTS,
+                         ids=[f[0].split("@")[0] for f in SENSOR_FAULTS])
+def test_a_sensor_fault_is_flagged_and_the_ecu_follows(runner, faults, reason, decidable_s,
+                                                       mode):
+    contract = load_contract()
+    specs = tuple(s for text in faults.split(",") for s in parse_faults(text, contract))
+    run = run_case(LoopCase(SCENARIO, "preview", MRDamperParams(), specs), runner=runner)
+    assert run.record.n_samples == 1000  # the loop ran on to the end
+    outcomes = run.fault_outcomes
+    assert len(outcomes) == len(specs)
+    o = min(outcomes, key=lambda o: o.detected_after_s)
+    assert o.valid_before and o.ecu_mode_before == "preview"
+    assert o.first_s == pytest.approx(0.5, abs=0.0021)
+    # Flagged at the first daemon cycle (10 ms) after the fault became decidable.
+    assert decidable_s <= o.detected_after_s <= decidable_s + 0.010 + 1e-9, o
+    assert reason in o.reasons
+    # The ECU: within one cycle of the flag (or of its own IMU check, the same 20 ms).
+    assert o.ecu_mode == mode
+    if mode == "skyhook":
+        assert o.detected_after_s <= o.ecu_fallback_after_s <= o.detected_after_s + 0.0051
+    else:
+        assert o.ecu_fallback_after_s <= decidable_s + ECU_CYCLE_S + 0.0021

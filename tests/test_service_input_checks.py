@@ -24,18 +24,21 @@ def regular(n: int, t0: float = 0.0, c0: int = 0, period: float = PERIOD_S) -> E
 
 
 # ---------------------------------------------------------------------------- stuck
+GROUPS = ((0, 1, 2), (3, 4, 5))
+
+
 def test_noise_is_never_stuck():
     rng = np.random.default_rng(1)
-    detector = StuckDetector(6, limit_samples=10)
+    detector = StuckDetector(GROUPS, limit_samples=10, axis_limit_samples=125)
     noise = np.round(rng.normal(0, 5, (50_000, 6))) * 0.03125  # 5 LSB of noise
     assert not any(detector.feed(noise[i:i + 5]) for i in range(0, len(noise), 5))
 
 
-def test_one_channel_stuck_is_found_at_the_limit_across_blocks():
+def test_a_frozen_message_is_found_at_the_limit_across_blocks():
     rng = np.random.default_rng(2)
-    detector = StuckDetector(6, limit_samples=10)
+    detector = StuckDetector(GROUPS, limit_samples=10, axis_limit_samples=125)
     block = rng.normal(0, 1, (40, 6))
-    block[20:, 4] = 0.5  # one channel freezes at sample 20
+    block[20:, 3:] = block[20, 3:]  # the gyro's three axes freeze at sample 20
     hits = [detector.feed(block[i:i + 3]) for i in range(0, 40, 3)]
     first = hits.index(True)
     # The 10th equal sample is sample 29, in the block of samples 27..29.
@@ -43,6 +46,16 @@ def test_one_channel_stuck_is_found_at_the_limit_across_blocks():
     detector.reset()
     assert not detector.feed(np.full((9, 6), 0.5))  # 9 in a row is below the limit
     assert detector.feed(np.full((1, 6), 0.5))
+
+
+def test_one_axis_needs_the_longer_limit():
+    rng = np.random.default_rng(3)
+    detector = StuckDetector(GROUPS, limit_samples=10, axis_limit_samples=125)
+    block = rng.normal(0, 1, (300, 6))
+    block[100:, 2] = 0.5  # AccelZ alone freezes at sample 100
+    hits = [detector.feed(block[i:i + 5]) for i in range(0, 300, 5)]
+    # The 125th equal sample is sample 224, in the block of samples 220..224.
+    assert hits.index(True) == 44 and all(hits[44:])
 
 
 def test_full_scale():

@@ -104,20 +104,27 @@ def assert_no_frame_lost(run) -> None:
 
 
 # --------------------------------------------------------------------------- stuck
-@pytest.mark.parametrize("signals", [None, ("AccelZ_mps2",)], ids=["whole-imu", "one-axis"])
-def test_stuck_imu(runner, clean_frames, window_s, baseline, signals):
+ACCEL_AXES = ("AccelX_mps2", "AccelY_mps2", "AccelZ_mps2")
+
+
+@pytest.mark.parametrize(("names", "signals", "limit"), [
+    (IMU, None, "stuck_limit_ms"),  # the whole IMU
+    (("ImuAccel",), ACCEL_AXES, "stuck_limit_ms"),  # the accelerometer
+    (("ImuAccel",), ("AccelZ_mps2",), "stuck_axis_limit_ms"),  # one axis
+], ids=["whole-imu", "accelerometer", "one-axis"])
+def test_stuck_imu(runner, clean_frames, window_s, baseline, names, signals, limit):
     stuck_s = 0.3
-    names = IMU if signals is None else ("ImuAccel",)
     run = run_daemon(runner, freeze(clean_frames, names, FAULT_S, FAULT_S + stuck_s, signals))
     assert_survived(run)
-    limit_s = run.daemon.config.stuck_limit_ms * 1e-3
-    # The value at FAULT_S is the first of the run; the 10th equal one comes 18 ms later.
+    limit_s = getattr(run.daemon.config, limit) * 1e-3
+    # The value at FAULT_S is the first of the run; the last one needed comes a limit less
+    # one sample later.
     detect_s = FAULT_S + limit_s - IMU_PERIOD_S
     end_s = FAULT_S + stuck_s
     assert_flags_and_recovers(run, detect_s, Reason.INPUT_STUCK, window_s,
                               recover_after_s=end_s - detect_s + window_s, latched=False)
     during = [s for s in run.cycles if detect_s < s.t < end_s]
-    assert len(during) >= 25 and all(Reason.INPUT_STUCK.value in s.reasons for s in during)
+    assert len(during) >= 5 and all(Reason.INPUT_STUCK.value in s.reasons for s in during)
     c = run.daemon.predictor.counters
     assert c.faults == {"stuck": 1}  # one episode, however many cycles it lasted
     assert not run.daemon.receiver.rejects  # every frame itself was sound

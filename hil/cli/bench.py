@@ -32,13 +32,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "against its anchor (the seed's GPU timings and model size, pywt's CWT, PyTorch "
         "eager), written as JSON (--json, default runs/bench/suite.json) and as the Markdown "
         "page --markdown (default docs/benchmarks.md); about 6 minutes with the defaults "
-        "(--duration for each daemon run, --drive for the offline drive).",
+        "(--duration for each daemon run, --drive for the offline drive). faults: each fault "
+        "of a fixed list (dropouts, half rate, stuck, saturated, late, repeated, frozen "
+        "counters, corrupt CRCs, a bus-load burst, the predictions' own faults) injected at "
+        "1 s into a 4 s closed-loop run in lockstep (Track A, 60 km/h, 5500 kg, preview): when "
+        "the daemon flagged it, when the ECU fell back and to what, when both came back "
+        "(--only NAME for the cases whose name has it; about 2 minutes; docs/faults.md).",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
         "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0 | "
-        "hil bench suite",
+        "hil bench suite | hil bench faults --only stuck",
     )
     p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
-                                   "swap", "suite"))
+                                   "swap", "suite", "faults"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -55,6 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="'suite': the offline drive's length (default: 915s, PVS 9's)")
     p.add_argument("--markdown", metavar="FILE", default="docs/benchmarks.md",
                    help="'suite': the Markdown page to write (default: docs/benchmarks.md)")
+    p.add_argument("--only", metavar="NAME", default=None,
+                   help="'faults': only the cases whose name contains NAME (e.g. stuck)")
     p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
     add_bus_arguments(p, default_interface="virtual")
     p.set_defaults(func=run)
@@ -67,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.case == "suite":
         return _suite(args)
+    if args.case == "faults":
+        return _faults(args)
     if args.case == "replay":
         from hil.trace.timing import bench_replay, format_replay
 
@@ -124,4 +133,31 @@ def _suite(args: argparse.Namespace) -> int:
     md.parent.mkdir(parents=True, exist_ok=True)
     md.write_text(page(table), encoding="utf-8")
     print(f"wrote {out_json} and {md}", file=sys.stderr)
+    return 0
+
+
+def _faults(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from tqdm import tqdm
+
+    from hil.errors import HilError
+    from hil.faults.table import CASES, markdown, run_table
+
+    total = sum(1 for name, _ in CASES if args.only is None or args.only.lower() in name.lower())
+    if not total:
+        raise HilError(f"no fault case has {args.only!r} in its name (cases: "
+                       + "; ".join(name for name, _ in CASES) + ")")
+    with tqdm(total=total, desc="faults", unit="case", disable=None, file=sys.stderr) as bar:
+        def step(name: str) -> None:
+            bar.set_postfix_str(name, refresh=False)
+            bar.update(1)
+
+        rows = run_table(only=args.only, progress=step)
+    print(markdown(rows))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump([r.as_dict() for r in rows], fh, indent=1)
+            fh.write("\n")
     return 0

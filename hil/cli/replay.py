@@ -52,12 +52,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sel.add_argument("--inputs-only", action="store_true",
                      help="only the sensor nodes' frames (IMU, wheel speeds, suspension "
                      "travel): replay a bench recording into a live daemon and ECU")
+    faults = p.add_argument_group("fault injection (docs/faults.md)")
+    faults.add_argument(
+        "--inject", type=_faults, action="append", default=[], metavar="FAULT",
+        help="a fault in the replayed frames, KIND:TARGET[=ARG]@START[+DURATION], START in "
+        "seconds from the first frame sent: drop, delay (=30ms), repeat (=N), "
+        "freeze-counter, corrupt-crc, stick (MSG.SIGNAL[=VALUE]), slow (=2) of a DBC "
+        "message, or burst:ID=FRAMES_PER_S; e.g. drop:ImuAccel@10+0.2. Repeatable. The "
+        "replay then also listens for PredStatus and DamperStatus and reports when the "
+        "daemon flagged each fault and the ECU fell back")
+    faults.add_argument(
+        "--fault-api", type=int, default=None, metavar="PORT",
+        help="serve GET/POST /faults on 127.0.0.1:PORT while replaying, to inject faults "
+        "by hand (POST needs the HIL_API_TOKEN bearer token; e.g. curl -H 'Authorization: "
+        "Bearer $HIL_API_TOKEN' -d '{\"fault\": \"drop:ImuAccel@+0+0.2\"}' "
+        "127.0.0.1:PORT/faults)")
     p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
                    help="busy-wait this long before each send for precise timing; 0 sleeps "
                    "only (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     p.set_defaults(func=run)
+
+
+def _faults(text: str):  # type: ignore[no-untyped-def]
+    from hil.canbus.contract import load_contract
+    from hil.faults.spec import FaultSpecError, parse_faults
+
+    try:
+        return parse_faults(text, load_contract())
+    except FaultSpecError as exc:
+        raise argparse.ArgumentTypeError(
+            f"not a fault: {exc.text!r}: {exc.why} (KIND:TARGET[=ARG]@START[+DURATION], "
+            "e.g. drop:ImuAccel@10+0.2)") from None
 
 
 def parse_ids(text: str | None, contract) -> frozenset[int] | None:  # type: ignore[no-untyped-def]
@@ -113,6 +140,14 @@ def run(args: argparse.Namespace) -> int:
                           exclude_ids=parse_ids(args.exclude, contract) or frozenset())
     interface, channel = resolve_bus(args, virtual_channel="hil-replay")
     bus = make_bus(interface, channel, send_only=True)
+    clock = MonotonicClock()
+    faulting = bool(args.inject) or args.fault_api is not None
+    if faulting:
+        from hil.faults.session import FaultSession
+
+        session = FaultSession(bus, contract, clock, [f for g in args.inject for f in g],
+                               interface, channel, api_port=args.fault_api)
+        bus = session.bus
     bar = tqdm(desc=f"replay {args.trace}", unit="s", disable=True if args.quiet else None,
                bar_format="{desc}: {n:.1f} s of trace [{elapsed}, {rate_fmt}]{postfix}")
 
@@ -124,12 +159,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"hil replay: {args.trace} ({fmt.name}) -> {interface} {channel}, speed "
           f"{args.speed:g}" + (", looping" if args.loop else ""), file=sys.stderr)
     try:
+        if faulting:
+            session.start()
         with node_session("hil.replay", "hil replay") as stop:
-            player = Player(bus, lambda: read_trace(args.trace), MonotonicClock(), window,
+            player = Player(bus, lambda: read_trace(args.trace), clock, window,
                             spin_s=max(args.spin_us, 0.0) * 1e-6, progress=progress)
             report = player.run(stop)
     finally:
         bar.close()
+        if faulting:
+            session.stop()  # after a moment for the daemon's and ECU's last reactions
         bus.shutdown()
     names = Counter({contract.label(fid): n for fid, n in report.sent.items()})
     late = report.lateness.summary()
@@ -148,12 +187,18 @@ def run(args: argparse.Namespace) -> int:
               f" max {late['max_s'] * 1e6:.0f} µs against the trace's timestamps (send call "
               "returned; last frame "
               f"{report.last_lateness_s * 1e6:.0f} µs)")
+    outcomes = session.outcomes() if faulting else []
+    if outcomes:
+        from hil.faults.monitor import format_outcomes
+
+        print(format_outcomes(outcomes))
     if args.json:
         info = {"trace": args.trace, "format": fmt.name, "interface": interface,
                 "channel": channel, "window": {"speed": args.speed, "start_s": args.start_s,
                                                "duration_s": args.duration_s,
                                                "loop": args.loop},
-                "sent_by_message": dict(sorted(names.items())), **report.as_dict()}
+                "sent_by_message": dict(sorted(names.items())), **report.as_dict(),
+                "faults": [o.as_dict() for o in outcomes]}
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(json_safe(info), fh, indent=1)
             fh.write("\n")

@@ -43,10 +43,17 @@ class FaultOutcome:
         return dict(self.__dict__)
 
 
+#: A flag or fallback later than this after the fault's last action is not its doing (the
+#: end of a run, another fault).
+REACTION_HORIZON_S = 0.5
+
+
 class FaultMonitor(can.Listener):
-    def __init__(self, codec: Codec, run_time: Callable[[], float]) -> None:
+    def __init__(self, codec: Codec, run_time: Callable[[], float],
+                 horizon_s: float = REACTION_HORIZON_S) -> None:
         self.codec = codec
         self.run_time = run_time
+        self.horizon_s = horizon_s
         self._lock = threading.Lock()
         # Changes only: (run time, value).
         self.status: list[tuple[float, tuple[bool, tuple[str, ...]]]] = []
@@ -96,11 +103,12 @@ class FaultMonitor(can.Listener):
         mode_before = _value_at(modes, first)
         detected = reasons = fallback = ecu_mode = recovered = ecu_back = None
         if first is not None:
+            until = (last if last is not None else first) + self.horizon_s
             hit = _first(status, first, lambda v: not v[0])
-            if hit is not None:
+            if hit is not None and hit[0] <= until:
                 detected, reasons = hit[0] - first, hit[1][1]
             fell = _first(modes, first, lambda m: m != PREVIEW)
-            if fell is not None and mode_before == PREVIEW:
+            if fell is not None and mode_before == PREVIEW and fell[0] <= until:
                 fallback, ecu_mode = fell[0] - first, MODE_NAMES.get(fell[1], str(fell[1]))
         if last is not None and detected is not None:
             back = _first(status, first + detected, lambda v: v[0])

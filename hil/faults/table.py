@@ -1,0 +1,158 @@
+"""The fault table (``hil bench faults``): each fault of a fixed list injected into a
+closed-loop run in lockstep (plant, daemon with the bundled model, ECU in preview), and how
+long the daemon took to flag it, the ECU to fall back, and both to come back.
+
+Lockstep makes the figures exact and repeatable: they are the logic's reaction times (the
+daemon's 10 ms and the ECU's 5 ms cycles, the checks' own limits), with no scheduling noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from hil.canbus.contract import BusContract, load_contract
+from hil.faults.spec import parse_faults
+
+#: (name, faults; ``{t}`` is the fault's start in track seconds)
+CASES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("IMU accel stream stops 100 ms", ("drop:ImuAccel@{t}+0.1",)),
+    ("all inputs stop 100 ms", ("drop:ImuAccel@{t}+0.1", "drop:ImuRate@{t}+0.1",
+                                "drop:WheelSpeeds@{t}+0.1")),
+    ("wheel speeds stop 300 ms", ("drop:WheelSpeeds@{t}+0.3",)),
+    ("IMU at half rate 300 ms", ("slow:ImuAccel=2@{t}+0.3", "slow:ImuRate=2@{t}+0.3")),
+    ("wheel speeds at half rate 500 ms", ("slow:WheelSpeeds=2@{t}+0.5",)),
+    ("accelerometer stuck 300 ms", ("stick:ImuAccel.AccelX_mps2@{t}+0.3",
+                                    "stick:ImuAccel.AccelY_mps2@{t}+0.3",
+                                    "stick:ImuAccel.AccelZ_mps2@{t}+0.3")),
+    ("IMU stuck 300 ms", ("stick:ImuAccel.AccelX_mps2@{t}+0.3",
+                          "stick:ImuAccel.AccelY_mps2@{t}+0.3",
+                          "stick:ImuAccel.AccelZ_mps2@{t}+0.3",
+                          "stick:ImuRate.RateX_dps@{t}+0.3", "stick:ImuRate.RateY_dps@{t}+0.3",
+                          "stick:ImuRate.RateZ_dps@{t}+0.3")),
+    ("one IMU axis stuck 300 ms", ("stick:ImuAccel.AccelZ_mps2@{t}+0.3",)),
+    ("IMU saturated 20 ms (16 g)", ("stick:ImuAccel.AccelZ_mps2=156.905@{t}+0.02",)),
+    ("IMU frames 30 ms late for 200 ms", ("delay:ImuAccel=30ms@{t}+0.2",
+                                          "delay:ImuRate=30ms@{t}+0.2")),
+    ("IMU frames repeated 20 ms", ("repeat:ImuAccel@{t}+0.02",)),
+    ("IMU counter frozen 20 ms", ("freeze-counter:ImuRate@{t}+0.02",)),
+    ("IMU CRC corrupt 10 ms", ("corrupt-crc:ImuAccel@{t}+0.01",)),
+    ("bus-load burst 4000 frames/s, 1 s", ("burst:0x7E0=4000@{t}+1",)),
+    ("predictions stop 200 ms", tuple(f"drop:{m}@{{t}}+0.2" for m in (
+        "PredHeave", "PredPitch", "PredRoll", "PredStatus", "PredHeartbeat"))),
+    ("prediction CRC corrupt 10 ms", ("corrupt-crc:PredHeave@{t}+0.01",)),
+    ("prediction counter frozen 50 ms", ("freeze-counter:PredStatus@{t}+0.05",)),
+    ("prediction frames replayed 50 ms", ("repeat:PredHeave@{t}+0.05",)),
+    ("PredValid forced 0, 200 ms", ("stick:PredStatus.PredValid=0@{t}+0.2",)),
+)
+
+
+@dataclass(frozen=True)
+class FaultRow:
+    name: str
+    faults: tuple[str, ...]
+    frames: int  # frames dropped, changed or added by the injector
+    detected_ms: float | None
+    reasons: tuple[str, ...]
+    ecu_fallback_ms: float | None
+    ecu_mode: str | None
+    recovered_ms: float | None  # after the fault's last action
+    ecu_recovered_ms: float | None
+    daemon_missed: int  # deadlines (lockstep: 0 unless the loop is broken)
+    daemon_faults: dict[str, int]  # input faults counted, by kind
+    ecu_faults: dict[str, int]
+
+    def as_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+def case_faults(faults: tuple[str, ...], at_s: float, contract: BusContract):  # type: ignore[no-untyped-def]
+    texts = [f.format(t=at_s) for f in faults]
+    return tuple(s for text in texts for s in parse_faults(text, contract))
+
+
+def run_table(*, at_s: float = 1.0, duration_s: float = 4.0, only: str | None = None,
+              progress: Callable[[str], None] | None = None) -> list[FaultRow]:
+    from hil.loop.closed_loop import LoopCase, run_case
+    from hil.model.bundled import default_model_card
+    from hil.model.runner import ModelRunner
+    from hil.sim.mr_damper import MRDamperParams
+    from hil.sim.scenario import load_scenario
+
+    contract = load_contract()
+    runner = ModelRunner(default_model_card())
+    scenario = load_scenario("track_a").with_overrides(speed_kmh=60, total_mass_kg=5500,
+                                                       duration_s=duration_s)
+    rows = []
+    for name, faults in CASES:
+        if only is not None and only.lower() not in name.lower():
+            continue
+        if progress is not None:
+            progress(name)
+        specs = case_faults(faults, at_s, contract)
+        run = run_case(LoopCase(scenario, "preview", MRDamperParams(), specs), runner=runner,
+                       contract=contract)
+        merged = _merge(run.fault_outcomes)
+        # Frames faulted: per message, the fault that touched most (several sticks of one
+        # message change the same frames).
+        by_id: dict[int, int] = {}
+        for spec in specs:
+            frames = run.injected.get(spec.text, 0)
+            by_id[spec.frame_id] = max(by_id.get(spec.frame_id, 0), frames)
+        merged["frames"] = sum(by_id.values())
+        d = run.daemon or {}
+        rows.append(FaultRow(
+            name, tuple(f.format(t=at_s) for f in faults), merged["frames"],
+            _ms(merged["detected"]), merged["reasons"], _ms(merged["fallback"]),
+            merged["mode"], _ms(merged["recovered"]), _ms(merged["ecu_recovered"]),
+            int(d.get("missed_deadlines", 0)), dict(d.get("input_faults", {})),
+            dict(run.ecu.get("input_faults", {}))))
+    return rows
+
+
+def _merge(outcomes):  # type: ignore[no-untyped-def]
+    """One case's faults as one: the earliest flag and fallback, the latest recovery."""
+    def first(values):  # type: ignore[no-untyped-def]
+        values = [v for v in values if v is not None]
+        return min(values) if values else None
+
+    flagged = [o for o in outcomes if o.detected_after_s is not None]
+    earliest = min(flagged, key=lambda o: o.detected_after_s) if flagged else None
+    fell = [o for o in outcomes if o.ecu_fallback_after_s is not None]
+    fell_first = min(fell, key=lambda o: o.ecu_fallback_after_s) if fell else None
+    recovered = [o.recovered_after_s for o in outcomes]
+    ecu_back = [o.ecu_recovered_after_s for o in outcomes]
+    return {
+        "frames": sum(o.frames for o in outcomes),
+        "detected": earliest.detected_after_s if earliest else None,
+        "reasons": earliest.reasons if earliest else (),
+        "fallback": fell_first.ecu_fallback_after_s if fell_first else None,
+        "mode": fell_first.ecu_mode if fell_first else None,
+        "recovered": None if None in recovered and flagged else first(recovered),
+        "ecu_recovered": None if None in ecu_back and fell else first(ecu_back),
+    }
+
+
+def _ms(value: float | None) -> float | None:
+    return None if value is None else round(value * 1e3, 1)
+
+
+def markdown(rows: list[FaultRow]) -> str:
+    def cell(value: float | None) -> str:
+        return "—" if value is None else f"{value:g}"
+
+    lines = ["| fault | frames faulted | daemon flags after (ms) | reason | ECU falls back "
+             "after (ms) | to | prediction back after (ms) | ECU in preview again after "
+             "(ms) | input faults counted |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        counted = ", ".join(f"{k} {v}" for k, v in sorted({**r.daemon_faults}.items())) or "—"
+        ecu = ", ".join(f"{k} {v}" for k, v in sorted(r.ecu_faults.items()))
+        if ecu:
+            counted += f"; ECU: {ecu}"
+        lines.append(f"| {r.name} | {r.frames} | {cell(r.detected_ms)} | "
+                     f"{', '.join(r.reasons) or '—'} | {cell(r.ecu_fallback_ms)} | "
+                     f"{r.ecu_mode or '—'} | {cell(r.recovered_ms)} | "
+                     f"{cell(r.ecu_recovered_ms)} | {counted} |")
+    return "\n".join(lines)
