@@ -149,10 +149,9 @@ class Predictor:
         self._full_scale = np.array([cfg.accel_full_scale_mps2] * 3
                                     + [cfg.rate_full_scale_radps] * 3)
         self.timing = {
-            "ImuAccel": StreamTiming(TimingConfig(1.0 / fs, tolerance=cfg.rate_tolerance)),
-            "ImuRate": StreamTiming(TimingConfig(1.0 / fs, tolerance=cfg.rate_tolerance)),
-            "WheelSpeeds": StreamTiming(TimingConfig(cfg.wheel_period_s,
-                                                     tolerance=cfg.rate_tolerance)),
+            "ImuAccel": self._timing(1.0 / fs, cfg.imu_gap_limit_s),
+            "ImuRate": self._timing(1.0 / fs, cfg.imu_gap_limit_s),
+            "WheelSpeeds": self._timing(cfg.wheel_period_s, cfg.wheel_timeout_s),
         }
         self._timing_off: set[str] = set()  # streams whose timing was off last cycle
         self._implausible: set[str] = set()  # "stuck", "saturated" in the last IMU block
@@ -165,6 +164,15 @@ class Predictor:
         self.last_accel_mps2: np.ndarray | None = None
         self.last_y: np.ndarray | None = None
         self.last_inputs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _timing(self, period_s: float, silence_limit_s: float) -> StreamTiming:
+        """A stream's timing judged over enough frames that a late sender (a stall, then a
+        burst) moves the ratio past the tolerance only by more than 1.5 times the silence
+        that is already stale input: jitter alone never flags it (IMU: 30 frames, 60 ms;
+        wheel speeds: 16, 160 ms)."""
+        tol = self.config.rate_tolerance
+        intervals = max(16, math.ceil(1.5 * silence_limit_s / (tol * period_s) - 1e-9))
+        return StreamTiming(TimingConfig(period_s, intervals=intervals, tolerance=tol))
 
     def use_runner(self, runner: ModelRunner) -> None:
         """Run ``runner`` from the next step on (same feature config: the incremental CWT

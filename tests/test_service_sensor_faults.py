@@ -163,9 +163,11 @@ def test_configured_full_scale(runner, clean_frames, window_s, baseline):
 def test_imu_at_half_rate(runner, clean_frames, window_s):
     run = run_daemon(runner, stretch(clean_frames, IMU, FAULT_S))
     assert_survived(run)
-    # Over the last 16 intervals, 8 of them twice as long: (16 + 8) / 16 = 1.5, the limit
-    # (in floating point on either side of it), 9: beyond it.
-    detect_s = FAULT_S + 8 * 2 * IMU_PERIOD_S
+    # Judged over 30 intervals (hil.predictor: 1.5 x the 20 ms gap limit of jitter), 15
+    # of them twice as long: (30 + 15) / 30 = 1.5, the limit (in floating point on either
+    # side of it), 16: beyond it.
+    assert run.daemon.predictor.timing["ImuAccel"].config.intervals == 30
+    detect_s = FAULT_S + 15 * 2 * IMU_PERIOD_S
     before = [s for s in run.cycles if s.t < detect_s]
     assert before[-1].valid
     first = first_flagged(run, Reason.INPUT_TIMING, FAULT_S)
@@ -201,7 +203,7 @@ def test_time_stamps_jump_forward(runner, clean_frames, window_s, baseline):
 
     run = run_daemon(runner, list(clean_frames), bus_type=JumpedClockBus, wall_of=jumped_wall)
     assert_survived(run)
-    # Flagged at once; judged over 16 frames, the jump is in the wheel speeds' span for
+    # Flagged at once; judged over 16 frames (IMU: 30), the jump is in the wheel speeds' span for
     # 160 ms, and the reason holds a window after that.
     assert_flags_and_recovers(run, FAULT_S, Reason.INPUT_TIMING, window_s,
                               recover_after_s=16 * 0.010 + window_s)

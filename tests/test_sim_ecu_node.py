@@ -112,3 +112,28 @@ def test_a_lost_imu_commands_the_fail_safe_current():
     assert 0.998 + 0.020 <= change <= 0.998 + 0.025 + 1e-9
     assert dict(status)[change]["FaultImuLost"] == 1
     np.testing.assert_allclose(currents(dict(cmds)[change]), 1.0, atol=0.002)
+
+
+def test_a_spoofed_prediction_with_a_stale_counter_is_rejected_and_counted():
+    # Another node replays a PredHeave it recorded 30 ms earlier (a valid frame, its CRC
+    # right for its counter) with loud energies the daemon never predicted.
+    frames = traffic(2.0, motion=True)
+    heave_id = CODEC.contract.message("PredHeave").frame_id
+    genuine = [m for m in frames if m.arbitration_id == heave_id]
+    now = next(m for m in genuine if m.timestamp > 1.0)
+    stale_counter = (CODEC.decode(now).counter - 3) % 16
+    values = {band: 30.0 for band in CODEC.decode(now).values}  # +30 dB in every band
+    spoof = CODEC.encode("PredHeave", values, stale_counter, timestamp=now.timestamp + 0.0005
+                         ).message
+    node, cmds, status = run_node(sorted([*frames, spoof], key=lambda m: m.timestamp), 2.0)
+    faults = node.listener.store.fault_counts
+    assert faults.get("counter_jump", 0) >= 1, faults  # rejected, counted by kind
+    # Its energies never became the prediction the ECU acts on.
+    assert node.listener.latest is not None
+    assert node.listener.latest.energy_db.max() < 0.0
+    # The ECU, in preview until then, fell back to skyhook at the cycle that saw it, with
+    # the E2E bit.
+    assert [d for t, d in status if t < spoof.timestamp][-1]["DamperMode"] == 2
+    change = next(t for t, d in status if t > 1.0 and d["DamperMode"] == 1)
+    assert change - spoof.timestamp <= 0.005 + 1e-9
+    assert dict(status)[change]["FaultPredE2E"] == 1
