@@ -73,13 +73,16 @@ def onnx_sha256(runner: ModelRunner) -> str:
 def validate_candidate(card_path: Path, active: ModelRunner, *, threads: int = 1
                        ) -> tuple[ModelRunner, float]:
     """The checks above; the runner and its smoke-run p99 latency, or :class:`ModelRejected`."""
+    folder = str(card_path.parent) + "/"  # the store's path stays on the server
+
     try:
         runner = ModelRunner(card_path, backend="onnxruntime", threads=threads)
     except HilError as exc:
-        raise ModelRejected(str(exc)) from None
+        raise ModelRejected(str(exc).replace(folder, "")) from None
     except Exception as exc:  # ONNX Runtime's own errors on a malformed graph
+        first = str(exc).splitlines()[0].replace(folder, "")[:200]
         raise ModelRejected(f"the ONNX graph does not load: {type(exc).__name__}: "
-                            f"{str(exc).splitlines()[0][:200]}") from None
+                            f"{first}") from None
     if runner.input_kind != "cwt":
         raise ModelRejected(f"a {runner.card['network']['kind']} model takes raw windows; the "
                             "daemon runs models on CWT maps")
@@ -120,6 +123,43 @@ def validate_candidate(card_path: Path, active: ModelRunner, *, threads: int = 1
     return runner, float(np.percentile(times, 99))
 
 
+def is_pickle(data: bytes) -> bool:
+    """Whether ``data`` starts as a binary pickle (protocol 2 to 5: PyTorch's legacy
+    ``.pt``, and what ``pickle.dumps`` writes) or a zip (PyTorch's ``.pt`` since 1.6).
+    Read as bytes, never loaded. (A protocol 0 or 1 pickle is text; ONNX Runtime refuses
+    it as a graph that does not load.)"""
+    return (data[:1] == b"\x80" and data[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05")) \
+        or data[:4] == b"PK\x03\x04"
+
+
+def external_data(onnx_bytes: bytes) -> list[str]:
+    """The locations of the tensors an ONNX graph keeps in other files ("external data":
+    paths, relative to the model's folder or not, that ONNX Runtime would open); empty for a
+    self-contained graph, and for bytes that are no ONNX protobuf (ONNX Runtime then says
+    why it does not load)."""
+    import onnx
+    from google.protobuf.message import Message
+
+    try:
+        model = onnx.ModelProto.FromString(onnx_bytes)
+    except Exception:
+        return []
+    found: list[str] = []
+    stack: list[Message] = [model]
+    while stack:  # every message in the graph: initializers, attributes, subgraphs, ...
+        msg = stack.pop()
+        if isinstance(msg, onnx.TensorProto) and (
+                msg.data_location == onnx.TensorProto.EXTERNAL or len(msg.external_data)):
+            found.append(next((e.value for e in msg.external_data if e.key == "location"),
+                              msg.name))
+        for fd, value in msg.ListFields():
+            if isinstance(value, Message):
+                stack.append(value)
+            elif fd.type == fd.TYPE_MESSAGE:
+                stack.extend(value)
+    return found
+
+
 @dataclass
 class ModelSlot:
     """The active model, the previous one, and a validated candidate waiting for a cycle."""
@@ -152,14 +192,29 @@ class ModelSlot:
     def prepare_upload(self, card_bytes: bytes, onnx_bytes: bytes, *, threads: int = 1,
                        source: str = "upload") -> LoadedModel:
         """Write an uploaded card and graph under our own names and validate them; nothing
-        from the request names a path. The model is not queued."""
+        from the request names a path. The model is not queued. Every refusal counts in
+        ``rejected``, those before anything is written (a pickle, not JSON) too."""
+        try:
+            return self._prepare(card_bytes, onnx_bytes, threads, source)
+        except BaseException:
+            with self._lock:
+                self.rejected += 1
+            raise
+
+    def _prepare(self, card_bytes: bytes, onnx_bytes: bytes, threads: int, source: str
+                 ) -> LoadedModel:
         if len(card_bytes) + len(onnx_bytes) > self.max_upload_bytes:
             raise ModelRejected(f"upload of {len(card_bytes) + len(onnx_bytes)} bytes is over "
                                 f"the limit of {self.max_upload_bytes}")
-        if onnx_bytes[:2] == b"\x80\x02" or onnx_bytes[:4] == b"PK\x03\x04":
+        if is_pickle(onnx_bytes):
             raise ModelRejected("that is a pickle (PyTorch weights), not an ONNX graph: "
                                 "pickles can run code and are never loaded; export with "
                                 "hil export")
+        external = external_data(onnx_bytes)
+        if external:
+            raise ModelRejected(f"the graph keeps tensor data in other files ({external[0]!r}"
+                                f"{', ...' if len(external) > 1 else ''}): an upload is one "
+                                "self-contained graph, and nothing it names is opened")
         try:
             card = json.loads(card_bytes.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -186,7 +241,6 @@ class ModelSlot:
                 tmp.rename(final)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
-                self.rejected += 1
                 raise
             runner.card_path = final / "model.json"
             if source == "shadow":

@@ -17,7 +17,9 @@ def summary_dict(daemon: Daemon) -> dict[str, Any]:
     keeper = daemon.keeper
     health = daemon.bus_health
     return json_safe({
-        "config": dataclasses.asdict(daemon.config),
+        # The token never leaves the process (it may come from the config file).
+        "config": dataclasses.asdict(daemon.config) | {
+            "api_token": "(set)" if daemon.config.api_token else None},
         "model": {"card": str(daemon.runner.card_path), "backend": daemon.runner.backend,
                   "threads": daemon.runner.threads,
                   "version": daemon.encoder.model_version},

@@ -125,7 +125,7 @@ def test_a_spoofed_prediction_with_a_stale_counter_is_rejected_and_counted():
     values = {band: 30.0 for band in CODEC.decode(now).values}  # +30 dB in every band
     spoof = CODEC.encode("PredHeave", values, stale_counter, timestamp=now.timestamp + 0.0005
                          ).message
-    node, cmds, status = run_node(sorted([*frames, spoof], key=lambda m: m.timestamp), 2.0)
+    node, _, status = run_node(sorted([*frames, spoof], key=lambda m: m.timestamp), 2.0)
     faults = node.listener.store.fault_counts
     assert faults.get("counter_jump", 0) >= 1, faults  # rejected, counted by kind
     # Its energies never became the prediction the ECU acts on.

@@ -37,13 +37,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "counters, corrupt CRCs, a bus-load burst, the predictions' own faults) injected at "
         "1 s into a 4 s closed-loop run in lockstep (Track A, 60 km/h, 5500 kg, preview): when "
         "the daemon flagged it, when the ECU fell back and to what, when both came back "
-        "(--only NAME for the cases whose name has it; about 2 minutes; docs/faults.md).",
+        "(--only NAME for the cases whose name has it; about 2 minutes; docs/faults.md). "
+        "restart: a drive's sensor traffic in real time on a host-local udp_multicast bus, "
+        "hil ecu and hil run as processes; once the ECU is in preview the daemon gets "
+        "SIGKILL and is started again: its start-up time, the time to valid predictions, "
+        "what the ECU did in the gap (--duration: the drive, default 60s).",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
         "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0 | "
         "hil bench suite | hil bench faults --only stuck",
     )
     p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
-                                   "swap", "suite", "faults"))
+                                   "swap", "suite", "faults", "restart"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -76,6 +80,16 @@ def run(args: argparse.Namespace) -> int:
         return _suite(args)
     if args.case == "faults":
         return _faults(args)
+    if args.case == "restart":
+        from hil.faults.restart import format_restart, run_restart
+
+        result = run_restart(drive_s=args.duration)
+        print(format_restart(result))
+        if args.json:
+            with open(args.json, "w", encoding="utf-8") as fh:
+                json.dump(result, fh, indent=1)
+                fh.write("\n")
+        return 0
     if args.case == "replay":
         from hil.trace.timing import bench_replay, format_replay
 

@@ -9,13 +9,13 @@ adds one (``@+`` counts from now; a bare ``@T`` is seconds from the replay's sta
 
 from __future__ import annotations
 
-import hmac
 import math
 from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, Header, HTTPException
 from pydantic import BaseModel, Field
 
+from hil.bearer import bearer_ok
 from hil.canbus.contract import BusContract
 from hil.faults.bus import FaultBus
 from hil.faults.injector import FaultState
@@ -55,8 +55,7 @@ def create_fault_app(bus: FaultBus, monitor: FaultMonitor | None, contract: BusC
         if not token:
             raise HTTPException(403, "fault injection is disabled: no token is configured "
                                 "(HIL_API_TOKEN)")
-        given = (authorization or "").removeprefix("Bearer ").strip()
-        if not authorization or not hmac.compare_digest(given.encode(), token.encode()):
+        if not bearer_ok(authorization, token):
             raise HTTPException(401, "missing or wrong bearer token",
                                 headers={"WWW-Authenticate": "Bearer"})
 

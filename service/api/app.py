@@ -4,15 +4,16 @@ upload is validated here and handed to the cycle as one reference (:mod:`service
 
 Mutating endpoints need ``Authorization: Bearer <token>``; with no token configured they are
 refused (403), with a missing or wrong one 401 (compared in constant time). The token never
-appears in a log line or a response.
+appears in a log line or a response. An upload over the limit is refused (413) before its
+body is read (:class:`UploadLimit`).
 """
 
 from __future__ import annotations
 
 import asyncio
-import hmac
 import json
 import logging
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 from fastapi import Depends, FastAPI, File, Header, HTTPException, UploadFile
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 
+from hil.bearer import bearer_ok
 from hil.jsonsafe import json_safe
 from service.api import views
 from service.api.metrics import CONTENT_TYPE, metrics_text
@@ -36,6 +38,66 @@ OnnxUpload = Annotated[UploadFile, File(description="model.onnx")]
 UPLOAD_ERRORS: dict[int | str, dict[str, Any]] = {
     400: {"description": "the model failed validation"},
     413: {"description": "over the upload limit"}}
+#: The routes that take an upload, and the room a request body gets beside the upload limit
+#: (the multipart boundaries and part headers).
+UPLOAD_PATHS = frozenset({"/model", "/model/shadow"})
+MULTIPART_SLACK_BYTES = 64 * 1024
+
+
+class UploadLimit:
+    """ASGI middleware: an upload whose body is over the limit (plus the multipart framing)
+    is a 413 before the body is read — at once by its Content-Length, and without one
+    (chunked) as soon as the bytes received pass it — so none of it is buffered or spooled
+    to disk. The endpoint still checks the files' own sizes against the limit."""
+
+    def __init__(self, app: Any, limit_bytes: Callable[[], int], token: str | None) -> None:
+        self.app, self.limit_bytes, self.token = app, limit_bytes, token
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or scope["method"] != "POST" or \
+                scope["path"] not in UPLOAD_PATHS:
+            await self.app(scope, receive, send)
+            return
+        # The token first, so a client without it cannot make the server read (and spool
+        # to disk) an upload before its 401.
+        refused = token_refusal(self.token, dict(scope["headers"]).get(b"authorization"))
+        if refused is not None:
+            await JSONResponse({"detail": refused.detail}, status_code=refused.status_code,
+                               headers=refused.headers)(scope, receive, send)
+            return
+        limit = self.limit_bytes()
+        allowed = limit + MULTIPART_SLACK_BYTES
+        detail = f"upload over the limit of {limit} bytes"
+        length = dict(scope["headers"]).get(b"content-length", b"")
+        if length.isdigit() and int(length) > allowed:
+            await JSONResponse({"detail": detail}, status_code=413)(scope, receive, send)
+            return
+        received = 0
+
+        async def bounded() -> Any:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > allowed:  # the form parser passes this on as the response
+                raise HTTPException(413, detail)
+            return message
+
+        await self.app(scope, bounded, send)
+
+
+def token_refusal(token: str | None, authorization: str | bytes | None
+                  ) -> HTTPException | None:
+    """Why a mutating request is refused (403: no token configured; 401: a missing or wrong
+    one), or None when its bearer token is right."""
+    if not token:
+        return HTTPException(403, "model changes are disabled: no API token is configured "
+                             "(api_token in the daemon config, or HIL_API_TOKEN)")
+    if isinstance(authorization, bytes):
+        authorization = authorization.decode("latin-1")
+    if not bearer_ok(authorization, token):
+        return HTTPException(401, "missing or wrong bearer token",
+                             headers={"WWW-Authenticate": "Bearer"})
+    return None
 
 
 def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) -> FastAPI:
@@ -45,15 +107,13 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
         "live stream of the predictor running on the CAN bus.",
         version="1",
     )
+    app.add_middleware(UploadLimit, limit_bytes=lambda: daemon.models.max_upload_bytes,
+                       token=token)
 
     def require_token(authorization: Annotated[str | None, Header()] = None) -> None:
-        if not token:
-            raise HTTPException(403, "model changes are disabled: no API token is configured "
-                                "(api_token in the daemon config, or HIL_API_TOKEN)")
-        given = (authorization or "").removeprefix("Bearer ").strip()
-        if not authorization or not hmac.compare_digest(given.encode(), token.encode()):
-            raise HTTPException(401, "missing or wrong bearer token",
-                                headers={"WWW-Authenticate": "Bearer"})
+        refused = token_refusal(token, authorization)
+        if refused is not None:
+            raise refused
 
     @app.get("/health", summary="liveness and readiness, with the reason for each check",
              responses={503: {"description": "alive but not ready: the checks say why"}})
@@ -183,8 +243,12 @@ def create_app(daemon: Daemon, *, token: str | None, stream_hz: float = 20.0) ->
 
     @app.get("/static/{name}", include_in_schema=False)
     def static(name: str) -> FileResponse:
-        path = (STATIC / name).resolve()
-        if path.parent != STATIC.resolve() or not path.is_file():
+        try:
+            path = (STATIC / name).resolve()
+            found = path.parent == STATIC.resolve() and path.is_file()
+        except (OSError, ValueError):  # a NUL byte, a name too long: no such file either
+            found = False
+        if not found:
             raise HTTPException(404, "no such file")
         return FileResponse(path)
 

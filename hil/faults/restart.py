@@ -1,0 +1,186 @@
+"""The daemon killed with SIGKILL mid-run and started again (``hil bench restart``).
+
+A simulated drive's sensor traffic (Track A, 60 km/h, IMU, wheel speeds and travel) plays in
+real time onto a host-local ``udp_multicast`` bus; ``hil ecu`` (preview) and ``hil run`` run
+as processes on it, and a listener here times their frames. Once the predictions are valid
+and the ECU is in preview, the daemon gets SIGKILL and a new ``hil run`` is started at once.
+
+Measured: the new process's start-up (start to its first frame on the bus), from then to
+its first valid prediction (one input window of IMU samples), the whole gap in valid
+predictions, and what the ECU did meanwhile (when it left preview, to which mode, when it
+came back).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from hil.canbus.codec import Codec, Decoded
+from hil.canbus.contract import load_contract
+from hil.canbus.factory import kernel_filters, make_bus
+from hil.errors import HilError
+
+MODES = {0: "passive", 1: "skyhook", 2: "preview", 3: "failsafe", 4: "hardfault"}
+
+
+@dataclass
+class Watch(can.Listener):
+    """PredStatus (valid or not) and DamperStatus (mode) as they arrive, monotonic time."""
+
+    codec: Codec
+    status: list[tuple[float, bool]] = field(default_factory=list)
+    modes: list[tuple[float, int]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        d = self.codec.decode(msg)
+        if not isinstance(d, Decoded):
+            return
+        now = time.monotonic()
+        with self.lock:
+            if d.name == "PredStatus":
+                self.status.append((now, d.values.get("PredValid") == 1))
+            elif d.name == "DamperStatus":
+                self.modes.append((now, int(d.values.get("DamperMode", -1))))
+
+    def first(self, what: str, after: float, want) -> float | None:  # type: ignore[no-untyped-def]
+        with self.lock:
+            items = list(self.status if what == "status" else self.modes)
+        return next((t for t, v in items if t > after and want(v)), None)
+
+    def wait(self, what: str, after: float, want, timeout_s: float) -> float:  # type: ignore[no-untyped-def]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            t = self.first(what, after, want)
+            if t is not None:
+                return t
+            time.sleep(0.02)
+        raise HilError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def _steady_preview(watch: Watch, after: float, hold_s: float, timeout_s: float) -> None:
+    """Until the ECU has been in preview for ``hold_s`` without a change (the state the
+    kill is to interrupt)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with watch.lock:
+            modes = [(t, m) for t, m in watch.modes if t > after]
+        if modes and modes[-1][1] == 2:
+            since = next(t for t, m in reversed(modes) if m != 2) if any(
+                m != 2 for _, m in modes) else modes[0][0]
+            if time.monotonic() - since >= hold_s:
+                return
+        time.sleep(0.05)
+    raise HilError(f"the ECU was not steadily in preview within {timeout_s:g} s")
+
+
+def _hil(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "hil", *argv], stdout=log.open("wb"),
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            env=dict(os.environ))
+
+
+def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
+                start_timeout_s: float = 120.0) -> dict[str, Any]:
+    from hil.clock import MonotonicClock
+    from hil.sim.run import simulate
+    from hil.sim.scenario import load_scenario
+    from hil.trace.convert import drive_frames
+    from hil.trace.player import Player
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    contract = load_contract()
+    codec = Codec(contract)
+    scenario = load_scenario("track_a").with_overrides(speed_kmh=60.0, total_mass_kg=5500.0,
+                                                       duration_s=drive_s)
+    frames = list(drive_frames(simulate(scenario), codec, travel=True))
+    channel = f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    bus_args = ["--interface", "udp_multicast", "--iface", channel]
+    ecu_toml = out_dir / "ecu.toml"
+    s = scenario
+    ecu_toml.write_text(
+        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
+        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
+        encoding="utf-8")
+    watch = Watch(codec)
+    rx = make_bus("udp_multicast", channel, can_filters=kernel_filters(
+        contract, ("PredStatus", "DamperStatus")))
+    notifier = can.Notifier(rx, [watch], timeout=0.1)
+    tx = make_bus("udp_multicast", channel, send_only=True)
+    stop = threading.Event()
+    run_args = ["run", *bus_args, "--no-api", "--status-every", "60"]
+    ecu = _hil(["ecu", *bus_args, "--config", str(ecu_toml), "--mode", "preview"],
+               out_dir / "ecu.log")
+    daemon = _hil(run_args, out_dir / "daemon-1.log")
+    t_first_start = time.monotonic()
+    player = threading.Thread(target=lambda: Player(tx, lambda: frames, MonotonicClock(),
+                                                    spin_s=0.0).run(stop),
+                              name="restart-traffic", daemon=True)
+    again: subprocess.Popen[bytes] | None = None
+    try:
+        first_frame = watch.wait("status", 0.0, lambda v: True, start_timeout_s)
+        player.start()
+        t_valid = watch.wait("status", first_frame, lambda v: v, 30.0)
+        _steady_preview(watch, t_valid, hold_s=1.0, timeout_s=30.0)
+        t_kill = time.monotonic()
+        daemon.send_signal(signal.SIGKILL)
+        daemon.wait()
+        t_restart = time.monotonic()
+        again = _hil(run_args, out_dir / "daemon-2.log")
+        t_up = watch.wait("status", t_restart, lambda v: True, start_timeout_s)
+        t_back = watch.wait("status", t_up, lambda v: v, 30.0)
+        t_left = watch.first("mode", t_kill, lambda m: m != 2)
+        mode_left = next((m for t, m in watch.modes if t == t_left), None)
+        t_preview = watch.wait("mode", t_back, lambda m: m == 2, 10.0)
+        with watch.lock:
+            last_before = max((t for t, _ in watch.status if t <= t_kill), default=t_kill)
+    finally:
+        stop.set()
+        for proc in (again, daemon, ecu):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        notifier.stop()
+        rx.shutdown()
+        tx.shutdown()
+    return {
+        "first_start_to_first_frame_s": first_frame - t_first_start,
+        "startup_s": t_up - t_restart,
+        "first_frame_to_valid_s": t_back - t_up,
+        "valid_gap_s": t_back - last_before,
+        "ecu_left_preview_after_s": None if t_left is None else t_left - last_before,
+        "ecu_mode_in_gap": MODES.get(mode_left) if mode_left is not None else None,
+        "ecu_preview_again_after_valid_s": t_preview - t_back,
+        "kill_to_restart_s": t_restart - t_kill,
+    }
+
+
+def format_restart(r: dict[str, Any]) -> str:
+    def ms(key: str) -> str:
+        v = r.get(key)
+        return "-" if v is None else f"{v * 1e3:.0f} ms"
+
+    return "\n".join([
+        f"start-up of hil run (start to its first frame): {ms('startup_s')} "
+        f"(the first start: {ms('first_start_to_first_frame_s')})",
+        f"first frame to first valid prediction: {ms('first_frame_to_valid_s')}",
+        f"valid predictions gap (last frame of the killed process to the first valid one): "
+        f"{ms('valid_gap_s')}",
+        f"ECU: left preview {ms('ecu_left_preview_after_s')} after the last frame, for "
+        f"{r.get('ecu_mode_in_gap') or '-'}; back in preview "
+        f"{ms('ecu_preview_again_after_valid_s')} after the first valid prediction",
+    ])
