@@ -8,10 +8,11 @@ import math
 import time
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
-from hil.canbus.codec import Codec, Decoded
+from hil.canbus.codec import Codec, Decoded, RejectKind
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import sensor_frames
 from hil.canbus.factory import kernel_filters
@@ -160,30 +161,51 @@ class _SwapAt(ReplayBus):
         return super().recv(timeout)
 
 
+FLOOD_FPS = 4000  # unrelated frames: about a classic 500 kbit/s bus's worth
+
+
 @pytest.mark.slow
-def test_the_swap_lands_between_two_cycles_and_loses_none(runner):
+@pytest.mark.parametrize("flood", [False, True], ids=["quiet", "flood"])
+def test_the_swap_lands_between_two_cycles_and_loses_none(runner, flood):
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
 
     record = simulate(load_scenario("track_b").with_overrides(
         speed_kmh=60, total_mass_kg=5500, duration_s=SIM_S))
     frames = list(sensor_frames(record, CODEC, start_s=START_S))
-    clock = ManualClock(START_S - 0.005)
-    cfg = DaemonConfig(interface="virtual", duration_s=SIM_S, status_every_s=0)
+    end_s = START_S - 0.005 + SIM_S  # the daemon's last deadline: frames after it unread
+    n_inputs = sum(m.timestamp < end_s for m in frames)
+    if flood:  # 4000 frames/s of a foreign id for the 2 s around the swap, unfiltered:
+        # the daemon's listener decodes and counts every one of them
+        n = 2 * FLOOD_FPS
+        frames += [can.Message(timestamp=START_S + 1.5 + k / FLOOD_FPS, arbitration_id=0x123,
+                               is_extended_id=False, data=bytes(8)) for k in range(n)]
+        frames.sort(key=lambda m: m.timestamp)
+    clock = ManualClock(end_s - SIM_S)
+    cfg = DaemonConfig(interface="virtual", duration_s=SIM_S, status_every_s=0,
+                       kernel_filters=not flood)
     graph = constant_model(2.0)
     holder: dict[str, Daemon] = {}
     swap_s = START_S + 2.5  # after the first full window: valid before and after
     bus = _SwapAt(frames, clock, swap_s,
                   lambda: holder["d"].models.install_upload(card_for(graph), graph),
-                  can_filters=kernel_filters(CODEC.contract, INPUT_MESSAGES))
+                  can_filters=None if flood else kernel_filters(CODEC.contract,
+                                                                INPUT_MESSAGES))
     daemon = Daemon(cfg, runner, open_bus=lambda: bus, clock=clock, wall=clock.now)
     holder["d"] = daemon
     assert daemon.run() == 0
     assert daemon.models.swaps == 1 and daemon.keeper.missed_total == 0
+    # Every input frame stored, every flood frame counted as what it is, and no input fault.
+    assert sum(daemon.store.stored.values()) == n_inputs
+    assert dict(daemon.receiver.rejects) == ({RejectKind.UNKNOWN_ID: 2 * FLOOD_FPS}
+                                             if flood else {})
+    assert not daemon.predictor.counters.faults
     # The swap cycle's own work (real time: the upload was validated before it, inline)
     # is an ordinary cycle's: far inside the period.
     (rec,) = daemon.swap_log
-    assert rec.cycle_s < 0.5 * cfg.cycle_s and rec.missed_after == rec.missed_before == 0
+    assert rec.missed_after == rec.missed_before == 0
+    if not flood:  # under a flood its time is the benchmark's: hil bench swap --flood
+        assert rec.cycle_s < 0.5 * cfg.cycle_s
     print(f"swap cycle {rec.cycle_s * 1e3:.3f} ms; inference p50 "
           f"{daemon.latency.stages['inference'].percentile(50) * 1e3:.3f} ms")
     status = [d for d in map(CODEC.decode, bus.sent)

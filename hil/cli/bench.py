@@ -57,6 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
     p.add_argument("--swap-every", type=positive_seconds, default=1.0,
                    help="'swap': one model swap this often (default: 1s)")
+    p.add_argument("--flood", action="store_true",
+                   help="'swap': swap while the bus is filled to --ingest-fps frames/s with "
+                   "unrelated frames and the kernel filters are off, as 'ingest' does")
     p.add_argument("--api-nice", type=int, default=10, choices=range(20), metavar="0-19",
                    help="'swap': how much lower (OS nice) the API's threads run than the cycle "
                    "(default: 10, as hil run; 0: equal)")
@@ -110,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         result = bench.bench_daemon(
             args.duration, cpu=args.cpu, backend=args.backend,
-            ingest_fps=args.ingest_fps if args.case == "ingest" else None,
+            ingest_fps=args.ingest_fps if args.case == "ingest" or args.flood else None,
             swap_every_s=args.swap_every if args.case == "swap" else None,
             api_nice=args.api_nice)
         print(bench.format_daemon(result))
