@@ -21,9 +21,11 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 
+from hil.blas import one_blas_thread
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.drive_frames import IMU_MESSAGES, WHEEL_MESSAGE
@@ -175,6 +177,7 @@ class Daemon:
         #: it: no shadow), so the scorer is only ever touched on the cycle thread.
         self.shadow: ShadowRunner | None = None
         self._shadow_inbox: deque[ShadowRunner | None] = deque(maxlen=1)
+        self._blas: Any = None  # the BLAS thread limit while running
 
     @property
     def start_s(self) -> float:
@@ -190,6 +193,7 @@ class Daemon:
         """Open the bus and start the deadline grid (``run`` does this; a lockstep driver
         calls it, then :meth:`cycle` at each deadline, then :meth:`finish`)."""
         self.link.open()  # a bus that cannot open at start is the user's error
+        self._blas = one_blas_thread()  # small products, no thread hand-overs (hil.blas)
         # Everything allocated so far (modules, the DBC, the model) lives as long as the
         # process: keep it out of the garbage collector's full passes, which otherwise
         # scan it all and stall a cycle for tens of milliseconds.
@@ -212,6 +216,9 @@ class Daemon:
             self._send_final()
         finally:
             self.link.close()
+            if self._blas is not None:
+                self._blas.restore_original_limits()
+                self._blas = None
             if self.shadow is not None:
                 self.shadow.stop(wait=False)
 

@@ -5,12 +5,14 @@ time-stamped entries: the frame's own timestamp (the kernel's receive time on So
 the daemon clock's time at reception, the alive counter and the physical values (NaN for
 SNA). The control cycle reads what is new since its last read with :meth:`InputStore.take`.
 
-Rejected frames, and frames whose timestamp goes back in time within their stream, are
-stored as :class:`Fault` events and counted by kind; the cycle decides what they mean.
+Rejected frames, and frames whose timestamp goes back in time within their stream (or is
+no time at all: NaN, infinite), are stored as :class:`Fault` events and counted by kind; the
+cycle decides what they mean.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -122,6 +124,13 @@ class InputStore:
 
     def store(self, name: str, frame_time_s: float, rx_time_s: float, delay_s: float,
               counter: int, values: list[float]) -> None:
+        if not math.isfinite(frame_time_s):
+            # NaN compares false with every time, so stored it would let the next frame
+            # pass the order check whatever its time; inf would make it the newest frame
+            # forever. No time is a fault, and the order stays judged on the last real one.
+            self.fault(Fault(rx_time_s, OUT_OF_ORDER, name,
+                             f"{name}: timestamp {frame_time_s} is not a time"))
+            return
         last = self._last_frame_time.get(name)
         self._last_frame_time[name] = frame_time_s
         if last is not None and frame_time_s < last:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 from pathlib import Path
 
 import can
@@ -14,6 +15,7 @@ from hil.canbus import Codec, Decoded, Encoded, Packer, Rejected, RejectKind, e2
 from hil.canbus.contract import BusContract
 from hil.errors import EncodeError
 from tests.dbc_edits import unprotected_heartbeat_dbc
+from tests.fuzz_frames import odd_scaling_dbc
 
 MESSAGE_NAMES = sorted(m.name for m in load_contract().db.messages)
 ENERGY = "Heave_0_3Hz_dB"
@@ -412,6 +414,36 @@ def test_reject_wheel_speed_out_of_range_but_sna_is_fine(contract: BusContract,
     assert decoded.not_available == frozenset({"WheelSpeedFR_mps"})
     assert decoded.values["WheelSpeedRL_mps"] == pytest.approx(81.9)
     assert decoded.values["WheelSpeedFL_mps"] == pytest.approx(1.0)
+
+
+# Found by tests/test_fuzz_ingest.py: on a DBC with a float signal that declares no range,
+# raw inf bits decoded as a value of inf; with a factor that takes a raw value beyond the
+# float range (cantools scales integer factors in integers), the frame was "undecodable"
+# (MALFORMED, an OverflowError) instead of out of range, and its stream saw no error.
+@pytest.mark.parametrize(("float_value", "big_raw", "needle"), [
+    (math.inf, 0, "TravelFL_mm = inf"),
+    (-math.inf, 0, "TravelFL_mm = -inf"),
+    (math.nan, 0, "TravelFL_mm = nan"),
+    (1.0, 8191, "TravelFR_mm = inf"),
+    (1.0, 1798, "TravelFR_mm = inf"),  # 1.798e308: just beyond the largest float
+])
+def test_reject_non_finite_or_overflowing_value_as_out_of_range(
+        tmp_path: Path, float_value: float, big_raw: int, needle: str) -> None:
+    codec = Codec(load_contract(odd_scaling_dbc(tmp_path)))
+    spec = codec.contract.message("SuspensionTravel")
+    bits = int.from_bytes(struct.pack("<f", float_value), "little")
+    data = ((bits << 16) | (big_raw << 48)).to_bytes(8, "little")
+    data = bytes(e2e.protect(data, 5, spec.data_ids))
+    result = codec.decode(_msg(spec.frame_id, data))
+    assert isinstance(result, Rejected), result
+    assert result.kind is RejectKind.OUT_OF_RANGE, result.detail
+    _assert_one_line_naming(result, "SuspensionTravel", needle)
+    # The finite, in-range values of the same frame layout still decode.
+    ok = bytes(e2e.protect(((int.from_bytes(struct.pack("<f", 2.5), "little") << 16)
+                            ).to_bytes(8, "little"), 6, spec.data_ids))
+    decoded = codec.decode(_msg(spec.frame_id, ok))
+    assert isinstance(decoded, Decoded), decoded
+    assert decoded.values == {"TravelFL_mm": 2.5, "TravelFR_mm": 0.0}
 
 
 # -------------------------------------------------------------------- unprotected message

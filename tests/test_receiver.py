@@ -398,3 +398,32 @@ def test_foreign_frame_types_do_not_touch_a_stream(codec: Codec, flags: dict) ->
     assert isinstance(result, Rejected)
     assert _state(rx) is StreamState.VALID
     assert rx.health("ImuAccel", 4 * DT).frames_rejected == 0
+
+
+def test_a_silence_restarts_the_counter_check(codec: Codec) -> None:
+    """After a silence as long as the counter's wrap (16 periods) the counter cannot tell
+    the frames it missed from a jump: the first frame starts the check afresh, as E2E
+    profile 2 resynchronises; the silence itself is stale input, not a counter fault. A
+    shorter hole is still judged."""
+    rx = FrameReceiver(codec)
+    frames = _frames(codec, 40)
+    _make_valid(rx, frames[:5])
+    # 16 frames later the counter is back where it was: without the restart, "repeated".
+    back = rx.receive(frames[20], now_s=4 * DT + 0.1)
+    assert isinstance(back, Decoded) and back.e2e_status is CheckStatus.INITIAL
+    assert not rx.rejects
+    # A hole of 15 periods (14 frames lost) is still a jump.
+    jump = rx.receive(frames[35], now_s=4 * DT + 0.1 + 15 * DT)
+    assert isinstance(jump, Rejected) and jump.kind is RejectKind.COUNTER_JUMP
+
+
+def test_a_frozen_counter_stays_repeated_however_long(codec: Codec) -> None:
+    """A sender repeating its counter keeps sending: no silence, so no restart; every
+    frame after the first is a repeat (and the stream is not kept fresh by them)."""
+    rx = FrameReceiver(codec)
+    frames = _frames(codec, 5)
+    _make_valid(rx, frames)
+    kinds = [getattr(rx.receive(frames[-1], now_s=(5 + k) * DT), "kind", None)
+             for k in range(40)]
+    assert kinds == [RejectKind.REPEATED] * 40
+    assert not rx.health("ImuAccel", 45 * DT).fresh

@@ -103,20 +103,24 @@ def test_imu_gap_is_stale_then_warming_up(runner, clean_frames, window_s, baseli
         Reason.STALE_INPUT.value in s.reasons for s in run.cycles)
 
 
-def test_imu_gap_with_counter_jump(runner, clean_frames, window_s):
-    # 30 samples (60 ms) lost: the counter on the first frames after the gap jumps by 15,
-    # so besides the gap each IMU stream reports one counter jump (an E2E error).
-    run = run_daemon(runner, drop_imu(clean_frames, FAULT_S, FAULT_S + 0.060))
+@pytest.mark.parametrize(("gap_samples", "jumps"), [(30, 0), (12, 2)])
+def test_imu_gap_and_the_counter(runner, clean_frames, window_s, gap_samples, jumps):
+    # 30 samples (60 ms) lost: longer than the counter's wrap (16 periods), so the counter
+    # on the first frames after the gap (15 on) says nothing and its check starts afresh:
+    # the gap is stale input, no E2E error. 12 lost (24 ms): the counter jumps by 13, which
+    # it can tell: besides the gap each IMU stream reports one counter jump.
+    gap_s = gap_samples * 0.002
+    run = run_daemon(runner, drop_imu(clean_frames, FAULT_S, FAULT_S + gap_s))
     assert_survived(run)
     stale_s = FAULT_S - 0.002 + 0.020
-    resume_s = FAULT_S + 0.060
+    resume_s = FAULT_S + gap_s
     assert Reason.STALE_INPUT.value in next(s for s in run.cycles if s.t > stale_s).reasons
     after_resume = next(s for s in run.cycles if s.t > resume_s)
-    assert Reason.INPUT_E2E.value in after_resume.reasons
+    assert (Reason.INPUT_E2E.value in after_resume.reasons) == bool(jumps)
     recovered = next(s for s in run.cycles if s.t > resume_s and s.valid)
     assert recovered.t - resume_s == pytest.approx(window_s, abs=3 * CYCLE_S)
-    assert run.daemon.predictor.counters.faults == {"counter_jump": 2}
-    assert run.daemon.receiver.rejects == {RejectKind.COUNTER_JUMP: 2}
+    assert run.daemon.predictor.counters.faults == ({"counter_jump": jumps} if jumps else {})
+    assert run.daemon.receiver.rejects == ({RejectKind.COUNTER_JUMP: jumps} if jumps else {})
 
 
 def test_one_lost_sample_is_interpolated(runner, clean_frames, baseline):

@@ -91,6 +91,15 @@ class _MessageCodec:
         self.physical = [message.get_signal_by_name(n) for n in spec.payload_signals]
 
 
+def _as_float(value: float) -> float:
+    """A scaled value as a float; an integer beyond the float range (cantools scales in
+    integers when the DBC's factor and offset are integers) is an infinity."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 def _fmt_id(frame_id: int) -> str:
     return f"0x{frame_id:03X}"
 
@@ -204,8 +213,11 @@ class Codec:
             if info.sna_raw is not None and raw_value == info.sna_raw:
                 not_available.add(sig.name)
                 continue
-            value = float(sig.conversion.raw_to_scaled(raw_value, decode_choices=False))
-            if not (info.minimum - info.tolerance <= value <= info.maximum + info.tolerance):
+            value = _as_float(sig.conversion.raw_to_scaled(raw_value, decode_choices=False))
+            # Not finite (a float signal's NaN or inf bits, a factor that overflows): out
+            # of range whatever the DBC's range says, even when it gives none.
+            if not (math.isfinite(value)
+                    and info.minimum - info.tolerance <= value <= info.maximum + info.tolerance):
                 return Rejected(RejectKind.OUT_OF_RANGE, fid, ts,
                                 f"{spec.name}.{sig.name} = {value:g} outside "
                                 f"[{info.minimum:g}, {info.maximum:g}]")

@@ -10,6 +10,7 @@ import can
 
 from hil.canbus.codec import Codec, Decoded, Rejected, RejectKind
 from hil.canbus.e2e import (
+    COUNTER_MODULO,
     CheckStatus,
     CounterCheck,
     E2EStateMachine,
@@ -41,15 +42,18 @@ class StreamHealth:
 
 
 class _Stream:
-    def __init__(self, name: str, max_delta: int, timeout_s: float,
+    def __init__(self, name: str, max_delta: int, cycle_time_s: float, timeout_s: float,
                  sm_config: StateMachineConfig | None) -> None:
         self.name = name
         self.counter = CounterCheck(max_delta)
         self.sm = E2EStateMachine(sm_config)
         self.timeout_s = timeout_s
+        self.counter_wrap_s = COUNTER_MODULO * cycle_time_s
         self.last_rx_s: float | None = None
+        self.last_frame_s: float | None = None  # the last decoded frame, repeats included
         self.frames_ok = 0
         self.frames_rejected = 0
+        self.resyncs = 0
 
 
 class FrameReceiver:
@@ -65,8 +69,8 @@ class FrameReceiver:
         self.rejects: Counter[RejectKind] = Counter()
         self.accepted: Counter[str] = Counter()
         self._streams = {
-            name: _Stream(name, spec.max_delta_counter, timeout_cycles * spec.cycle_time_s,
-                          sm_config)
+            name: _Stream(name, spec.max_delta_counter, spec.cycle_time_s,
+                          timeout_cycles * spec.cycle_time_s, sm_config)
             for name, spec in codec.contract.messages.items()
             if spec.protected
         }
@@ -81,6 +85,15 @@ class FrameReceiver:
         if stream is None:
             self.accepted[result.name] += 1
             return result
+        if stream.last_frame_s is not None and \
+                now_s - stream.last_frame_s >= stream.counter_wrap_s:
+            # After a silence as long as the counter's wrap (16 periods) it cannot tell a
+            # jump from the frames it missed: start its check afresh, as E2E profile 2
+            # resynchronises after a timeout. The silence itself is the caller's to report
+            # (stale input); a shorter hole is still a counter jump when it is one.
+            stream.counter.reset()
+            stream.resyncs += 1
+        stream.last_frame_s = now_s
         status = stream.counter.check(result.counter)
         stream.sm.update(status)
         if status is not CheckStatus.REPEATED:  # a stuck sender does not keep a stream fresh

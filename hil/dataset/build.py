@@ -197,12 +197,9 @@ def _results(specs: list[RunSpec], plan: DatasetPlan, workers: int | None
 
 
 def _single_thread() -> None:
-    try:
-        from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits
 
-        threadpool_limits(1)
-    except ImportError:
-        pass
+    threadpool_limits(1)
 
 
 def _manifest(plan, summaries, offsets, kept_rows, arrays, build_s, folder,  # type: ignore[no-untyped-def]
