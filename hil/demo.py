@@ -293,6 +293,17 @@ class _Node:
         self._log.close()
 
 
+def write_ecu_config(scenario, path: Path) -> Path:  # type: ignore[no-untyped-def]
+    """The ``hil ecu --config`` file for a drive: its vehicle, mass and IMU position, so the
+    ECU's estimator and laws match the plant."""
+    s = scenario
+    path.write_text(
+        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
+        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
+        encoding="utf-8")
+    return path
+
+
 def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
     """The daemon and the ECU as ``hil run`` and ``hil ecu`` processes, the plant here."""
     from hil.loop.closed_loop import run_realtime
@@ -302,12 +313,7 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
         f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
         if config.interface == "udp_multicast" else "vcan0")
     bus = ["--interface", config.interface, "--iface", channel]
-    s = case.scenario
-    ecu_toml = out / "ecu.toml"
-    ecu_toml.write_text(
-        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
-        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
-        encoding="utf-8")
+    ecu_toml = write_ecu_config(case.scenario, out / "ecu.toml")
     if config.api_port is None:
         api = ["--no-api"]
     else:  # 0: any free port (hil run's own 0 means no API)

@@ -148,7 +148,7 @@ def _ms(summary: dict[str, Any], key: str) -> float | None:
 
 def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
              stop: threading.Event | None = None) -> SoakReport:
-    from hil.demo import DemoConfig, _free_port, _Node, demo_case
+    from hil.demo import DemoConfig, _free_port, _Node, demo_case, write_ecu_config
     from hil.loop.closed_loop import run_realtime
 
     stop = stop or threading.Event()
@@ -161,12 +161,7 @@ def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
     bus = ["--interface", "udp_multicast", "--iface", channel]
     port = _free_port("127.0.0.1")
     base = f"http://127.0.0.1:{port}"
-    s = case.scenario
-    ecu_toml = out / "ecu.toml"
-    ecu_toml.write_text(
-        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
-        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
-        encoding="utf-8")
+    ecu_toml = write_ecu_config(case.scenario, out / "ecu.toml")
     for name in ("daemon.json", "ecu.json"):
         (out / name).unlink(missing_ok=True)
     env = dict(os.environ)

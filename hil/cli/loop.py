@@ -8,7 +8,13 @@ import shlex
 import sys
 from pathlib import Path
 
-from hil.cli.options import node_session, positive_int, positive_seconds, resolve_bus
+from hil.cli.options import (
+    fault_argument,
+    node_session,
+    positive_int,
+    positive_seconds,
+    resolve_bus,
+)
 from hil.errors import HilError
 
 
@@ -32,19 +38,6 @@ def _controllers(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(f"controllers are {', '.join(CONTROLLERS)}; got "
                                          f"{text!r}")
     return names
-
-
-def _faults(text: str):  # type: ignore[no-untyped-def]
-    from hil.canbus.contract import load_contract
-    from hil.faults.spec import FaultSpecError, parse_faults
-
-    try:
-        return parse_faults(text, load_contract())
-    except FaultSpecError as exc:
-        raise argparse.ArgumentTypeError(
-            f"not a fault: {exc.text!r}: {exc.why} (KIND:TARGET[=ARG]@START[+DURATION] in "
-            "seconds of track "
-            "time, e.g. drop:ImuAccel@10+0.2; or stale|corrupt|invalid@T0-T1)") from None
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -83,7 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="another road and sensor-noise seed than the track's own")
     p.add_argument("--ecu-config", metavar="FILE",
                    help="the ECU's TOML configuration (laws, timeouts); default: built-in")
-    p.add_argument("--inject", type=_faults, action="append", default=[], metavar="FAULT",
+    p.add_argument("--inject", type=fault_argument("of track time; or stale|corrupt|invalid@T0-T1"),
+                   action="append", default=[], metavar="FAULT",
                    help="a fault in what the nodes send, KIND:TARGET[=ARG]@START[+DURATION] "
                    "in track seconds: drop, delay (=30ms), repeat (=N), freeze-counter, "
                    "corrupt-crc, stick (MSG.SIGNAL[=VALUE]), slow (=2: a sensor clock at "

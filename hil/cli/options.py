@@ -120,3 +120,20 @@ def node_session(logger_name: str, prefix: str, *, log_lines: bool = True
         for sig, handler_before in previous.items():
             signal.signal(sig, handler_before)
         logger.removeHandler(handler)
+
+
+def fault_argument(times: str):  # type: ignore[no-untyped-def]
+    """An argparse type for ``--inject``: the faults one text names (:mod:`hil.faults`), or
+    one error line naming it and why; ``times`` says what START counts from."""
+    def parse(text: str):  # type: ignore[no-untyped-def]
+        from hil.canbus.contract import load_contract
+        from hil.faults.spec import FaultSpecError, parse_faults
+
+        try:
+            return parse_faults(text, load_contract())
+        except FaultSpecError as exc:
+            raise argparse.ArgumentTypeError(
+                f"not a fault: {exc.text!r}: {exc.why} (KIND:TARGET[=ARG]@START[+DURATION], "
+                f"START in seconds {times}, e.g. drop:ImuAccel@10+0.2)") from None
+
+    return parse

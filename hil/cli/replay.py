@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import textwrap
 
-from hil.cli.options import add_bus_arguments, positive_float, positive_seconds, resolve_bus
+from hil.cli.options import (
+    add_bus_arguments,
+    fault_argument,
+    positive_float,
+    positive_seconds,
+    resolve_bus,
+)
 
 #: The sensor nodes' messages: what ``--inputs-only`` keeps of a bench recording.
 INPUT_SENDERS = ("IMU", "WheelSpeed", "Dampers")
@@ -54,7 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "travel): replay a bench recording into a live daemon and ECU")
     faults = p.add_argument_group("fault injection (docs/faults.md)")
     faults.add_argument(
-        "--inject", type=_faults, action="append", default=[], metavar="FAULT",
+        "--inject", type=fault_argument("from the first frame sent"), action="append",
+        default=[], metavar="FAULT",
         help="a fault in the replayed frames, KIND:TARGET[=ARG]@START[+DURATION], START in "
         "seconds from the first frame sent: drop, delay (=30ms), repeat (=N), "
         "freeze-counter, corrupt-crc, stick (MSG.SIGNAL[=VALUE]), slow (=2) of a DBC "
@@ -73,18 +80,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     p.set_defaults(func=run)
-
-
-def _faults(text: str):  # type: ignore[no-untyped-def]
-    from hil.canbus.contract import load_contract
-    from hil.faults.spec import FaultSpecError, parse_faults
-
-    try:
-        return parse_faults(text, load_contract())
-    except FaultSpecError as exc:
-        raise argparse.ArgumentTypeError(
-            f"not a fault: {exc.text!r}: {exc.why} (KIND:TARGET[=ARG]@START[+DURATION], "
-            "e.g. drop:ImuAccel@10+0.2)") from None
 
 
 def parse_ids(text: str | None, contract) -> frozenset[int] | None:  # type: ignore[no-untyped-def]

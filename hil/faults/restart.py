@@ -94,6 +94,7 @@ def _hil(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
 def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
                 start_timeout_s: float = 120.0) -> dict[str, Any]:
     from hil.clock import MonotonicClock
+    from hil.demo import write_ecu_config
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
     from hil.trace.convert import drive_frames
@@ -107,12 +108,7 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
     frames = list(drive_frames(simulate(scenario), codec, travel=True))
     channel = f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
     bus_args = ["--interface", "udp_multicast", "--iface", channel]
-    ecu_toml = out_dir / "ecu.toml"
-    s = scenario
-    ecu_toml.write_text(
-        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
-        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
-        encoding="utf-8")
+    ecu_toml = write_ecu_config(scenario, out_dir / "ecu.toml")
     watch = Watch(codec)
     rx = make_bus("udp_multicast", channel, can_filters=kernel_filters(
         contract, ("PredStatus", "DamperStatus")))
