@@ -71,16 +71,18 @@ def _write_trace(path: Path, codec: Codec, seconds: float) -> int:
 
 
 class _Daemon:
-    """``hil run`` as a subprocess; stderr goes to a file the test polls."""
+    """``hil run`` (or another node, ``hil ecu``) as a subprocess; stderr goes to a file the
+    test polls."""
 
-    def __init__(self, channel: str, tmp: Path) -> None:
-        self.json_path = tmp / "run.json"
-        self.err_path = tmp / "run.stderr"
-        self.out_path = tmp / "run.stdout"
+    def __init__(self, channel: str, tmp: Path, command: str = "run") -> None:
+        self.name = command
+        self.json_path = tmp / f"{command}.json"
+        self.err_path = tmp / f"{command}.stderr"
+        self.out_path = tmp / f"{command}.stdout"
         self._err = self.err_path.open("w")
         self._out = self.out_path.open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil", "run", "--iface", channel, "--duration", "900s",
+            [sys.executable, "-m", "hil", command, "--iface", channel, "--duration", "900s",
              "--json", str(self.json_path), "--status-every", "2s"],
             stdout=self._out, stderr=self._err, env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
@@ -94,8 +96,8 @@ class _Daemon:
         t0 = time.monotonic()
         while not cond():
             if self.proc.poll() is not None:
-                raise AssertionError(f"hil run exited ({self.proc.returncode}) while waiting "
-                                     f"for {what}; stderr:\n{self.tail()}")
+                raise AssertionError(f"hil {self.name} exited ({self.proc.returncode}) while "
+                                     f"waiting for {what}; stderr:\n{self.tail()}")
             if time.monotonic() - t0 > timeout_s:
                 raise AssertionError(f"no {what} within {timeout_s:.0f} s; stderr:\n"
                                      f"{self.tail()}")
@@ -153,8 +155,10 @@ def _cantools_decode(lines: list[str], dbc: Path) -> list[dict[str, str]]:
     out = subprocess.run(
         [sys.executable, "-m", "cantools", "decode", "--single-line", "--no-decode-choices",
          str(dbc)],
-        input="\n".join(lines) + "\n", capture_output=True, text=True, timeout=STEP_TIMEOUT_S,
-        check=True,
+        # A Python process's start under TCG, like the daemon's: its imports take minutes
+        # on a loaded host.
+        input="\n".join(lines) + "\n", capture_output=True, text=True,
+        timeout=START_TIMEOUT_S, check=True,
     ).stdout.splitlines()
     assert len(out) == len(lines), out[-3:]
     decoded = []
@@ -169,13 +173,29 @@ def _ip_link(channel: str, state: str) -> None:
     subprocess.run(["ip", "link", "set", channel, state], check=True, timeout=60)
 
 
+def _counts(trace: Path) -> dict[str, int]:
+    """Frames per message name in a candump log."""
+    ids = {0x0A0: "ImuAccel", 0x0A1: "ImuRate", 0x0B0: "WheelSpeeds"}
+    out: dict[str, int] = {}
+    for line in trace.read_text().splitlines():
+        name = ids[int(line.split()[2].split("#")[0], 16)]
+        out[name] = out.get(name, 0) + 1
+    return out
+
+
 def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
         vcan_channel, contract, codec, tmp_path):
+    """The daemon on vcan0: a drive replayed by canplayer while cangen floods the bus with
+    unrelated frames (every input frame stored: the kernel filters keep the flood out); then
+    the interface down and up, with the damper ECU beside it: both warn, keep cycling and
+    send again, without a restart."""
     t_start = time.monotonic()
     timings: dict[str, float] = {}
     dump = Candump(vcan_channel, DAEMON_FILTERS)
     daemon = _Daemon(vcan_channel, tmp_path)
+    ecu = _Daemon(vcan_channel, tmp_path, "ecu")
     after: Candump | None = None
+    flood: subprocess.Popen[bytes] | None = None
     try:
         # The trace is written while the daemon starts (it imports for a minute or more).
         trace = tmp_path / "drive.log"
@@ -190,11 +210,20 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
             "PredStatus (203#) from hil run",
             lambda: len(_frames(_drain(dump, before), STATUS_ID)) >= 10, START_TIMEOUT_S)
 
-        # 2. canplayer replays the recorded drive into the interface (in real time).
+        ecu.wait_until("the ECU's first status line", lambda: "hil ecu: t=" in ecu.stderr(),
+                       START_TIMEOUT_S)
+
+        # 2. canplayer replays the recorded drive into the interface (in real time) while
+        # cangen floods it with frames of an unrelated id, back to back (-g 0).
+        flood = subprocess.Popen(["cangen", vcan_channel, "-g", "0", "-I", "7E0", "-L", "8",
+                                  "-D", "r"], stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
         t0 = time.monotonic()
         played = subprocess.run(["canplayer", "-I", str(trace)], capture_output=True,
                                 text=True, timeout=STEP_TIMEOUT_S)
         timings["canplayer"] = time.monotonic() - t0
+        flood.send_signal(signal.SIGINT)
+        flood.wait(timeout=60)
         assert played.returncode == 0, played.stderr
         n_status = len(_frames(_drain(dump, before), STATUS_ID))
         daemon.wait_until("PredStatus after the replay",
@@ -213,6 +242,8 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
             return f"bus {vcan_channel} reopened" in text[text.index("failed ("):]
 
         daemon.wait_until("a reopen while down", reopened_after_warning, STEP_TIMEOUT_S)
+        ecu.wait_until("the ECU's bus failure warning", lambda: "failed (" in ecu.stderr(),
+                       STEP_TIMEOUT_S)
         timings["down"] = time.monotonic() - t0
         dump.stop()  # candump itself exits when its interface goes down
         _drain(dump, before)
@@ -223,6 +254,8 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
         t0 = time.monotonic()
         daemon.wait_until("'sending again'", lambda: "sending again after" in daemon.stderr(),
                           STEP_TIMEOUT_S)
+        ecu.wait_until("the ECU's 'sending again'", lambda: "sending again after" in
+                       ecu.stderr(), STEP_TIMEOUT_S)
         later: list[str] = []
         daemon.wait_until("PredStatus after the link came back",
                           lambda: len(_frames(_drain(after, later), STATUS_ID)) >= 3,
@@ -231,7 +264,9 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
 
         # 5. SIGINT: a clean stop, the final status and heartbeat (STOPPING), the JSON.
         t0 = time.monotonic()
+        ecu.proc.send_signal(signal.SIGINT)
         daemon.proc.send_signal(signal.SIGINT)
+        assert ecu.proc.wait(timeout=STEP_TIMEOUT_S) == 0, ecu.tail()
         rc = daemon.proc.wait(timeout=STEP_TIMEOUT_S)
         timings["stop"] = time.monotonic() - t0
         stderr = daemon.stderr()
@@ -250,7 +285,10 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
             time.sleep(0.2)
         assert stopping_heartbeat(), later[-5:]
     finally:
+        if flood is not None and flood.poll() is None:
+            flood.kill()
         daemon.close()
+        ecu.close()
         # On the console under scripts/vcan_vm.py -- -s, and in a failure's captured output.
         print("\ntest_run_vcan: timings (s): "
               + ", ".join(f"{k} {v:.1f}" for k, v in timings.items())
@@ -282,11 +320,16 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
     for fields in decoded[len(sample_before):]:
         assert fields["PredValid"] == "0" and fields["ReasonStaleInput"] == "1", fields
 
-    # The daemon's report: it received the replayed frames, and counted the outage.
+    # The daemon's report: it stored every replayed frame while the flood ran (none of the
+    # flood reached it: no unknown id), and counted the outage.
     report = json.loads(daemon.json_path.read_text())
     stored = report["frames_stored"]
-    assert stored.get("ImuAccel", 0) > 0 and stored.get("ImuRate", 0) > 0, stored
-    assert stored.get("WheelSpeeds", 0) > 0, stored
+    assert stored == _counts(trace), (stored, _counts(trace))
+    assert "unknown_id" not in report["receiver_rejects"], report["receiver_rejects"]
+    # The ECU's: the outage counted, it sent again after it (a second period of commands).
+    ecu_report = json.loads(ecu.json_path.read_text())
+    assert ecu_report["bus"]["outages"] >= 1 and ecu_report["bus"]["reopens"] >= 1, ecu_report
+    assert ecu_report["frames_sent"].get("DamperCmd", 0) > 0
     bus = report["bus"]
     assert bus["up"] is True and bus["outages"] >= 1 and bus["reopens"] >= 1, bus
     assert bus["errors"].get("send", 0) >= 1, bus
