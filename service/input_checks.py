@@ -19,6 +19,7 @@ Each check is O(frames) per cycle and keeps a fixed amount of state.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -31,31 +32,36 @@ from service.inputs import Entries
 class StuckDetector:
     """Per channel, how many consecutive samples had exactly the same value; stuck when all
     channels of a group have for ``limit_samples``, or one channel for
-    ``axis_limit_samples``."""
+    ``axis_limit_samples``. Plain Python over a cycle's few samples: a numpy call per
+    sample costs more than the comparisons."""
 
     def __init__(self, groups: tuple[tuple[int, ...], ...], limit_samples: int,
                  axis_limit_samples: int) -> None:
-        self.groups = [np.array(g) for g in groups]
+        self.groups = [list(g) for g in groups]
         self.limit_samples = limit_samples
         self.axis_limit_samples = axis_limit_samples
-        channels = 1 + max(max(g) for g in groups)
-        self._last = np.full(channels, np.nan)
-        self._run = np.zeros(channels, dtype=np.int64)
+        self.channels = 1 + max(max(g) for g in groups)
+        self.reset()
 
     def reset(self) -> None:
-        self._last[:] = np.nan
-        self._run[:] = 0
+        self._last = [math.nan] * self.channels
+        self._run = [0] * self.channels
 
     def feed(self, block: np.ndarray) -> bool:
         """``block``: (n, channels) new samples; True when a group or a channel reached its
         limit within it."""
+        last, run = self._last, self._run
         stuck = False
-        for row in block:
-            same = row == self._last
-            self._run = np.where(same, self._run + 1, 1)
-            self._last = row.copy()
-            stuck |= bool(np.any(self._run >= self.axis_limit_samples)) or any(
-                self._run[g].min() >= self.limit_samples for g in self.groups)
+        for row in block.tolist():
+            for j, value in enumerate(row):
+                if value == last[j]:
+                    run[j] += 1
+                else:
+                    run[j] = 1
+                    last[j] = value
+            if max(run) >= self.limit_samples and not stuck:  # rare: judge this sample
+                stuck = max(run) >= self.axis_limit_samples or any(
+                    min(run[i] for i in g) >= self.limit_samples for g in self.groups)
         return stuck
 
 
