@@ -44,8 +44,9 @@ class DaemonConfig:
     #: range of the DBC's ImuAccel / ImuRate signals.
     accel_full_scale_mps2: float | None = None
     rate_full_scale_dps: float | None = None
-    #: How far (fraction) a stream's time stamps may advance faster or slower than its
-    #: alive counter says, over its last frames, before it is ReasonInputTiming.
+    #: How far (fraction) a stream's time stamps may advance slower than its alive counter
+    #: says (each of the last 8 intervals and the span of 16) before it is
+    #: ReasonInputTiming.
     rate_tolerance: float = 0.5
     #: Pass only the input frames in the kernel (SocketCAN filters). Off: every frame
     #: reaches the daemon, and the unrelated ones are counted as rejects.

@@ -11,8 +11,9 @@ well-formed frames and still be broken.
 * **Saturated** (:func:`at_full_scale`): a sample at the sensor's full scale, so the motion it
   should show is clipped.
 * **Timing** (:class:`StreamTiming`): a stream whose time stamps do not advance as its alive
-  counter says, over its last frames: a sensor clock at half or double rate, or a jump of
-  the time stamps, or a stream that loses more than a quarter of its frames.
+  counter says, over its last frames: a sensor clock at half rate (or slower), a jump of the
+  time stamps, or a stream that loses more than a quarter of its frames. A clock running
+  fast is not judged: on a bench its frames look like a late sender's burst.
 
 Each check is O(frames) per cycle and keeps a fixed amount of state.
 """
@@ -75,38 +76,49 @@ def at_full_scale(block: np.ndarray, full_scale: np.ndarray) -> bool:
 class TimingConfig:
     #: The stream's nominal frame period.
     period_s: float
-    #: Frames (intervals) the rate is judged over: long enough that one late frame (a
-    #: sender's stall of up to ``intervals`` x ``tolerance`` periods) is no fault.
-    intervals: int = 16
-    #: The time stamps may advance this fraction faster or slower than the counter says.
+    #: A rate is too slow when each of the last ``intervals`` intervals is stretched *and*
+    #: the span of the last ``2 x intervals`` is: a sender's jitter (a stall, then a burst
+    #: of its backlog) always leaves short intervals among them.
+    intervals: int = 8
+    #: The time stamps may advance this fraction slower than the counter says.
     tolerance: float = 0.5
-    #: Frames lost (counter steps the receiver passed as "some lost") of those intervals.
+    #: A time stamp that advanced this much more than the frame's arrival did is a jump of
+    #: the time stamps (a realtime clock stepped forward).
+    jump_s: float = 0.040
+    #: Frames lost (counter steps the receiver passed as "some lost") of the last
+    #: ``lost_window`` counter steps.
     max_lost_fraction: float = 0.25
+    lost_window: int = 16
     #: A silence this many periods long on arrival is a gap (reported as stale input by the
     #: caller): the judgement starts again after it, as the counter cannot span it.
     gap_periods: float = 6.0
 
 
 class StreamTiming:
-    """Judges a stream's last ``intervals`` frames: ratio of time-stamp span to counter span
-    (1.0 = nominal), and the fraction of counter steps lost."""
+    """Judges a stream's frames against its alive counter: the time stamps' rate (each
+    interval and the span), jumps of the stamps against the arrivals, and counter steps
+    lost. One frame at a time, a fixed amount of state."""
 
     def __init__(self, config: TimingConfig) -> None:
         self.config = config
-        self._frame_s: deque[float] = deque(maxlen=config.intervals + 1)
-        self._count: deque[int] = deque(maxlen=config.intervals + 1)
+        n = config.intervals
+        self._ratios: deque[float] = deque(maxlen=n)  # each interval / its counter steps
+        self._frame_s: deque[float] = deque(maxlen=2 * n + 1)
+        self._count: deque[int] = deque(maxlen=2 * n + 1)  # counter, unwrapped
+        self._steps: deque[int] = deque(maxlen=config.lost_window)
         self._last_rx_s: float | None = None
         self._last_counter = 0
-        self.ratio: float | None = None  # the last judgement's time ratio
+        self.ratio: float | None = None  # the span's ratio at the last judgement
         self.lost_fraction: float | None = None
+        self.jumped = False  # the last frame's stamp jumped ahead of its arrival
         self.off = False  # the last judgement (kept through cycles without a frame)
 
     def reset(self) -> None:
-        self._frame_s.clear()
-        self._count.clear()
+        for d in (self._ratios, self._frame_s, self._count, self._steps):
+            d.clear()
         self._last_rx_s = None
         self.ratio = self.lost_fraction = None
-        self.off = False
+        self.jumped = self.off = False
 
     def feed(self, entries: Entries) -> bool:
         """Add the stream's new frames; True when its timing was off at one of them, or,
@@ -115,20 +127,29 @@ class StreamTiming:
         if not len(entries):
             return self.off
         off = False
+        # The arrival is judged as the moment the frame reached the kernel, on our clock
+        # (receive time less its wait in the queue): a reader that stalled with the sender
+        # then gets a late frame and a prompt one, which is no jump of the stamps.
         for frame_s, rx_s, counter in zip(entries.frame_time_s.tolist(),
-                                          entries.rx_time_s.tolist(),
+                                          (entries.rx_time_s - entries.delay_s).tolist(),
                                           entries.counter.tolist(), strict=True):
-            if self._last_rx_s is not None and (
-                    rx_s - self._last_rx_s > c.gap_periods * c.period_s
-                    or frame_s < self._frame_s[-1]):
+            last_rx = self._last_rx_s
+            if last_rx is not None and (rx_s - last_rx > c.gap_periods * c.period_s
+                                        or frame_s < self._frame_s[-1]):
                 # A gap (stale input), or a step back of the time stamps (the input store
                 # has flagged it as out of order): judge afresh from here.
                 self.reset()
-            if self._count:
-                step = (int(counter) - self._last_counter) % COUNTER_MODULO
-                self._count.append(self._count[-1] + max(step, 1))
-            else:
+                last_rx = None
+            if last_rx is None:
                 self._count.append(0)
+                self.jumped = False
+            else:
+                step = max(1, (int(counter) - self._last_counter) % COUNTER_MODULO)
+                d_frame = frame_s - self._frame_s[-1]
+                self._ratios.append(d_frame / (step * c.period_s))
+                self._steps.append(step)
+                self._count.append(self._count[-1] + step)
+                self.jumped = d_frame - (rx_s - last_rx) > c.jump_s
             self._frame_s.append(frame_s)
             self._last_rx_s, self._last_counter = rx_s, int(counter)
             off |= self._judge()
@@ -136,11 +157,19 @@ class StreamTiming:
 
     def _judge(self) -> bool:
         c = self.config
-        if len(self._count) <= c.intervals:
-            return False
-        counted = self._count[-1] - self._count[0]
-        self.ratio = (self._frame_s[-1] - self._frame_s[0]) / (counted * c.period_s)
-        self.lost_fraction = (counted - c.intervals) / counted
-        self.off = (not (1.0 / (1.0 + c.tolerance) <= self.ratio <= 1.0 + c.tolerance)
-                    or self.lost_fraction > c.max_lost_fraction)
+        hi = 1.0 + c.tolerance
+        rate_off = False
+        if len(self._count) == self._count.maxlen:
+            counted = self._count[-1] - self._count[0]
+            self.ratio = (self._frame_s[-1] - self._frame_s[0]) / (counted * c.period_s)
+            # Slow only: a clock running fast looks like a late sender's burst, which a
+            # loaded bench produces (and a stall long enough to make one is stale input).
+            rate_off = (min(self._ratios) > hi and self.ratio > hi) or not math.isfinite(
+                self.ratio)
+        lost_off = False
+        if len(self._steps) == self._steps.maxlen:
+            total = sum(self._steps)
+            self.lost_fraction = (total - len(self._steps)) / total
+            lost_off = self.lost_fraction > c.max_lost_fraction
+        self.off = self.jumped or rate_off or lost_off
         return self.off

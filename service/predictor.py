@@ -12,9 +12,9 @@ turn its output into dB per band. What makes a prediction invalid:
 * **an implausible stream** (:mod:`service.input_checks`): the accelerometer's or the
   gyro's three axes stuck at their values for ``stuck_limit_s``, or one axis for
   ``stuck_axis_limit_s`` (ReasonInputStuck), an IMU sample at the sensor's full scale
-  (ReasonInputSaturated), a stream whose time stamps run off its alive counter (half or
-  double rate, a jump of the time stamps, or a quarter of its frames lost:
-  ReasonInputTiming), for one full window after the last offending sample;
+  (ReasonInputSaturated), a stream whose time stamps run off its alive counter (half rate,
+  a jump of the time stamps, or a quarter of its frames lost: ReasonInputTiming), for one
+  full window after the last offending sample;
 * **warming up** (ReasonWarmingUp) until a full window of healthy IMU samples has arrived
   since start or since the last IMU fault or gap, which restart the window.
 
@@ -166,13 +166,10 @@ class Predictor:
         self.last_inputs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _timing(self, period_s: float, silence_limit_s: float) -> StreamTiming:
-        """A stream's timing judged over enough frames that a late sender (a stall, then a
-        burst) moves the ratio past the tolerance only by more than 1.5 times the silence
-        that is already stale input: jitter alone never flags it (IMU: 30 frames, 60 ms;
-        wheel speeds: 16, 160 ms)."""
-        tol = self.config.rate_tolerance
-        intervals = max(16, math.ceil(1.5 * silence_limit_s / (tol * period_s) - 1e-9))
-        return StreamTiming(TimingConfig(period_s, intervals=intervals, tolerance=tol))
+        """A stream's timing check (:class:`StreamTiming`): a jump of its stamps is one that
+        outruns the arrivals by twice the silence that is stale input."""
+        return StreamTiming(TimingConfig(period_s, tolerance=self.config.rate_tolerance,
+                                         jump_s=2.0 * silence_limit_s))
 
     def use_runner(self, runner: ModelRunner) -> None:
         """Run ``runner`` from the next step on (same feature config: the incremental CWT

@@ -79,14 +79,14 @@ def test_a_prediction_fault_drops_to_skyhook_within_one_cycle(runner, clean, kin
 
 
 # Sensor faults, injected into the plant's frames: the daemon flags each at the first cycle
-# its check can tell (stuck: 20 ms of the same three values; a silence: 20 ms; a slow clock: 15
-# of 30 intervals stretched), and the ECU follows within one of its 5 ms cycles: to skyhook when
+# its check can tell (stuck: 20 ms of the same three values; a silence: 20 ms; a slow clock: 8
+# or 9 intervals stretched), and the ECU follows within one of its 5 ms cycles: to skyhook when
 # only the prediction is gone, to the fail-safe current when its own IMU input is.
 SENSOR_FAULTS = [
     ("stick:ImuAccel.AccelX_mps2@0.5+0.2,stick:ImuAccel.AccelY_mps2@0.5+0.2,"
      "stick:ImuAccel.AccelZ_mps2@0.5+0.2", "InputStuck", 0.018, "skyhook"),
     ("stick:ImuAccel.AccelZ_mps2=156.905@0.5+0.01", "InputSaturated", 0.0, "skyhook"),
-    ("slow:ImuAccel=2@0.5+0.3,slow:ImuRate=2@0.5+0.3", "InputTiming", 0.060, "skyhook"),
+    ("slow:ImuAccel=2@0.5+0.3,slow:ImuRate=2@0.5+0.3", "InputTiming", 0.032, "skyhook"),
     ("drop:WheelSpeeds@0.5+0.3", "StaleInput", 0.040, "skyhook"),
     ("drop:ImuAccel@0.5+0.1", "StaleInput", 0.018, "failsafe"),
     ("corrupt-crc:ImuRate@0.5+0.004", "InputE2EError", 0.0, "failsafe"),

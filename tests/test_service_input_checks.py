@@ -81,31 +81,46 @@ def test_nominal_stream_with_jitter_and_a_late_burst_is_fine():
     assert check.ratio == pytest.approx(1.0, abs=0.05)
 
 
-@pytest.mark.parametrize(("factor", "first_flag"), [(2.0, 9), (0.5, 9)])
-def test_half_and_double_rate_are_found(factor, first_flag):
+def test_half_rate_is_found_and_a_fast_clock_is_not_judged():
     check = timing()
     assert not check.feed(regular(17))
-    # From here the sensor's clock runs at ``factor`` x the period per counter step.
+    # From here the sensor's clock runs at half rate: 2 periods per counter step.
     t0 = 16 * PERIOD_S
-    flags = [check.feed(entries([t0 + factor * PERIOD_S * k], [16 + k])) for k in range(1, 30)]
-    # Over 16 intervals, k of them stretched: (16 + k) / 16 > 1.5 from k = 9 (and for the
-    # double rate (16 - k/2) / 16 < 1 / 1.5 from k = 11).
+    flags = [check.feed(entries([t0 + 2 * PERIOD_S * k], [16 + k])) for k in range(1, 30)]
+    # Each of the last 8 intervals stretched, and the span of the last 16 over 1.5 times
+    # what the counter says: from the 9th stretched interval ((16 + 9) / 16 > 1.5).
     first = flags.index(True) + 1
-    assert first == (first_flag if factor > 1 else 11)
-    assert all(flags[first - 1:])
+    assert first == 9 and all(flags[first - 1:])
+    # Twice as fast: what a sender's burst looks like, so not judged.
+    fast = timing()
+    assert not any(fast.feed(entries([0.5 * PERIOD_S * k], [k])) for k in range(60))
 
 
-def test_forward_jump_of_the_time_stamps_is_found_at_once_and_clears():
+def test_forward_jump_of_the_time_stamps_is_found_at_once():
     check = timing()
     assert not check.feed(regular(20))
     k = np.arange(20, 25)
-    # The frames arrive on time, but their stamps jumped 0.5 s ahead.
+    # The frames arrive on time, but their stamps jumped 0.5 s ahead: the first of them
+    # says so (the caller holds the reason for a window); the next ones step as they
+    # should again.
     assert check.feed(entries(0.5 + PERIOD_S * k, k, rx_s=PERIOD_S * k))
-    # 16 frames after the jump it has left the judged span.
     later = [check.feed(entries([0.5 + PERIOD_S * k], [k], rx_s=[PERIOD_S * k]))
              for k in range(25, 45)]
-    first_fine = later.index(False)
-    assert first_fine == 16 - 5 and not any(later[first_fine:])
+    assert not any(later)
+    # A stall of the sender, its stamps and arrivals late together, is no jump.
+    stalled = timing()
+    stalled.feed(regular(20))
+    assert not stalled.feed(entries([20 * PERIOD_S + 0.03], [20]))
+
+
+def test_a_burst_after_a_stall_is_no_rate_fault():
+    """The pattern of a loaded sender: 20 ms of nothing, then its backlog at once (ten
+    intervals of 0), then on time again: short intervals among long ones, and the span
+    about right."""
+    check = timing()
+    t = list(PERIOD_S * np.arange(40))
+    t[20:30] = [t[29]] * 10
+    assert not any(check.feed(entries([t[i]], [i])) for i in range(40))
 
 
 def test_step_back_and_gap_restart_the_judgement():

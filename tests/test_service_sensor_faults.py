@@ -163,11 +163,11 @@ def test_configured_full_scale(runner, clean_frames, window_s, baseline):
 def test_imu_at_half_rate(runner, clean_frames, window_s):
     run = run_daemon(runner, stretch(clean_frames, IMU, FAULT_S))
     assert_survived(run)
-    # Judged over 30 intervals (hil.predictor: 1.5 x the 20 ms gap limit of jitter), 15
-    # of them twice as long: (30 + 15) / 30 = 1.5, the limit (in floating point on either
-    # side of it), 16: beyond it.
-    assert run.daemon.predictor.timing["ImuAccel"].config.intervals == 30
-    detect_s = FAULT_S + 15 * 2 * IMU_PERIOD_S
+    # Each of the last 8 intervals twice as long, and the span of the last 16 more than
+    # 1.5 times what the counter says: 8 stretched intervals reach it (16 + 8 = 1.5 x 16,
+    # in floating point on either side), 9 pass it.
+    assert run.daemon.predictor.timing["ImuAccel"].config.intervals == 8
+    detect_s = FAULT_S + 8 * 2 * IMU_PERIOD_S
     before = [s for s in run.cycles if s.t < detect_s]
     assert before[-1].valid
     first = first_flagged(run, Reason.INPUT_TIMING, FAULT_S)
@@ -182,7 +182,7 @@ def test_wheel_speeds_at_half_rate(runner, clean_frames, window_s, baseline):
     run = run_daemon(runner, stretch(clean_frames, ("WheelSpeeds",), FAULT_S))
     assert_survived(run)
     wheel_period_s = 0.010
-    detect_s = FAULT_S + 8 * 2 * wheel_period_s
+    detect_s = FAULT_S + 8 * 2 * wheel_period_s  # as for the IMU: 8 or 9 stretched
     first = first_flagged(run, Reason.INPUT_TIMING, FAULT_S)
     assert 0 <= first.t - detect_s <= 2 * wheel_period_s + CYCLE_S + EPS
     assert [s for s in run.cycles if s.t < detect_s][-1].valid
@@ -203,10 +203,8 @@ def test_time_stamps_jump_forward(runner, clean_frames, window_s, baseline):
 
     run = run_daemon(runner, list(clean_frames), bus_type=JumpedClockBus, wall_of=jumped_wall)
     assert_survived(run)
-    # Flagged at once; judged over 16 frames (IMU: 30), the jump is in the wheel speeds' span for
-    # 160 ms, and the reason holds a window after that.
-    assert_flags_and_recovers(run, FAULT_S, Reason.INPUT_TIMING, window_s,
-                              recover_after_s=16 * 0.010 + window_s)
+    # Flagged at once (the stamps outran the arrivals), the reason held a window.
+    assert_flags_and_recovers(run, FAULT_S, Reason.INPUT_TIMING, window_s)
     assert run.daemon.predictor.counters.faults == {
         "timing_ImuAccel": 1, "timing_ImuRate": 1, "timing_WheelSpeeds": 1}
     assert_no_frame_lost(run)
