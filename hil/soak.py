@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.errors import HilError
+from hil.jsonsafe import json_safe
 
 WARMUP_S = 60.0  # memory growth is measured from here
 
@@ -216,8 +216,6 @@ def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
 
         result = run_realtime(case, nodes=("plant",), interface="udp_multicast",
                               channel=channel, stop=stop, on_start=on_start)
-    except HilError:
-        raise
     finally:
         polling.set()
         if poller.is_alive():
@@ -230,15 +228,9 @@ def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
     for name, attr in (("daemon.json", "daemon"), ("ecu.json", "ecu")):
         path = out / name
         setattr(report, attr, json.loads(path.read_text()) if path.is_file() else {})
-    (out / "soak.json").write_text(json.dumps(_safe(report.as_dict()), indent=1) + "\n",
+    (out / "soak.json").write_text(json.dumps(json_safe(report.as_dict()), indent=1) + "\n",
                                    encoding="utf-8")
     return report
-
-
-def _safe(obj: Any) -> Any:
-    from hil.jsonsafe import json_safe
-
-    return json_safe(obj)
 
 
 def format_report(r: SoakReport) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import can
 import pytest
 
 from hil.cli import main
@@ -15,3 +16,11 @@ def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, s
         rc = int(exc.code or 0)
     out, err = capsys.readouterr()
     return rc, out, err
+
+
+def drain(bus: can.BusABC, quiet_s: float = 0.2) -> list[can.Message]:
+    """Every frame waiting on ``bus``, until it has been quiet for ``quiet_s``."""
+    got = []
+    while (msg := bus.recv(timeout=quiet_s)) is not None:
+        got.append(msg)
+    return got

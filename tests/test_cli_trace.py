@@ -18,7 +18,7 @@ from hil.pvs.layout import write_pvs_folder
 from hil.trace.compare import compare_traces
 from hil.trace.formats import load_trace, write_trace
 from hil.trace.player import play
-from tests.cli_run import run_cli
+from tests.cli_run import drain, run_cli
 
 CODEC = Codec(load_contract())
 
@@ -98,9 +98,7 @@ def test_replay_sends_the_file_in_its_timing_and_filters(capsys, tmp_path):
         rc, out, err = run_cli(capsys, "replay", str(trace), "--interface", "virtual",
                                "--iface", channel, "--speed", "2", "--quiet",
                                "--json", str(report))
-        got = []
-        while (msg := rx.recv(timeout=0.2)) is not None:
-            got.append(msg)
+        got = drain(rx)
         assert rc == 0, err
         # Every frame, in order, unchanged; at twice the speed (a loose bound: timing
         # figures are the benchmark's, docs/traces.md).
@@ -116,9 +114,7 @@ def test_replay_sends_the_file_in_its_timing_and_filters(capsys, tmp_path):
         rc, _, err = run_cli(capsys, "replay", str(trace), "--interface", "virtual",
                              "--iface", channel, "--only", "ImuRate,0B0", "--quiet")
         assert rc == 0, err
-        got = []
-        while (msg := rx.recv(timeout=0.2)) is not None:
-            got.append(msg)
+        got = drain(rx)
         assert {m.arbitration_id for m in got} == {0x0A1, 0x0B0}
         assert len(got) == sum(m.arbitration_id in (0x0A1, 0x0B0) for m in frames)
     finally:
@@ -136,9 +132,7 @@ def test_replay_inputs_only_drops_recorded_predictions(capsys, tmp_path):
     try:
         rc, out, err = run_cli(capsys, "replay", str(trace), "--interface", "virtual",
                                "--iface", channel, "--inputs-only", "--quiet")
-        got = []
-        while (msg := rx.recv(timeout=0.2)) is not None:
-            got.append(msg)
+        got = drain(rx)
     finally:
         rx.shutdown()
     assert rc == 0, err

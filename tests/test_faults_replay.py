@@ -17,7 +17,7 @@ from hil.faults.bus import FaultBus
 from hil.faults.injector import FaultInjector
 from hil.faults.monitor import FaultMonitor
 from hil.trace.formats import write_trace
-from tests.cli_run import run_cli
+from tests.cli_run import drain, run_cli
 
 CONTRACT = load_contract()
 CODEC = Codec(CONTRACT)
@@ -49,9 +49,7 @@ def test_replay_with_an_injected_fault(capsys, tmp_path):
                                "--iface", channel, "--quiet", "--json", str(report),
                                "--inject", "drop:ImuAccel@0.2+0.1",
                                "--inject", "stick:ImuRate.RateZ_dps=5@0.1+0.05")
-        got = []
-        while (msg := rx.recv(timeout=0.2)) is not None:
-            got.append(msg)
+        got = drain(rx)
     finally:
         rx.shutdown()
     assert rc == 0, err

@@ -143,9 +143,8 @@ class FaultInjector:
                 changes: dict[str, float]) -> can.Message:
         values = dict(decoded.values) | dict.fromkeys(decoded.not_available, math.nan)
         values |= changes
-        out = self.codec.encode(decoded.name, values, counter, timestamp=msg.timestamp,
-                                saturate=True).message
-        return out
+        return self.codec.encode(decoded.name, values, counter, timestamp=msg.timestamp,
+                                 saturate=True).message
 
 
 def _copy(msg: can.Message, data: bytes | None = None) -> can.Message:

@@ -19,9 +19,17 @@ import can
 
 from hil.canbus.codec import Codec, Decoded
 from hil.faults.injector import FaultState
+from sim_ecu.modes import DamperMode
 
-PREVIEW = 2  # DamperStatus.DamperMode
-MODE_NAMES = {0: "passive", 1: "skyhook", 2: "preview", 3: "failsafe", 4: "hardfault"}
+PREVIEW = DamperMode.PREVIEW
+
+
+def mode_name(value: int) -> str:
+    """DamperStatus.DamperMode as the ECU's log spells it (``skyhook``)."""
+    try:
+        return DamperMode(value).name.lower().replace("_", "")
+    except ValueError:
+        return str(value)
 
 
 @dataclass(frozen=True)
@@ -109,7 +117,7 @@ class FaultMonitor(can.Listener):
                 detected, reasons = hit[0] - first, hit[1][1]
             fell = _first(modes, first, lambda m: m != PREVIEW)
             if fell is not None and mode_before == PREVIEW and fell[0] <= until:
-                fallback, ecu_mode = fell[0] - first, MODE_NAMES.get(fell[1], str(fell[1]))
+                fallback, ecu_mode = fell[0] - first, mode_name(fell[1])
         if last is not None and detected is not None:
             back = _first(status, first + detected, lambda v: v[0])
             if back is not None:
@@ -121,7 +129,7 @@ class FaultMonitor(can.Listener):
         return FaultOutcome(
             state.spec.text, state.frames, first, last,
             None if before is None else before[0], detected, tuple(reasons or ()),
-            None if mode_before is None else MODE_NAMES.get(mode_before, str(mode_before)),
+            None if mode_before is None else mode_name(mode_before),
             fallback, ecu_mode, recovered, ecu_back)
 
 

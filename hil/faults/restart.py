@@ -30,8 +30,7 @@ from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
 from hil.canbus.factory import kernel_filters, make_bus
 from hil.errors import HilError
-
-MODES = {0: "passive", 1: "skyhook", 2: "preview", 3: "failsafe", 4: "hardfault"}
+from hil.faults.monitor import PREVIEW, mode_name
 
 
 @dataclass
@@ -76,9 +75,9 @@ def _steady_preview(watch: Watch, after: float, hold_s: float, timeout_s: float)
     while time.monotonic() < deadline:
         with watch.lock:
             modes = [(t, m) for t, m in watch.modes if t > after]
-        if modes and modes[-1][1] == 2:
-            since = next(t for t, m in reversed(modes) if m != 2) if any(
-                m != 2 for _, m in modes) else modes[0][0]
+        if modes and modes[-1][1] == PREVIEW:
+            since = next(t for t, m in reversed(modes) if m != PREVIEW) if any(
+                m != PREVIEW for _, m in modes) else modes[0][0]
             if time.monotonic() - since >= hold_s:
                 return
         time.sleep(0.05)
@@ -136,9 +135,9 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
         again = _hil(run_args, out_dir / "daemon-2.log")
         t_up = watch.wait("status", t_restart, lambda v: True, start_timeout_s)
         t_back = watch.wait("status", t_up, lambda v: v, 30.0)
-        t_left = watch.first("mode", t_kill, lambda m: m != 2)
+        t_left = watch.first("mode", t_kill, lambda m: m != PREVIEW)
         mode_left = next((m for t, m in watch.modes if t == t_left), None)
-        t_preview = watch.wait("mode", t_back, lambda m: m == 2, 10.0)
+        t_preview = watch.wait("mode", t_back, lambda m: m == PREVIEW, 10.0)
         with watch.lock:
             last_before = max((t for t, _ in watch.status if t <= t_kill), default=t_kill)
     finally:
@@ -159,7 +158,7 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
         "first_frame_to_valid_s": t_back - t_up,
         "valid_gap_s": t_back - last_before,
         "ecu_left_preview_after_s": None if t_left is None else t_left - last_before,
-        "ecu_mode_in_gap": MODES.get(mode_left) if mode_left is not None else None,
+        "ecu_mode_in_gap": mode_name(mode_left) if mode_left is not None else None,
         "ecu_preview_again_after_valid_s": t_preview - t_back,
         "kill_to_restart_s": t_restart - t_kill,
     }

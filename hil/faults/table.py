@@ -98,12 +98,11 @@ def run_table(*, at_s: float = 1.0, duration_s: float = 4.0, only: str | None = 
         # message change the same frames).
         by_id: dict[int, int] = {}
         for spec in specs:
-            frames = run.injected.get(spec.text, 0)
-            by_id[spec.frame_id] = max(by_id.get(spec.frame_id, 0), frames)
-        merged["frames"] = sum(by_id.values())
+            by_id[spec.frame_id] = max(by_id.get(spec.frame_id, 0),
+                                       run.injected.get(spec.text, 0))
         d = run.daemon or {}
         rows.append(FaultRow(
-            name, tuple(f.format(t=at_s) for f in faults), merged["frames"],
+            name, tuple(f.format(t=at_s) for f in faults), sum(by_id.values()),
             _ms(merged["detected"]), merged["reasons"], _ms(merged["fallback"]),
             merged["mode"], _ms(merged["recovered"]), _ms(merged["ecu_recovered"]),
             int(d.get("missed_deadlines", 0)), dict(d.get("input_faults", {})),
@@ -112,25 +111,22 @@ def run_table(*, at_s: float = 1.0, duration_s: float = 4.0, only: str | None = 
 
 
 def _merge(outcomes):  # type: ignore[no-untyped-def]
-    """One case's faults as one: the earliest flag and fallback, the latest recovery."""
-    def first(values):  # type: ignore[no-untyped-def]
-        values = [v for v in values if v is not None]
-        return min(values) if values else None
+    """One case's faults as one: the earliest flag and fallback, the latest recovery (None
+    when one of them never came back)."""
+    def last(values):  # type: ignore[no-untyped-def]
+        return None if not values or None in values else max(values)
 
     flagged = [o for o in outcomes if o.detected_after_s is not None]
     earliest = min(flagged, key=lambda o: o.detected_after_s) if flagged else None
     fell = [o for o in outcomes if o.ecu_fallback_after_s is not None]
     fell_first = min(fell, key=lambda o: o.ecu_fallback_after_s) if fell else None
-    recovered = [o.recovered_after_s for o in outcomes]
-    ecu_back = [o.ecu_recovered_after_s for o in outcomes]
     return {
-        "frames": sum(o.frames for o in outcomes),
         "detected": earliest.detected_after_s if earliest else None,
         "reasons": earliest.reasons if earliest else (),
         "fallback": fell_first.ecu_fallback_after_s if fell_first else None,
         "mode": fell_first.ecu_mode if fell_first else None,
-        "recovered": None if None in recovered and flagged else first(recovered),
-        "ecu_recovered": None if None in ecu_back and fell else first(ecu_back),
+        "recovered": last([o.recovered_after_s for o in flagged]),
+        "ecu_recovered": last([o.ecu_recovered_after_s for o in fell]),
     }
 
 
