@@ -53,12 +53,16 @@ def _recv(bus: can.BusABC) -> can.Message:
 
 
 def test_cansend_frames_are_decoded_by_our_codec(bus, vcan_channel, contract, codec):
+    # The receiver's clock is injected, one millisecond a frame: a cansend takes longer
+    # than the counter's wrap in the emulated VM, after which the receiver would rightly
+    # start its counter check afresh and take the repeat below as a first frame.
     receiver = FrameReceiver(codec)
+    clock_s = iter(i * 1e-3 for i in range(10_000))
     for v in e2e_vectors(contract):
         _cansend(vcan_channel, f"{v.frame_id:03X}#{v.data.hex().upper()}")
         msg = _recv(bus)
         assert msg.timestamp > 1e9  # a kernel (realtime) timestamp, not zero
-        result = receiver.receive(msg, now_s=time.monotonic())
+        result = receiver.receive(msg, now_s=next(clock_s))
         assert isinstance(result, Decoded), result
         assert result.name == v.name and result.counter == v.counter
         for name, value in v.values.items():
@@ -78,7 +82,7 @@ def test_cansend_frames_are_decoded_by_our_codec(bus, vcan_channel, contract, co
     }
     for frame, kind in bad.items():
         _cansend(vcan_channel, frame)
-        result = receiver.receive(_recv(bus), now_s=time.monotonic())
+        result = receiver.receive(_recv(bus), now_s=next(clock_s))
         assert isinstance(result, Rejected) and result.kind is kind, (frame, result)
     assert sum(receiver.rejects.values()) == len(bad)
 
@@ -150,8 +154,11 @@ def test_a_burst_larger_than_the_default_buffer_is_not_lost(vcan_channel, contra
                                             "RateZ_dps": (i % 1000) * 0.5}).message)
         receiver = FrameReceiver(codec)
         statuses = []
+        cycle_s = codec.contract.messages["ImuRate"].cycle_time_s
         while (msg := rx.recv(timeout=5.0)) is not None:
-            result = receiver.receive(msg, now_s=time.monotonic())
+            # One cycle a frame on the receiver's clock: a pause of the emulated VM longer
+            # than the counter's wrap would otherwise restart the counter check.
+            result = receiver.receive(msg, now_s=len(statuses) * cycle_s)
             assert isinstance(result, Decoded), result
             statuses.append(result.e2e_status)
         assert len(statuses) == n
