@@ -33,7 +33,6 @@ import random
 import re
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -43,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.child import hil_argv, hil_env
 from hil.errors import HilError
 from hil.jsonsafe import json_safe
 
@@ -64,6 +64,7 @@ class DemoConfig:
     compare: bool = True  # passive and skyhook in lockstep beside it
     out_dir: Path = Path("runs/demo")
     status_every_s: float = 0.5
+    start_timeout_s: float = 60.0  # for hil run and hil ecu to come up (imports, model load)
 
 
 @dataclass
@@ -263,8 +264,8 @@ class _Node:
     def __init__(self, name: str, argv: list[str], log_path: Path, env: dict[str, str]) -> None:
         self.name, self.log_path = name, log_path
         self._log = log_path.open("w", encoding="utf-8")
-        self.proc = subprocess.Popen([sys.executable, "-m", "hil", *argv], stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=env,
+        self.proc = subprocess.Popen(hil_argv(*argv), stdout=self._log,
+                                     stderr=subprocess.STDOUT, env=hil_env(env),
                                      stdin=subprocess.DEVNULL)
 
     def text(self) -> str:
@@ -280,6 +281,9 @@ class _Node:
                 break
             time.sleep(0.1)
         tail = self.text().strip().splitlines()[-1:] or ["(no output)"]
+        if self.proc.poll() is None:
+            raise HilError(f"hil {self.name} did not start within {timeout_s:g} s "
+                           f"({self.log_path}; a slow machine: --start-timeout): {tail[0]}")
         raise HilError(f"hil {self.name} did not start ({self.log_path}): {tail[0]}")
 
     def stop(self, timeout_s: float = 30.0) -> None:
@@ -333,12 +337,12 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
     api_url = None
     try:
         if config.api_port is not None:
-            m = daemon.wait_for(r"API and dashboard on (http://\S+/)", 60)
+            m = daemon.wait_for(r"API and dashboard on (http://\S+/)", config.start_timeout_s)
             api_url = m.group(1)
             say(f"dashboard: {api_url}  (API docs at {api_url}docs)")
         else:
-            daemon.wait_for(r"hil run: t=", 60)
-        ecu.wait_for(r"hil ecu: ", 60)
+            daemon.wait_for(r"hil run: t=", config.start_timeout_s)
+        ecu.wait_for(r"hil ecu: ", config.start_timeout_s)
         say(f"daemon and ECU running as processes on {config.interface} {channel} "
             f"(logs in {out})")
 

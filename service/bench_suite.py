@@ -16,7 +16,6 @@ import json
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.child import hil_argv, hil_env
 from service.bench import bench_cwt
 
 SEED_CWT_S = 0.03e-3
@@ -155,8 +155,8 @@ def bench_daemon_subprocess(case: str, duration_s: float) -> dict[str, Any]:
     """``hil bench daemon``/``ingest`` in a child process (its peak memory its own)."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "r.json"
-        proc = subprocess.run([sys.executable, "-m", "hil", "bench", case, "--duration",
-                               f"{duration_s:g}s", "--json", str(out)],
+        proc = subprocess.run(hil_argv("bench", case, "--duration", f"{duration_s:g}s",
+                                       "--json", str(out)), env=hil_env(),
                               capture_output=True, text=True, timeout=duration_s * 5 + 120)
         if proc.returncode != 0:
             raise RuntimeError(f"hil bench {case} failed: {proc.stderr.strip()[-300:]}")

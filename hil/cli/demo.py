@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="skip the passive and skyhook runs of the same drive")
     p.add_argument("--out", type=Path, default=Path("runs/demo"),
                    help="where demo.json and demo.html go (default: runs/demo)")
+    p.add_argument("--start-timeout", type=positive_seconds, default=60.0, metavar="SECONDS",
+                   help="how long the daemon and the ECU processes may take to start "
+                   "(default: 60 s; more on a slow or emulated machine)")
     bus = p.add_argument_group("the bus demo (--bus-only)")
     bus.add_argument("--bus-only", action="store_true",
                      help="only the sensor nodes, a fault injector and an E2E receiver (on "
@@ -71,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
                         # No channel given: the demo draws a fresh one (a multicast group).
                         interface=interface, channel=channel if args.channel else None,
                         api_port=None if args.no_api or not args.api_port else args.api_port,
-                        compare=not args.no_compare, out_dir=args.out)
+                        compare=not args.no_compare, out_dir=args.out,
+                        start_timeout_s=args.start_timeout)
     tty = sys.stderr.isatty()
 
     def say(line: str) -> None:

@@ -13,11 +13,9 @@ came back).
 
 from __future__ import annotations
 
-import os
 import random
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -85,9 +83,10 @@ def _steady_preview(watch: Watch, after: float, hold_s: float, timeout_s: float)
 
 
 def _hil(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, "-m", "hil", *argv], stdout=log.open("wb"),
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            env=dict(os.environ))
+    from hil.child import hil_argv, hil_env
+
+    return subprocess.Popen(hil_argv(*argv), stdout=log.open("wb"),
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=hil_env())
 
 
 def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),

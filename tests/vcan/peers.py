@@ -26,7 +26,8 @@ class Candump:
                                      text=True, bufsize=1)
         self.lines: queue.Queue[str] = queue.Queue()
         self.seen: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
+        self._pump_thread = threading.Thread(target=self._pump, daemon=True)
+        self._pump_thread.start()
 
     def _pump(self) -> None:
         assert self.proc.stdout is not None
@@ -57,6 +58,15 @@ class Candump:
     def stop(self) -> None:
         self.proc.terminate()
         self.proc.wait(timeout=10)
+
+    def stop_and_collect(self) -> list[str]:
+        """Stop candump and return every line it printed, those waited for included."""
+        self.stop()
+        self._pump_thread.join(timeout=10)
+        rest = []
+        while not self.lines.empty():
+            rest.append(self.lines.get_nowait())
+        return self.seen + rest
 
 
 def sync_marker(tag: int) -> can.Message:
