@@ -9,6 +9,7 @@ import pytest
 
 from hil.canbus import kernel_filters, make_bus
 from hil.errors import BusOpenError
+from tests.cli_run import drain as cli_drain
 
 
 def _host_has_socketcan() -> bool:
@@ -108,3 +109,20 @@ def test_udp_multicast_stays_on_this_host_and_takes_a_burst():
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_udp_multicast_groups_do_not_hear_each_other():
+    """python-can binds every group's socket to the same port on any address, where Linux by
+    default delivers the datagrams of every group any socket of the host joined: two demos
+    (or a test beside a running daemon) on different groups crossed their traffic."""
+    a_tx, a_rx = make_bus("udp_multicast", "239.74.250.21"), make_bus("udp_multicast",
+                                                                       "239.74.250.21")
+    b_rx = make_bus("udp_multicast", "239.74.250.22")
+    try:
+        for k in range(10):
+            a_tx.send(can.Message(arbitration_id=0x100 + k, is_extended_id=False))
+        assert [m.arbitration_id for m in cli_drain(a_rx)] == [0x100 + k for k in range(10)]
+        assert cli_drain(b_rx, quiet_s=0.3) == []
+    finally:
+        for bus in (a_tx, a_rx, b_rx):
+            bus.shutdown()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import socket
+import sys
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -20,6 +21,8 @@ DEFAULT_CHANNEL = "vcan0"
 # their overhead); the kernel default holds only a few hundred frames.
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux value; Python does not export it
+_IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux values, likewise
+_IPV6_MULTICAST_ALL = getattr(socket, "IPV6_MULTICAST_ALL", 29)
 
 
 def kernel_filters(contract: BusContract, names: Iterable[str]) -> list[dict[str, Any]]:
@@ -67,8 +70,9 @@ def make_bus(
     if interface == "socketcan":
         _enlarge_rcvbuf(getattr(bus, "socket", None), rcvbuf_bytes)
     elif interface == "udp_multicast":  # its UDP socket (python-can keeps it private)
-        _enlarge_rcvbuf(getattr(getattr(bus, "_multicast", None), "_socket", None),
-                        rcvbuf_bytes)
+        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+        _enlarge_rcvbuf(sock, rcvbuf_bytes)
+        _only_own_group(sock)
     if send_only and interface == "virtual":
         _discard_received(bus)
     return bus
@@ -120,6 +124,19 @@ def _enlarge_rcvbuf(sock: socket.socket | None, rcvbuf_bytes: int) -> None:
     except OSError:
         with contextlib.suppress(OSError):  # capped at rmem_max; better than the default
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+
+
+def _only_own_group(sock: socket.socket | None) -> None:
+    """python-can binds each group's socket to one port on any address, where Linux delivers
+    the datagrams of every group that any socket of the host joined (IP_MULTICAST_ALL, on by
+    default): buses on two groups would hear each other. Off, a socket gets its own group's."""
+    if sock is None or not sys.platform.startswith("linux"):
+        return
+    if sock.family == socket.AF_INET:
+        sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
+    elif sock.family == socket.AF_INET6:
+        with contextlib.suppress(OSError):  # IPV6_MULTICAST_ALL: Linux 4.20 and later
+            sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_MULTICAST_ALL, 0)
 
 
 def receive_buffer_bytes(bus: can.BusABC) -> int | None:
