@@ -8,7 +8,7 @@ creates ``vcan0`` and runs ``pytest tests/vcan -m vcan`` with ``HIL_REQUIRE_VCAN
 missing interface or tool fails instead of skipping. Results come back through a writable
 folder (``--out``): the JUnit XML and a timing file.
 
-    scripts/vcan_vm.py [--out DIR] [--kernel /boot/vmlinuz-X] [--timeout 1800] [-- PYTEST_ARGS]
+    scripts/vcan_vm.py [--out DIR] [--kernel /boot/vmlinuz-X] [--timeout 2700] [-- PYTEST_ARGS]
 
 Needs (scripts/setup.sh --vm installs them): qemu-system-x86, a kernel image with its modules
 (linux-image-amd64), busybox-static, can-utils, iproute2, kmod, and virtme-ng in the venv.
@@ -66,7 +66,7 @@ def main() -> int:
     parser.add_argument("--kernel", type=Path, default=None)
     parser.add_argument("--memory", default="2G")
     parser.add_argument("--cpus", default="2")
-    parser.add_argument("--timeout", type=float, default=1800.0,
+    parser.add_argument("--timeout", type=float, default=2700.0,
                         help="seconds for the whole VM run")
     parser.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
     args = parser.parse_args()

@@ -3,8 +3,8 @@ or removed flag, subcommand or choice fails here, not in a reader's terminal.
 
 Command lines in code blocks (joined across ``\\`` continuations) are parsed whole; a
 synopsis (``[--side left|right]``) and a command named in the prose (```hil replay
---only```) must name a real subcommand and only its real flags. Parsed, not run: running
-them all would take the training runs and the drives they name."""
+--only```) must name a real subcommand and only its real flags. The command lines are also
+run, each one: tests/test_docs_run.py."""
 
 from __future__ import annotations
 

@@ -156,6 +156,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         if faulting:
             session.start()
+            if (line := session.endpoint_line()) is not None:
+                print(f"hil replay: {line}", file=sys.stderr, flush=True)
         with node_session("hil.replay", "hil replay") as stop:
             player = Player(bus, lambda: read_trace(args.trace), clock, window,
                             spin_s=max(args.spin_us, 0.0) * 1e-6, progress=progress)

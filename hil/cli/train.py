@@ -14,7 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "epoch and model.pt + model.json (the model card) for the best validation loss into "
         "the config's out folder. CPU by default, CUDA when present; for several processes "
         "or GPUs run it under torchrun (DistributedDataParallel, gloo on CPU).",
-        epilog="Example: hil dataset --out data/train && hil train configs/pigcnn-cpu.toml",
+        epilog="Examples: hil dataset --out data/train && hil train configs/pigcnn-cpu.toml | "
+        "hil train configs/pigcnn.toml --epochs 1 --samples 512 --val-samples 512 --out "
+        "runs/check",
     )
     p.add_argument("config", metavar="CONFIG", help="training config (TOML)")
     p.add_argument("--resume", action="store_true",
@@ -24,6 +26,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stop after N epochs of this call (resume later with --resume)")
     p.add_argument("--out", default=None, metavar="DIR", help="override the output folder")
     p.add_argument("--dataset", default=None, metavar="DIR", help="override the dataset")
+    p.add_argument("--samples", type=int, default=None, metavar="N",
+                   help="override train_samples_per_epoch (e.g. 512 with --epochs 1: a "
+                   "minute's check that a config trains end to end)")
+    p.add_argument("--val-samples", type=int, default=None, metavar="N",
+                   help="override val_samples")
     p.set_defaults(func=run)
 
 
@@ -32,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from hil.errors import HilError
     from hil.model.train import load_train_config, train
 
     config = load_train_config(args.config)
@@ -39,6 +47,12 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, out=args.out)
     if args.dataset:
         config = dataclasses.replace(config, dataset=args.dataset)
+    for name, value, field in (("--samples", args.samples, "train_samples_per_epoch"),
+                               ("--val-samples", args.val_samples, "val_samples")):
+        if value is not None:
+            if value < 1:
+                raise HilError(f"{name} must be at least 1, got {value}")
+            config = dataclasses.replace(config, **{field: value})
     if args.epochs:
         config = dataclasses.replace(config, optim=dataclasses.replace(config.optim,
                                                                       epochs=args.epochs))

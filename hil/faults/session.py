@@ -5,7 +5,6 @@ for the :class:`~hil.faults.monitor.FaultMonitor`, and optionally the fault endp
 
 from __future__ import annotations
 
-import logging
 import os
 
 import can
@@ -18,8 +17,6 @@ from hil.faults.bus import FaultBus
 from hil.faults.injector import FaultInjector
 from hil.faults.monitor import FaultMonitor, FaultOutcome
 from hil.faults.spec import FaultSpec
-
-log = logging.getLogger("hil.faults")
 
 
 class FaultSession:
@@ -49,8 +46,13 @@ class FaultSession:
         self._notifier = can.Notifier(self._watch, [self.monitor], timeout=0.1)
         if self.server is not None:
             self.server.start()
-            log.info("fault endpoint on http://127.0.0.1:%d/faults%s", self.server.bound_port,
-                     "" if self._token else " (POST refused: no HIL_API_TOKEN)")
+
+    def endpoint_line(self) -> str | None:
+        """Where the fault endpoint listens (once started), for the user; None: none."""
+        if self.server is None:
+            return None
+        return (f"fault endpoint on http://127.0.0.1:{self.server.bound_port}/faults"
+                + ("" if self._token else " (POST refused: no HIL_API_TOKEN)"))
 
     def stop(self) -> None:
         if self.server is not None:

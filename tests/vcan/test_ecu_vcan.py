@@ -15,10 +15,11 @@ there, measured by :func:`time_scale`:
   scaled time;
 * the closed loop runs at the plant's own pace with generous input timeouts for the daemon
   and the ECU, and asserts that the loop closes (valid predictions reach the ECU, which
-  previews), not the rates, which are only printed. That takes 8-13 minutes in the VM, more
-  than the suite's time limit allows beside the rest, so scripts/vcan_vm.py leaves it out
+  previews), not the rates, which are only printed. That takes 8-13 minutes in the VM, beside
+  the 11 of tests/vcan/test_demo_vcan.py (the same three kinds of node, as ``hil demo`` runs
+  them, asserted on candump's counts), so scripts/vcan_vm.py leaves it out
   (marker ``vcan_slow``) unless asked (``HIL_VCAN_LOOP=1 scripts/vcan_vm.py --timeout
-  2400``); on a host with its own SocketCAN it always runs.
+  3600``); on a host with its own SocketCAN it always runs.
 """
 
 from __future__ import annotations
