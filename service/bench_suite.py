@@ -43,6 +43,7 @@ class SuiteConfig:
     inference_calls: int = 300
     cwt_cycles: int = 500
     batch: int = 64
+    device: str = "auto"  # the accelerator section: "auto" (CUDA if present), "none", a device
 
 
 def _percentiles(times_s: list[float]) -> dict[str, float]:
@@ -181,7 +182,7 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
     out["ingest"] = _daemon_brief(bench_daemon_subprocess("ingest", config.daemon_s))
     say(f"offline: a {config.drive_s:g} s drive end to end")
     out["offline"] = bench_offline(config.drive_s, say)
-    out["gpu"] = _gpu_note()
+    out["gpu"] = _accelerator(config, say)
     return out
 
 
@@ -195,16 +196,25 @@ def _daemon_brief(r: dict[str, Any]) -> dict[str, Any]:
                             for k in ("p50_s", "p99_s", "max_s")}}
 
 
-def _gpu_note() -> dict[str, Any]:
-    try:
-        import torch
+def _accelerator(config: SuiteConfig, say: Callable[[str], None]) -> dict[str, Any]:
+    """The same CWT and inference on an accelerator (service/bench_device.py), or why not."""
+    device = config.device
+    if device == "none":
+        return {"available": False, "note": "accelerator section skipped (--device none)"}
+    if device == "auto":
+        try:
+            import torch
 
-        if torch.cuda.is_available():
-            return {"available": True, "name": torch.cuda.get_device_name(0),
-                    "note": "a GPU is present; this suite does not yet time it"}
-    except Exception:  # a broken CUDA install is no reason to fail the CPU suite
-        pass
-    return {"available": False, "note": "no GPU on this machine: CPU figures only"}
+            cuda = torch.cuda.is_available()
+        except Exception:  # a broken CUDA install is no reason to fail the CPU suite
+            cuda = False
+        if not cuda:
+            return {"available": False, "note": "no GPU on this machine: CPU figures only"}
+        device = "cuda"
+    from service.bench_device import bench_device
+
+    say(f"accelerator: the CWT and the model on {device}")
+    return bench_device(device, config.inference_calls, config.batch)
 
 
 def _ms(s: float | None) -> str:
@@ -271,14 +281,48 @@ def markdown(r: dict[str, Any], command: str) -> str:
     rows.append(("Weights (PyTorch state dict)", f"{m['weights_bytes'] / 1e6:.2f} MB",
                  f"seed about {SEED_WEIGHTS_BYTES / 1e6:.0f} MB",
                  _ratio(SEED_WEIGHTS_BYTES, m["weights_bytes"])))
+    rows += _accelerator_rows(r["gpu"], c, inf)
     lines = ["| measure | ours | anchor | anchor ÷ ours |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c_} | {d_} |" for a, b, c_, d_ in rows]
     mach = r["machine"]
+    gpu = r["gpu"]
+    where = gpu["note"] if not gpu["available"] else f"Accelerator: {gpu['name']}"
     head = (f"Measured with `{command}` on {mach['platform']}, Python {mach['python']}, "
-            f"{mach['cpus']} CPUs. {r['gpu']['note']}. Ratios above 1: ours is faster or "
+            f"{mach['cpus']} CPUs. {where}. Ratios above 1: ours is faster or "
             "smaller than the anchor. The daemon figures are the process pinned to one core "
             "with its traffic generator (docs/daemon.md).")
     return head + "\n\n" + "\n".join(lines) + "\n"
+
+
+def _accelerator_rows(g: dict[str, Any], c: dict[str, Any], inf: dict[str, Any]
+                     ) -> list[tuple[str, str, str, str]]:
+    if not g.get("available"):
+        return []
+    on = f"on {g['device']}"
+    cwt, gi = g["cwt"]["per_window"], g["inference"]
+    rows = [(f"CWT of a whole window {on} (float32, copies included) p50",
+             _ms(cwt["p50_s"]), f"seed's CWT on a {SEED_GPU} {_ms(SEED_CWT_S)}",
+             _ratio(SEED_CWT_S, cwt["p50_s"])),
+            ("", "", f"pywt.cwt fft of the window {_ms(c['pywt_cwt_fft_per_window_s'])}",
+             _ratio(c["pywt_cwt_fft_per_window_s"], cwt["p50_s"])),
+            (f"CWT {on}: max relative difference vs the CPU's float64",
+             f"{g['cwt']['max_rel_diff_vs_cpu']:.1e}", "—", "—"),
+            (f"Inference, batch 1, PyTorch eager {on} p50", _ms(gi["torch_eager"]["p50_s"]),
+             f"seed's CNN on a {SEED_GPU} {_ms(SEED_CNN_S)}",
+             _ratio(SEED_CNN_S, gi["torch_eager"]["p50_s"])),
+            ("", "", f"PyTorch eager on 1 CPU thread {_ms(inf['torch_eager']['p50_s'])}",
+             _ratio(inf["torch_eager"]["p50_s"], gi["torch_eager"]["p50_s"]))]
+    if gi["onnxruntime"].get("available"):
+        rows.append((f"Inference, batch 1, ONNX Runtime {on} p50",
+                     _ms(gi["onnxruntime"]["p50_s"]),
+                     f"seed's CNN on a {SEED_GPU} {_ms(SEED_CNN_S)}",
+                     _ratio(SEED_CNN_S, gi["onnxruntime"]["p50_s"])))
+    bw = gi["batch_windows_per_s"]["torch_eager"]
+    cpu_bw = inf["batch_windows_per_s"]["torch_eager"]
+    rows.append((f"Batch {gi['batch']}, PyTorch eager {on}", f"{bw:.0f} windows/s",
+                 f"PyTorch eager on {inf['cores']} CPU cores {cpu_bw:.0f} windows/s",
+                 _ratio(1 / cpu_bw, 1 / bw)))
+    return rows
 
 
 def page(table: str) -> str:
@@ -288,5 +332,8 @@ def page(table: str) -> str:
             "page. Each line is one measurement on this machine against its anchor. The seed's "
             "figures are for a laptop GPU and this is a CPU without one: the ratio says how far "
             "a CPU daemon is from them, not which is better. Per-stage detail, the targets and "
-            "where the time goes are in docs/daemon.md; the swap benchmark in docs/api.md.\n\n"
+            "where the time goes are in docs/daemon.md; the swap benchmark in docs/api.md. Where "
+            "torch sees a GPU (or with --device), an accelerator section times the daemon's "
+            "own CWT operator and the model on it (service/bench_device.py); no GPU has run "
+            "it yet.\n\n"
             + table)

@@ -3,6 +3,7 @@ the figures are the benchmark's, not asserted)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -19,9 +20,12 @@ def test_the_suite_measures_every_line_and_writes_json_and_markdown(tmp_path, mo
 
     small = suite.SuiteConfig(daemon_s=3.0, drive_s=8.0, inference_calls=30, cwt_cycles=40,
                               batch=8)
-    monkeypatch.setattr(suite, "SuiteConfig", lambda **_: small)
+    monkeypatch.setattr(suite, "SuiteConfig",
+                        lambda **kw: dataclasses.replace(small, device=kw["device"]))
     md, js = tmp_path / "benchmarks.md", tmp_path / "suite.json"
-    assert main(["bench", "suite", "--markdown", str(md), "--json", str(js)]) == 0
+    # --device cpu: the accelerator section's code, on the CPU (no GPU here)
+    assert main(["bench", "suite", "--markdown", str(md), "--json", str(js),
+                 "--device", "cpu"]) == 0
     r = json.loads(js.read_text())
     assert r["config"]["daemon_s"] == 3.0
     assert r["cwt"]["incremental_per_cycle_s"] > 0 and r["cwt"]["max_rel_diff_vs_offline"] < 1e-3
@@ -41,5 +45,23 @@ def test_the_suite_measures_every_line_and_writes_json_and_markdown(tmp_path, mo
                    "PyTorch eager", "seed's CNN", "seed's prediction", "seed 0.10 M",
                    "Offline evaluation throughput", "peak resident memory"):
         assert anchor in page, anchor
+    assert r["gpu"]["available"] and r["gpu"]["device"] == "cpu"
+    for row in ("CWT of a whole window on cpu", "Inference, batch 1, PyTorch eager on cpu",
+                "Batch 8, PyTorch eager on cpu", "Accelerator: cpu (torch "):
+        assert row in page, row
     assert page.startswith("# Benchmarks") and "`hil bench suite" in page
     assert "| measure | ours | anchor | anchor ÷ ours |" in capsys.readouterr().out
+
+
+def test_the_accelerator_section_says_why_it_is_absent():
+    import torch
+
+    import service.bench_suite as suite
+
+    skipped = suite._accelerator(suite.SuiteConfig(device="none"), print)
+    assert skipped == {"available": False, "note": "accelerator section skipped (--device none)"}
+    auto = suite._accelerator(suite.SuiteConfig(device="auto"), print)
+    if not torch.cuda.is_available():
+        assert auto == {"available": False, "note": "no GPU on this machine: CPU figures only"}
+    else:
+        assert auto["available"] and auto["device"] == "cuda"

@@ -65,6 +65,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(default: 10, as hil run; 0: equal)")
     p.add_argument("--drive", type=positive_seconds, default=915.0,
                    help="'suite': the offline drive's length (default: 915s, PVS 9's)")
+    p.add_argument("--device", default="auto", metavar="DEVICE",
+                   help="'suite': the torch device of its accelerator section: auto (CUDA "
+                   "when present, else none), none, or a device such as cuda:1 (cpu runs the "
+                   "section's code on the CPU)")
     p.add_argument("--markdown", metavar="FILE", default="docs/benchmarks.md",
                    help="'suite': the Markdown page to write (default: docs/benchmarks.md)")
     p.add_argument("--only", metavar="NAME", default=None,
@@ -135,7 +139,7 @@ def _suite(args: argparse.Namespace) -> int:
     from hil.jsonsafe import json_safe
     from service.bench_suite import SuiteConfig, markdown, page, run_suite
 
-    config = SuiteConfig(daemon_s=args.duration, drive_s=args.drive)
+    config = SuiteConfig(daemon_s=args.duration, drive_s=args.drive, device=args.device)
     command = "hil bench suite" + "".join(
         f" {shlex.quote(a)}" for a in sys.argv[3:]) if sys.argv[1:3] == ["bench", "suite"] \
         else "hil bench suite"
