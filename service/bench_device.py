@@ -44,11 +44,13 @@ def bench_device_cwt(device: str, calls: int) -> dict[str, Any]:
 
     from hil.model.bundled import default_model_card
     from hil.model.card import read_card
-    from hil.model.features import FeatureConfig, _column_operator, power_columns
+    from hil.model.features import FeatureConfig, kernel_matrix, power_columns
 
     cfg = FeatureConfig.from_dict(read_card(default_model_card())["features"])
-    matrix, weights = _column_operator(cfg)
-    length, n_scales = matrix.shape[0], weights.shape[0]
+    kernels = kernel_matrix(cfg)  # (longest kernel, S) complex
+    matrix = np.concatenate([kernels.real, kernels.imag], axis=1)
+    weights = cfg.cwt.scale_weights()
+    length, n_scales = kernels.shape
     n = (cfg.n_columns - 1) * cfg.column_step + 1  # consecutive columns spanning the window
     rng = np.random.default_rng(0)
     recent = rng.normal(size=(3, n + length - 1))
