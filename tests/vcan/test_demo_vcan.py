@@ -52,8 +52,9 @@ def test_demo_on_vcan0_runs_plant_daemon_and_ecu_as_socketcan_nodes(vcan_channel
           f"{daemon['frames_sent']}, stored {daemon['frames_stored']}; ECU: modes "
           f"{ecu['mode_cycles']}, sent {ecu['frames_sent']}; plant late "
           f"{report['plant_late_cycles']} of {report['plant_cycles']}; candump {dict(seen)}")
-    # Under the VM's emulation the plant runs slower than real time, so the daemon may rightly
-    # judge its streams too slow (ReasonInputTiming) and predict nothing valid: not required.
+    # Under the VM's emulation the plant runs slower than real time, so the daemon rightly
+    # judges its streams stale or slow and never fills a window (one run: 3,650 cycles, all
+    # WarmingUp, 3,497 StaleInput, 177 InputTiming): valid predictions are not required.
     assert daemon["cycles"] > 0 and daemon["bus"]["errors"] == {}
     assert sum(ecu["mode_cycles"].values()) == ecu["cycles"] > 0
     assert ecu["bus"]["errors"] == {}
