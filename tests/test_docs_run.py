@@ -106,12 +106,12 @@ def call(fn: Callable[[Path, dict[str, int]], None]) -> Step:
 DAEMON_UP = r"hil run: t="
 ECU_UP = r"hil ecu: "
 RECORD_UP = r"hil record: "
-TRAIN_SHORT = ("--epochs 1 --samples 256 --val-samples 256",)
+TRAIN_SHORT = "--epochs 1 --samples 256 --val-samples 256"
 EVAL_SHORT = " --tracks track_b --speeds 60 --masses 5500 --duration-s 12"
 
 
 def train(doc: str, config: str) -> Step:
-    return short(doc, (config, config + " " + TRAIN_SHORT[0]),
+    return short(doc, (config, config + " " + TRAIN_SHORT),
                  files=(f"{_train_out(config)}/model.json",))
 
 
@@ -187,7 +187,7 @@ WORKFLOWS: dict[str, list[Step]] = {
               ("--plots eval-plots", "--plots eval-plots" + EVAL_SHORT)),
         train("hil train configs/baseline-bilstm.toml", "configs/baseline-bilstm.toml"),
         train("hil train configs/ablation-m0.toml", "configs/ablation-m0.toml"),
-        ours("hil train configs/ablation-full.toml " + TRAIN_SHORT[0],
+        ours("hil train configs/ablation-full.toml " + TRAIN_SHORT,
              files=("runs/ablation-full/model.json",)),
         short("hil eval --model M0=runs/ablation-m0/model.json "
               "--model full=runs/ablation-full/model.json",
@@ -197,8 +197,8 @@ WORKFLOWS: dict[str, list[Step]] = {
         train("hil train configs/pigcnn.toml", "configs/pigcnn.toml"),
         train("hil train configs/baseline-cnn1d.toml", "configs/baseline-cnn1d.toml"),
         train("hil train configs/choice-window64.toml", "configs/choice-window64.toml"),
-        ours("hil train configs/ablation-m1.toml " + TRAIN_SHORT[0]),
-        ours("hil train configs/ablation-m2.toml " + TRAIN_SHORT[0]),
+        ours("hil train configs/ablation-m1.toml " + TRAIN_SHORT),
+        ours("hil train configs/ablation-m2.toml " + TRAIN_SHORT),
         short("hil export runs/pigcnn-cpu/model.json --out hil/model/bundled",
               files=("hil/model/bundled/model.onnx",)),
         # The previous bundled model of the doc's table is a git revision: ours is in the repo.
@@ -480,3 +480,5 @@ def test_every_docs_command_line_has_a_step() -> None:
         "\n".join(f"{where}: {cmd}" for where, cmd in LINES if cmd in missing)
     stale = sorted(steps - shown)
     assert not stale, f"steps for commands the docs no longer show: {stale}"
+    for step in (step for steps in WORKFLOWS.values() for step in steps):
+        assert step.command  # each substitution still applies to its line
