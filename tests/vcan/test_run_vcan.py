@@ -43,6 +43,14 @@ STATUS_ID, HEARTBEAT_ID = 0x203, 0x3F0
 STOPPING = 3  # PredHeartbeat.PredictorState
 
 
+def _softnet_dropped() -> int:
+    """Frames the kernel dropped at its per-CPU input backlog (net.core.netdev_max_backlog),
+    all CPUs: /proc/net/softnet_stat's second column. vcan hands every frame it sends to
+    that backlog, where a flood faster than it drains loses frames before any socket."""
+    with open("/proc/net/softnet_stat", encoding="ascii") as fh:
+        return sum(int(line.split()[1], 16) for line in fh if line.strip())
+
+
 def _write_trace(path: Path, codec: Codec, seconds: float) -> int:
     """A drive's sensor traffic as a candump log (python-can's writer): IMU at 500 Hz, wheel
     speeds at 100 Hz, simple sines (no simulation: numpy is very slow under the VM)."""
@@ -215,6 +223,7 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
 
         # 2. canplayer replays the recorded drive into the interface (in real time) while
         # cangen floods it with frames of an unrelated id, back to back (-g 0).
+        dropped_before = _softnet_dropped()
         flood = subprocess.Popen(["cangen", vcan_channel, "-g", "0", "-I", "7E0", "-L", "8",
                                   "-D", "r"], stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL)
@@ -224,6 +233,7 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
         timings["canplayer"] = time.monotonic() - t0
         flood.send_signal(signal.SIGINT)
         flood.wait(timeout=60)
+        backlog_dropped = _softnet_dropped() - dropped_before
         assert played.returncode == 0, played.stderr
         n_status = len(_frames(_drain(dump, before), STATUS_ID))
         daemon.wait_until("PredStatus after the replay",
@@ -322,13 +332,15 @@ def test_run_daemon_replayed_by_canplayer_and_through_link_down_up(
 
     # The daemon's report: none of the flood reached it (the kernel filters: no unknown id),
     # it stored the replayed frames, and counted the outage. Not asserted: that it stored
-    # every one. Under the VM's emulation, with the flood, it stored 447 of each 500 IMU
-    # frames (docs/faults.md; where the rest went, canplayer or the daemon's socket, is
-    # not measured yet), so the count is printed, not required.
+    # every one: one run stored 447 of each 500 IMU frames, two since stored all with 0
+    # backlog drops (docs/faults.md), so the count is printed with the kernel's input-backlog
+    # drops during the flood beside it (vcan has no bit rate: cangen -g 0 outruns any bus).
     report = json.loads(daemon.json_path.read_text())
     stored = report["frames_stored"]
     replayed = _counts(trace)
-    print(f"test_run_vcan: stored {stored} of the replayed {replayed} during the flood")
+    print(f"test_run_vcan: stored {stored} of the replayed {replayed} during the flood; "
+          f"the kernel's input backlog dropped {backlog_dropped} frames meanwhile; canplayer: "
+          f"{played.stderr.strip()[-300:] or 'no complaint'}")
     assert set(stored) == set(replayed), stored
     assert all(0 < stored[k] <= replayed[k] for k in replayed), (stored, replayed)
     assert "unknown_id" not in report["receiver_rejects"], report["receiver_rejects"]
