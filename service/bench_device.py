@@ -11,11 +11,12 @@ timed on the device where its build has the CUDA provider.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from service.bench_suite import call_times, percentiles
 
 
 def device_name(device: str) -> str:
@@ -27,15 +28,7 @@ def device_name(device: str) -> str:
 
 
 def _timed(fn: Callable[[], Any], n: int) -> dict[str, float]:
-    for _ in range(10):
-        fn()
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    t = np.asarray(times)
-    return {"p50_s": float(np.median(t)), "p99_s": float(np.percentile(t, 99))}
+    return percentiles(call_times(fn, n, warmup=10))
 
 
 def bench_device_cwt(device: str, calls: int) -> dict[str, Any]:
@@ -89,6 +82,7 @@ def bench_device_inference(device: str, calls: int, batch: int) -> dict[str, Any
     x1, xb = inputs(1), inputs(batch)
     with torch.no_grad():
         got = model(*[torch.as_tensor(a, device=device) for a in x1]).cpu().numpy()
+    # A second runner: .to(device) moved the first one's network in place.
     ref = ModelRunner(card, backend="torch").predict(*x1)  # the CPU's own eager result
     rel = float(np.max(np.abs(got - ref)) / np.max(np.abs(ref)))
 

@@ -46,9 +46,21 @@ class SuiteConfig:
     device: str = "auto"  # the accelerator section: "auto" (CUDA if present), "none", a device
 
 
-def _percentiles(times_s: list[float]) -> dict[str, float]:
+def percentiles(times_s: list[float]) -> dict[str, float]:
     t = np.asarray(times_s)
     return {"p50_s": float(np.median(t)), "p99_s": float(np.percentile(t, 99))}
+
+
+def call_times(fn: Callable[[], Any], n: int, *, warmup: int) -> list[float]:
+    """Seconds of each of ``n`` calls of ``fn``, after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
 
 
 def bench_inference_backends(calls: int, batch: int) -> dict[str, Any]:
@@ -67,14 +79,7 @@ def bench_inference_backends(calls: int, batch: int) -> dict[str, Any]:
     sb, eb = np.full(batch, 15.0, np.float32), np.ones((batch, 3), np.float32)
 
     def timed(fn: Callable[[], Any], n: int) -> list[float]:
-        for _ in range(20):
-            fn()
-        out = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - t0)
-        return out
+        return call_times(fn, n, warmup=20)
 
     cores = os.cpu_count() or 1
     torch.set_num_threads(1)
@@ -90,9 +95,9 @@ def bench_inference_backends(calls: int, batch: int) -> dict[str, Any]:
             return script(*t)
 
         result: dict[str, Any] = {
-            "onnxruntime": _percentiles(timed(lambda: ort1.predict(x1, s1, e1), calls)),
-            "torch_eager": _percentiles(timed(lambda: eager.predict(x1, s1, e1), calls)),
-            "torchscript": _percentiles(timed(run_script, calls)),
+            "onnxruntime": percentiles(timed(lambda: ort1.predict(x1, s1, e1), calls)),
+            "torch_eager": percentiles(timed(lambda: eager.predict(x1, s1, e1), calls)),
+            "torchscript": percentiles(timed(run_script, calls)),
         }
         # Batch throughput, all cores.
         torch.set_num_threads(cores)
