@@ -83,6 +83,18 @@ def counts(path):
     c["passed"] = c["tests"] - c["failures"] - c["errors"] - c["skipped"]
     return c
 
+def failed_cases(path):
+    """`file::test: first line of the failure` for each failed or erroring case."""
+    if not path.exists():
+        return []
+    lines = []
+    for case in ET.parse(path).getroot().iter("testcase"):
+        for bad in list(case.findall("failure")) + list(case.findall("error")):
+            where = case.get("classname", "").replace(".", "/") + ".py::" + case.get("name", "")
+            message = (bad.get("message") or "").strip().splitlines()
+            lines.append(f"  FAILED {where}: {message[0][:300] if message else bad.tag}")
+    return lines
+
 host = counts(Path(out) / "host-junit.xml") or dict(tests=0, passed=0, failures=0, errors=1, skipped=0)
 vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
 print()
@@ -95,6 +107,9 @@ elif vcan is None:
 else:
     print(f"vcan tests ({where}): {vcan['tests']} ran, {vcan['passed']} passed, "
           f"{vcan['failures'] + vcan['errors']} failed, {vcan['skipped']} skipped")
+for name in ("host-junit.xml", "vcan-junit.xml"):
+    for line in failed_cases(Path(out) / name):
+        print(line)
 all_ = [c for c in (host, vcan) if c]
 passed = sum(c["passed"] for c in all_)
 failed = sum(c["failures"] + c["errors"] for c in all_)
