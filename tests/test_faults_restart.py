@@ -15,9 +15,13 @@ def test_killed_daemon_restarts_and_the_ecu_covers_the_gap(tmp_path):
     r = run_restart(drive_s=40.0, out_dir=tmp_path)
     print(format_restart(r))
     window_s = 1.352  # the bundled model's input window
-    # Valid again once the new process has a window of IMU samples (the first frames it
-    # sends are invalid: warming up), not before.
-    assert r["first_frame_to_valid_s"] >= window_s - 0.1
+    # Valid again once the new process has a window of IMU samples, not before: its first
+    # frame is invalid (warming up), and it cannot have a window sooner than one window
+    # after it started. It stores samples from its bus opening, before its first cycle, so
+    # "first frame to valid" alone may be shorter than a window (1.24 s seen under load).
+    assert r["first_frame_valid"] is False
+    assert r["start_to_valid_s"] >= window_s - 0.05
+    assert r["first_frame_to_valid_s"] > 0.5 * window_s
     assert r["valid_gap_s"] >= r["startup_s"] + r["first_frame_to_valid_s"] - 0.05
     # The ECU left preview in the gap, well before the new daemon came back, for a fallback,
     # and returned to preview after the predictions did.

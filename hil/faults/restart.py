@@ -6,9 +6,11 @@ as processes on it, and a listener here times their frames. Once the predictions
 and the ECU is in preview, the daemon gets SIGKILL and a new ``hil run`` is started at once.
 
 Measured: the new process's start-up (start to its first frame on the bus), from then to
-its first valid prediction (one input window of IMU samples), the whole gap in valid
-predictions, and what the ECU did meanwhile (when it left preview, to which mode, when it
-came back).
+its first valid prediction, the whole gap in valid predictions, and what the ECU did
+meanwhile (when it left preview, to which mode, when it came back). The new process stores
+IMU samples from the moment its bus opens, before its first cycle (its start-up's garbage
+collector pass lies between the two), so its first frame to its first valid prediction is a
+little less than one input window; its start to it is never less.
 """
 
 from __future__ import annotations
@@ -133,6 +135,8 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
         t_restart = time.monotonic()
         again = _hil(run_args, out_dir / "daemon-2.log")
         t_up = watch.wait("status", t_restart, lambda v: True, start_timeout_s)
+        with watch.lock:
+            up_valid = next(v for t, v in watch.status if t == t_up)
         t_back = watch.wait("status", t_up, lambda v: v, 30.0)
         t_left = watch.first("mode", t_kill, lambda m: m != PREVIEW)
         mode_left = next((m for t, m in watch.modes if t == t_left), None)
@@ -155,6 +159,8 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
         "first_start_to_first_frame_s": first_frame - t_first_start,
         "startup_s": t_up - t_restart,
         "first_frame_to_valid_s": t_back - t_up,
+        "start_to_valid_s": t_back - t_restart,
+        "first_frame_valid": up_valid,
         "valid_gap_s": t_back - last_before,
         "ecu_left_preview_after_s": None if t_left is None else t_left - last_before,
         "ecu_mode_in_gap": mode_name(mode_left) if mode_left is not None else None,
@@ -171,7 +177,9 @@ def format_restart(r: dict[str, Any]) -> str:
     return "\n".join([
         f"start-up of hil run (start to its first frame): {ms('startup_s')} "
         f"(the first start: {ms('first_start_to_first_frame_s')})",
-        f"first frame to first valid prediction: {ms('first_frame_to_valid_s')}",
+        f"first frame to first valid prediction: {ms('first_frame_to_valid_s')} "
+        f"(start to it: {ms('start_to_valid_s')}; the first frame "
+        f"{'valid' if r.get('first_frame_valid') else 'invalid'})",
         f"valid predictions gap (last frame of the killed process to the first valid one): "
         f"{ms('valid_gap_s')}",
         f"ECU: left preview {ms('ecu_left_preview_after_s')} after the last frame, for "
