@@ -65,6 +65,12 @@ class Running:
         assert wait_until(lambda: self.daemon.recent and self.daemon.recent[-1].valid,
                           timeout_s), "the daemon never became valid"
 
+    def stop_daemon(self) -> None:
+        """Stop the daemon's loop (its final frames sent) and wait for it."""
+        self.stop.set()
+        self.thread.join(30)
+        assert not self.thread.is_alive()
+
     def close(self) -> None:
         sys.setswitchinterval(self._switch)
         self.player.join(30)
@@ -225,7 +231,11 @@ def test_repeated_swaps_under_load_land_one_cycle_each_and_lose_no_frame(running
     assert [r.source for r in d.swap_log] == ["upload", "rollback"] * 5
     cycles = [r.cycle for r in d.swap_log]
     assert cycles == sorted(set(cycles))  # one swap per cycle, in order
-    assert d.frames_sent["PredStatus"] == d.predictor.counters.cycles  # no cycle lost a frame
+    # No cycle lost a frame: counted with the daemon stopped, since a cycle counts itself
+    # before it sends (a loaded run read 164 cycles beside 163 frames mid-cycle). Stopping
+    # sends one final invalid PredStatus.
+    running.stop_daemon()
+    assert d.frames_sent["PredStatus"] == d.predictor.counters.cycles + 1
     work = {k: d.latency.stages[k].percentile(99) for k in ("feature", "inference", "encode",
                                                                   "send")}
     print("swap cycles (ms):", [round(r.cycle_s * 1e3, 2) for r in d.swap_log],

@@ -77,8 +77,16 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     assert rc == 0, err
     rep = json.loads(out.read_text())["bench.blf"]
     info = rep["recording"]
-    # Valid from about one window in, to the end; the scored rows need 0.5 s of future.
-    assert info["valid_cycles"] >= (DRIVE_S - 1.35 - 0.3) / 0.010 - daemon.keeper.missed_total
+    # Valid from about one window in, to the end; the scored rows need 0.5 s of future. In
+    # real time on a loaded CPU the player can fall silent past the 20 ms limit: the daemon
+    # then flags StaleInput and restarts its window (twice in one run beside two busy
+    # loops). That costs a window per restart, and nothing else may invalidate a cycle.
+    c = daemon.predictor.counters
+    assert info["valid_cycles"] == c.valid_cycles
+    assert not c.faults and set(c.reasons) <= {"ReasonWarmingUp", "ReasonStaleInput",
+                                               "ReasonSaturated"}, c
+    assert info["valid_cycles"] >= (DRIVE_S - 1.35 * (1 + c.window_restarts) - 0.3) / 0.010 \
+        - daemon.keeper.missed_total - c.reasons["ReasonStaleInput"], c
     assert info["imu_samples"] == round(DRIVE_S * 500) and not info["gaps"]
     assert info["scored_rows"] > 150
     agreement = next(iter(info["agreement"].values()))
