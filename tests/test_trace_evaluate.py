@@ -336,6 +336,22 @@ def test_samples_are_placed_by_alive_counter_even_when_they_arrive_in_a_burst():
     assert keep.all() and repeated == 0
     assert idx.tolist() == [*range(8), 8, 9, 10, 11, 13, 33]
     assert mismatches >= 1  # the burst disagrees with its arrival times, and says so
+    # A stall of 24 ms (more than half the 32 ms wrap) before one sample, then the burst
+    # that catches up: one late sample, not 16 lost ones (beside a busy loop the recorder
+    # stalled so, and 16 phantom samples were rebuilt per stall).
+    times = np.r_[0.002 * np.arange(20), 0.040 + 0.024, 0.0641 + 0.0001 * np.arange(11),
+                  0.002 * np.arange(32, 60)]
+    counters = np.arange(60) % 16
+    idx, keep, _, _ = _grid_index(times, counters, 0.002)
+    assert keep.all() and idx.tolist() == list(range(60))
+    # Sixteen samples really lost (on time before and after): a wrap, placed 16 later.
+    times = 0.002 * np.r_[np.arange(20), np.arange(36, 60)]
+    idx, _, _, _ = _grid_index(times, np.r_[np.arange(20), np.arange(36, 60)] % 16, 0.002)
+    assert idx.tolist() == [*range(20), *range(36, 60)]
+    # A sender falling steadily behind (10 % slow over 2 s) loses nothing either.
+    times = 0.0022 * np.arange(1000)
+    idx, _, _, _ = _grid_index(times, np.arange(1000) % 16, 0.002)
+    assert idx.tolist() == list(range(1000))
     # The same counter twice in a row is the same sample.
     idx, keep, repeated, _ = _grid_index(np.array([0.0, 0.002, 0.0021]), np.array([0, 1, 1]),
                                          0.002)

@@ -22,7 +22,7 @@ A recording (``hil record``) holds the sensor frames and the daemon's output. Fr
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -58,6 +58,8 @@ PAIR_TOLERANCE_S = 16e-3
 #: Missing samples in a row that are filled and still scored (the daemon fills one); a
 #: longer run is a gap: filled to keep the grid, but no row whose window touches it counts.
 MAX_FILL_SAMPLES = 1
+#: Placed samples whose earliest arrival (relative to the grid) is the wraps' time reference.
+EARLIEST_OF_SAMPLES = 64
 #: Slack on "at or before" for the stamps' rounding in the log formats.
 TIME_SLACK_S = 5e-6
 PREDICTION_MESSAGES = tuple(f"Pred{m.capitalize()}" for m in MODES)
@@ -155,12 +157,22 @@ def _grid_index(times: np.ndarray, counters: np.ndarray, period_s: float
     """Grid index of each sample by its alive counter, as the daemon aligns them; the time
     step only says how many whole counter wraps lie between two samples. A live recording
     delivers frames in bursts after a stall, so arrival times alone would misplace them.
+
+    The wraps are counted against the earliest arrival, relative to the grid, of the last
+    64 samples (a frame arrives after it was sent, never before): a sample is given the
+    most wraps whose grid time is still not after its arrival, within two periods of
+    jitter. So a stall of up to 28 ms (of a 32 ms wrap) before a sample is a late sample,
+    not 16 lost ones, and a sender falling steadily behind is followed.
     Returns (indices, kept mask, repeated, mismatches: steps whose arrival times disagree
     with the counter by more than two samples, counted for the report)."""
     idx = np.zeros(len(times), dtype=np.int64)
     keep = np.ones(len(times), dtype=bool)
     repeated = mismatches = 0
     last = 0
+    wrap_s = COUNTER_MODULO * period_s
+    jitter_s = 2.0 * period_s
+    earliest: deque[tuple[int, float]] = deque([(0, float(times[0]))])  # (place, offset)
+    placed = 1
     for i in range(1, len(times)):
         n = (times[i] - times[last]) / period_s
         d = int(counters[i] - counters[last]) % COUNTER_MODULO
@@ -168,13 +180,21 @@ def _grid_index(times: np.ndarray, counters: np.ndarray, period_s: float
             keep[i] = False
             repeated += 1
             continue
-        k = d + COUNTER_MODULO * max(0, round((n - d) / COUNTER_MODULO))
+        late_s = times[i] - earliest[0][1] - (idx[last] + d) * period_s  # if no wrap lost
+        k = d + COUNTER_MODULO * max(0, math.floor((late_s + jitter_s) / wrap_s))
         if k < 1:
             k += COUNTER_MODULO
         if abs(k - n) > 2.0:
             mismatches += 1
         idx[i] = idx[last] + k
         last = i
+        offset = float(times[i] - idx[i] * period_s)
+        while earliest and earliest[-1][1] >= offset:
+            earliest.pop()
+        earliest.append((placed, offset))
+        placed += 1
+        while earliest[0][0] <= placed - 1 - EARLIEST_OF_SAMPLES:
+            earliest.popleft()
     return idx, keep, repeated, mismatches
 
 
