@@ -348,10 +348,11 @@ def test_samples_are_placed_by_alive_counter_even_when_they_arrive_in_a_burst():
     times = 0.002 * np.r_[np.arange(20), np.arange(36, 60)]
     idx, _, _, _ = _grid_index(times, np.r_[np.arange(20), np.arange(36, 60)] % 16, 0.002)
     assert idx.tolist() == [*range(20), *range(36, 60)]
-    # A sender falling steadily behind (10 % slow over 2 s) loses nothing either.
-    times = 0.0022 * np.arange(1000)
-    idx, _, _, _ = _grid_index(times, np.arange(1000) % 16, 0.002)
-    assert idx.tolist() == list(range(1000))
+    # A sender falling steadily behind (its clock 10 % or 50 % slow over 2 s) loses nothing.
+    for slow in (1.1, 1.5):
+        times = 0.002 * slow * np.arange(1000)
+        idx, _, _, _ = _grid_index(times, np.arange(1000) % 16, 0.002)
+        assert idx.tolist() == list(range(1000)), slow
     # The same counter twice in a row is the same sample.
     idx, keep, repeated, _ = _grid_index(np.array([0.0, 0.002, 0.0021]), np.array([0, 1, 1]),
                                          0.002)

@@ -59,7 +59,7 @@ PAIR_TOLERANCE_S = 16e-3
 #: longer run is a gap: filled to keep the grid, but no row whose window touches it counts.
 MAX_FILL_SAMPLES = 1
 #: Placed samples whose earliest arrival (relative to the grid) is the wraps' time reference.
-EARLIEST_OF_SAMPLES = 64
+EARLIEST_OF_SAMPLES = 16
 #: Slack on "at or before" for the stamps' rounding in the log formats.
 TIME_SLACK_S = 5e-6
 PREDICTION_MESSAGES = tuple(f"Pred{m.capitalize()}" for m in MODES)
@@ -159,10 +159,11 @@ def _grid_index(times: np.ndarray, counters: np.ndarray, period_s: float
     delivers frames in bursts after a stall, so arrival times alone would misplace them.
 
     The wraps are counted against the earliest arrival, relative to the grid, of the last
-    64 samples (a frame arrives after it was sent, never before): a sample is given the
+    16 samples (a frame arrives after it was sent, never before): a sample is given the
     most wraps whose grid time is still not after its arrival, within two periods of
     jitter. So a stall of up to 28 ms (of a 32 ms wrap) before a sample is a late sample,
-    not 16 lost ones, and a sender falling steadily behind is followed.
+    not 16 lost ones; a sender's clock up to 80 % slow is followed (16 samples of its lag
+    stay under 28 ms).
     Returns (indices, kept mask, repeated, mismatches: steps whose arrival times disagree
     with the counter by more than two samples, counted for the report)."""
     idx = np.zeros(len(times), dtype=np.int64)
