@@ -125,7 +125,11 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     first = valid.index(True)
     window_s = runner.features.history_samples / 500
     assert first * 0.010 >= window_s - 0.05
-    assert sum(valid) >= (DRIVE_S - window_s - 0.2) / 0.010 - keeper.missed_total
+    # A window per restart: in real time the in-process sensors can fall silent past the
+    # 20 ms limit (StaleInput, then warming up again; seen in a CI run), nothing else.
+    assert set(c.reasons) <= {"ReasonWarmingUp", "ReasonStaleInput", "ReasonSaturated"}, c
+    assert sum(valid) >= (DRIVE_S - window_s * (1 + c.window_restarts) - 0.2) / 0.010 \
+        - keeper.missed_total - c.reasons["ReasonStaleInput"], c
     # The frames carry the daemon's own numbers, to the signal resolution (0.05 dB).
     heave = [d for d in decoded if d.name == "PredHeave"]
     cycles = list(daemon.recent)

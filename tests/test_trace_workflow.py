@@ -87,7 +87,12 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
                                                "ReasonSaturated"}, c
     assert info["valid_cycles"] >= (DRIVE_S - 1.35 * (1 + c.window_restarts) - 0.3) / 0.010 \
         - daemon.keeper.missed_total - c.reasons["ReasonStaleInput"], c
-    assert info["imu_samples"] == round(DRIVE_S * 500) and not info["gaps"]
+    # Every sample rebuilt, except where the recorder stalled 28 ms or more before one: the
+    # eval reads that as 16 lost samples, a gap of 16 (docs/traces.md, known limits; seen in
+    # a CI run).
+    extra = info["imu_samples"] - round(DRIVE_S * 500)
+    assert extra >= 0 and extra % 16 == 0, info["imu_samples"]
+    assert [g[1] for g in info["gaps"]] == [16] * (extra // 16), info["gaps"]
     assert info["scored_rows"] > 150
     agreement = next(iter(info["agreement"].values()))
     # Each cycle is scored at the sample its PredStatus.InputCounter names (in real time a
