@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hil.soak import SoakConfig, format_report, run_soak
+from hil.harness.soak import SoakConfig, format_report, run_soak
 
 
 def main() -> int:

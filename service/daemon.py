@@ -26,6 +26,7 @@ from typing import Any
 import can
 
 from hil.blas import one_blas_thread
+from hil.canbus.bus_facts import PRED_HEARTBEAT_MESSAGE
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.drive_frames import IMU_MESSAGES, WHEEL_MESSAGE
@@ -35,12 +36,12 @@ from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
 from hil.errors import HilError
 from hil.model.runner import ModelRunner
+from hil.node.inputs import InputListener, InputStore
 from hil.ratekeeper import RateKeeper
 from hil.slackgc import SlackCollector
 from hil.units import DEG_PER_RAD
 from service.config import DaemonConfig
-from service.frames import HEARTBEAT_MESSAGE, OutputEncoder, PredictorState
-from service.inputs import InputListener, InputStore
+from service.frames import OutputEncoder, PredictorState
 from service.latency import RecentLatencies, StageLatencies
 from service.model_swap import LoadedModel, ModelRejected, ModelSlot, onnx_sha256
 from service.predictor import CycleOutput, Predictor, StepConfig
@@ -161,7 +162,7 @@ class Daemon:
         self.keeper: RateKeeper | None = None
         self.started = threading.Event()
         self._heartbeat_every = max(1, round(
-            self.contract.message(HEARTBEAT_MESSAGE).cycle_time_s / config.cycle_s))
+            self.contract.message(PRED_HEARTBEAT_MESSAGE).cycle_time_s / config.cycle_s))
         self._start_s = 0.0
         self._newest_frame_s: float | None = None  # the newest input sample used so far
         self._ever_valid = False

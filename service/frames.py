@@ -7,24 +7,20 @@ import math
 
 import can
 
+from hil.canbus.bus_facts import (
+    PRED_HEARTBEAT_MESSAGE,
+    PRED_STATUS_MESSAGE,
+    PREDICTION_MESSAGES,
+    band_signal,
+)
 from hil.canbus.codec import Codec, Packer
 from service.predictor import Reason
-
-PREDICTION_MESSAGES = ("PredHeave", "PredPitch", "PredRoll")
-STATUS_MESSAGE = "PredStatus"
-HEARTBEAT_MESSAGE = "PredHeartbeat"
-_PREFIX = {"PredHeave": "Heave", "PredPitch": "Pitch", "PredRoll": "Roll"}
-BANDS = ("0_3Hz", "3_8Hz", "8_15Hz", "15_20Hz")
 
 
 class PredictorState:
     """PredHeartbeat.PredictorState values (the DBC's value table)."""
 
     STARTING, RUNNING, DEGRADED, STOPPING = 0, 1, 2, 3
-
-
-def band_signal(message: str, band: int) -> str:
-    return f"{_PREFIX[message]}_{BANDS[band]}_dB"
 
 
 class OutputEncoder:
@@ -47,10 +43,10 @@ class OutputEncoder:
                       GateLevel=math.nan if gate is None else gate,
                       Horizon_ms=self.horizon_ms,
                       InputCounter=float(input_counter or 0))
-        frames.append(self.packer.pack(STATUS_MESSAGE, status, saturate=True).message)
+        frames.append(self.packer.pack(PRED_STATUS_MESSAGE, status, saturate=True).message)
         return frames
 
     def heartbeat(self, state: int, uptime_s: float) -> can.Message:
-        return self.packer.pack(HEARTBEAT_MESSAGE,
+        return self.packer.pack(PRED_HEARTBEAT_MESSAGE,
                                 {"PredictorState": float(state), "Uptime_s": float(int(uptime_s))},
                                 saturate=True).message

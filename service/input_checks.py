@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.canbus.e2e import COUNTER_MODULO
-from service.inputs import Entries
+from hil.node.inputs import Entries
 
 
 class StuckDetector:

@@ -38,10 +38,10 @@ from hil.canbus.codec import RejectKind
 from hil.model.features import from_model_space
 from hil.model.incremental import IncrementalFeatures
 from hil.model.runner import ModelRunner
+from hil.node.align import ImuAligner, ImuSamples, vehicle_speed_mps
+from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputSnapshot
 from hil.units import DEG_PER_RAD
-from service.align import ImuAligner, ImuSamples, vehicle_speed_mps
 from service.input_checks import StreamTiming, StuckDetector, TimingConfig, at_full_scale
-from service.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputSnapshot
 
 #: The predicted-energy frames' range (dB).
 DB_MIN, DB_MAX = -100.0, 104.7

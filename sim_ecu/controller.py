@@ -1,7 +1,7 @@
 """The ECU's control cycle: ``EcuController.step(now_s, inputs) -> EcuCycle``, no I/O.
 
 Per cycle: the IMU frames that arrived are placed on the IMU's sample grid by their alive
-counter (the daemon's :class:`~service.align.ImuAligner`) and integrated to corner body
+counter (the daemon's :class:`~hil.node.align.ImuAligner`) and integrated to corner body
 velocities; the two newest SuspensionTravel frames give the dampers' relative velocity; the
 mode logic decides from the inputs' health what may run; the control law turns all that into
 four coil currents.
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.node.align import ImuAligner
 from hil.sim.mr_damper import MRDamperParams
-from service.align import ImuAligner
 from sim_ecu.control import N_CORNERS, ControlConfig, currents_for
 from sim_ecu.estimator import BodyVelocityEstimator, EstimatorConfig
 from sim_ecu.inputs import EcuInputs

@@ -11,7 +11,7 @@ from hil.drive import WHEELS
 from sim_ecu.modes import FAULT_BITS, DamperMode
 
 COMMAND_MESSAGE = "DamperCmd"
-STATUS_MESSAGE = "DamperStatus"
+DAMPER_STATUS_MESSAGE = "DamperStatus"
 CURRENT_SIGNALS = tuple(f"DamperCurrent{w}_A" for w in WHEELS)
 
 
@@ -27,4 +27,4 @@ class EcuEncoder:
                ) -> can.Message:
         values = {bit: float(bit in faults) for bit in FAULT_BITS}
         values.update(DamperMode=float(int(mode)), ModeTransitions=float(transitions % 256))
-        return self.packer.pack(STATUS_MESSAGE, values, saturate=True).message
+        return self.packer.pack(DAMPER_STATUS_MESSAGE, values, saturate=True).message

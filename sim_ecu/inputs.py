@@ -3,7 +3,7 @@ E2E-checked and stored; and the health the mode logic needs.
 
 One listener (decode and store only) on one :class:`FrameReceiver`, which checks every
 protected stream's CRC and alive counter. IMU and wheel-speed frames go to time-stamped
-rings through the daemon's own input listener (:mod:`service.inputs`). A prediction is the
+rings through the daemon's own input listener (:mod:`hil.node.inputs`). A prediction is the
 set PredHeave, PredPitch, PredRoll and PredStatus of one daemon cycle (one alive counter);
 it counts as valid only when all four arrived intact and PredStatus says PredValid = 1.
 SuspensionTravel keeps its two newest frames, from which the controller takes the dampers'
@@ -20,15 +20,15 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import PRED_STATUS_MESSAGE, PREDICTION_MESSAGES, band_signal
 from hil.canbus.codec import Decoded, Rejected
 from hil.canbus.drive_frames import IMU_MESSAGES, TRAVEL_MESSAGE, TRAVEL_SIGNALS
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
-from service.frames import PREDICTION_MESSAGES, STATUS_MESSAGE, band_signal
-from service.inputs import InputListener, InputSnapshot, InputStore, rejected_message
+from hil.node.inputs import InputListener, InputSnapshot, InputStore, rejected_message
 from sim_ecu.modes import InputHealth
 
-PREDICTOR_MESSAGES = (*PREDICTION_MESSAGES, STATUS_MESSAGE)
+PREDICTOR_MESSAGES = (*PREDICTION_MESSAGES, PRED_STATUS_MESSAGE)
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,7 +97,7 @@ class EcuListener(can.Listener):
         if any(f.counter != frame.counter for f in self._cycle.values()):
             self._cycle.clear()  # a new cycle began before the last one was complete
         self._cycle[frame.name] = frame
-        if frame.name != STATUS_MESSAGE:
+        if frame.name != PRED_STATUS_MESSAGE:
             return
         status, parts = frame, self._cycle
         self._cycle = {}

@@ -24,18 +24,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import IntEnum
 
-
-class DamperMode(IntEnum):
-    """DamperStatus.DamperMode (the DBC's value table)."""
-
-    PASSIVE = 0
-    SKYHOOK = 1
-    PREVIEW = 2
-    FAILSAFE = 3
-    HARD_FAULT = 4
-
+from hil.canbus.bus_facts import DamperMode
 
 #: DamperStatus fault bits, by DBC signal name.
 FAULT_BITS = ("FaultPredStale", "FaultPredE2E", "FaultPredInvalid", "FaultImuLost",

@@ -27,14 +27,14 @@ from hil.canbus.factory import kernel_filters, make_bus
 from hil.canbus.link import BusLink, run_cycles
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
+from hil.node.inputs import InputStore
 from hil.ratekeeper import RateKeeper
 from hil.sim.params import load_vehicle
 from hil.sim.sensors import imu_offset_from_cg_m
-from service.inputs import InputStore
 from sim_ecu.config import EcuConfig
 from sim_ecu.controller import EcuController, EcuCycle
 from sim_ecu.estimator import EstimatorConfig
-from sim_ecu.frames import STATUS_MESSAGE, EcuEncoder
+from sim_ecu.frames import DAMPER_STATUS_MESSAGE, EcuEncoder
 from sim_ecu.inputs import PREDICTOR_MESSAGES, EcuListener
 from sim_ecu.modes import FAULT_BITS, DamperMode
 
@@ -77,7 +77,7 @@ class EcuNode:
                             self.contract, channel=config.channel,
                             reconnect_interval_s=config.reconnect_interval_s, logger=log)
         self._status_every = max(1, round(
-            self.contract.message(STATUS_MESSAGE).cycle_time_s / config.cycle_s))
+            self.contract.message(DAMPER_STATUS_MESSAGE).cycle_time_s / config.cycle_s))
         self.keeper: RateKeeper | None = None
         self.started = threading.Event()
         self.keep_history = keep_history

@@ -37,7 +37,7 @@ from dbc import DEFAULT_DBC_PATH
 from hil.canbus import e2e
 from hil.canbus.codec import SNA, Codec, RejectKind
 from hil.canbus.contract import BusContract, MessageSpec, load_contract
-from service.inputs import INPUT_SIGNALS, OUT_OF_ORDER, RING_OVERFLOW
+from hil.node.inputs import INPUT_SIGNALS, OUT_OF_ORDER, RING_OVERFLOW
 
 CONTRACT = load_contract()
 CODEC = Codec(CONTRACT)
@@ -569,7 +569,7 @@ def _atheris_main(argv: list[str]) -> None:
     from hil.canbus.codec import Decoded, Rejected
     from hil.canbus.receiver import FrameReceiver
     from hil.clock import ManualClock
-    from service.inputs import InputListener, InputStore
+    from hil.node.inputs import InputListener, InputStore
 
     clock = ManualClock(100.0)
     receiver = FrameReceiver(Codec(CONTRACT))
@@ -624,9 +624,9 @@ def _atheris_main(argv: list[str]) -> None:
     import hil.canbus.codec
     import hil.canbus.e2e
     import hil.canbus.receiver
-    import service.inputs
+    import hil.node.inputs
 
-    for module in (hil.canbus.codec, hil.canbus.e2e, hil.canbus.receiver, service.inputs):
+    for module in (hil.canbus.codec, hil.canbus.e2e, hil.canbus.receiver, hil.node.inputs):
         for _, obj in inspect.getmembers(module):
             if getattr(obj, "__module__", None) != module.__name__:
                 continue

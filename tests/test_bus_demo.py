@@ -7,10 +7,10 @@ import itertools
 import can
 import pytest
 
-from hil.bus_demo import IMU_PERIOD_S, DemoConfig, run_demo
 from hil.canbus import Decoded
 from hil.canbus.codec import RejectKind
 from hil.cli import main
+from hil.harness.bus_demo import IMU_PERIOD_S, DemoConfig, run_demo
 
 _channels = itertools.count()
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.demo import COMPARED, DemoConfig, format_summary, run_demo
+from hil.harness.demo import COMPARED, DemoConfig, format_summary, run_demo
 
 
 @pytest.mark.slow

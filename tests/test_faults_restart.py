@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.faults.restart import format_restart, run_restart
+from hil.harness.restart import format_restart, run_restart
 
 pytestmark = pytest.mark.slow
 

@@ -54,9 +54,9 @@ from hil.canbus.codec import Codec, Decoded, Rejected, RejectKind
 from hil.canbus.contract import load_contract
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import ManualClock
+from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputListener, InputStore
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
-from service.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputListener, InputStore
 from service.predictor import _FAULT_REASON as FAULT_REASON
 from service.predictor import DB_MAX, DB_MIN, INVALIDATING, CycleOutput, Predictor
 from tests.fuzz_frames import (

@@ -10,7 +10,7 @@ import pytest
 
 from hil.canbus.contract import load_contract
 from hil.faults.spec import parse_faults
-from hil.loop.closed_loop import LoopCase, run_case
+from hil.harness.loop.closed_loop import LoopCase, run_case
 from hil.model.bundled import default_model_card
 from hil.model.runner import ModelRunner
 from hil.sim.mr_damper import MRDamperParams

@@ -9,8 +9,8 @@ import pytest
 from hil.canbus.codec import Decoded, Packer
 from hil.canbus.drive_frames import decoded_signals
 from hil.clock import ManualClock
-from hil.loop.closed_loop import StampedVirtualBus, run_lockstep
-from hil.loop.plant import TRAVEL_SIGNALS, PlantNode
+from hil.harness.loop.closed_loop import StampedVirtualBus, run_lockstep
+from hil.harness.loop.plant import TRAVEL_SIGNALS, PlantNode
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.scenario import load_scenario
 from sim_ecu.frames import CURRENT_SIGNALS

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from hil.dataset.store import Dataset
+from hil.model.checkpoint import build_network, load_model
 from hil.model.data import FeatureStore
 from hil.model.export import export_onnx, onnx_matches_torch
 from hil.model.features import (
@@ -19,8 +20,8 @@ from hil.model.features import (
     raw_windows,
     smoothed_modes,
 )
-from hil.model.network import NetworkConfig, build_network, parameter_count
-from hil.model.train import OptimConfig, TrainConfig, load_model, train
+from hil.model.network import NetworkConfig, parameter_count
+from hil.model.train import OptimConfig, TrainConfig, train
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 KINDS = ("cnn1d", "bilstm")

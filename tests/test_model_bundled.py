@@ -8,9 +8,11 @@ import json
 
 import numpy as np
 
-from hil.model.bundled import default_model_card, reference_predictions
+from hil.model.bundled import default_model_card
+from hil.model.checkpoint import load_model
 from hil.model.export import onnx_matches_torch
-from hil.model.train import load_model, pearson_per_channel
+from hil.model.reference import reference_predictions
+from hil.model.train import pearson_per_channel
 
 
 def test_bundled_model_loads_and_its_onnx_agrees() -> None:

@@ -10,10 +10,10 @@ import pytest
 
 from hil.errors import InputFileError
 from hil.model.bundled import default_model_card
+from hil.model.checkpoint import load_model
 from hil.model.features import feature_maps, input_modes, power_map
 from hil.model.incremental import IncrementalFeatures
 from hil.model.runner import ModelRunner
-from hil.model.train import load_model
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 

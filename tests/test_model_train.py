@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from hil.errors import InputFileError
-from hil.model.train import OptimConfig, TrainConfig, load_model, load_train_config, train
+from hil.model.checkpoint import load_model
+from hil.model.train import OptimConfig, TrainConfig, load_train_config, train
 
 ROOT = Path(__file__).resolve().parent.parent
 

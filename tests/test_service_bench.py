@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from service.bench import bench_cwt, format_cwt
+from hil.harness.bench import bench_cwt, format_cwt
 
 
 def test_cwt_bench_checks_equality_with_the_offline_map():
@@ -22,7 +22,7 @@ def test_swap_bench_swaps_through_the_real_api_server():
     """``hil bench swap`` for a few seconds: uvicorn on loopback, the client's uploads and
     rollbacks all accepted and each swapped in at one cycle (timing is the bench's report,
     not asserted here)."""
-    from service.bench import bench_daemon, format_swaps
+    from hil.harness.bench import bench_daemon, format_swaps
 
     result = bench_daemon(5.0, cpu=None, swap_every_s=0.5)
     sw = result["swaps"]

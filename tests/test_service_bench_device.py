@@ -1,14 +1,14 @@
-"""The suite's accelerator section (service/bench_device.py). No GPU here: it runs with the
+"""The suite's accelerator section (hil/harness/bench_device.py). No GPU here: it runs with the
 CPU as its torch device, which checks its arithmetic and its accounting, not a GPU's speed."""
 
 from __future__ import annotations
 
 import pytest
 
+from hil.harness.bench_device import bench_device
 from hil.model.bundled import default_model_card
 from hil.model.card import read_card
 from hil.model.features import FeatureConfig
-from service.bench_device import bench_device
 
 
 @pytest.fixture(scope="module")

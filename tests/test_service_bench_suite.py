@@ -16,7 +16,7 @@ from hil.model.card import read_card
 @pytest.mark.slow
 def test_the_suite_measures_every_line_and_writes_json_and_markdown(tmp_path, monkeypatch,
                                                                     capsys):
-    import service.bench_suite as suite
+    import hil.harness.bench_suite as suite
 
     small = suite.SuiteConfig(daemon_s=3.0, drive_s=8.0, inference_calls=30, cwt_cycles=40,
                               batch=8)
@@ -56,7 +56,7 @@ def test_the_suite_measures_every_line_and_writes_json_and_markdown(tmp_path, mo
 def test_the_accelerator_section_says_why_it_is_absent():
     import torch
 
-    import service.bench_suite as suite
+    import hil.harness.bench_suite as suite
 
     skipped = suite._accelerator(suite.SuiteConfig(device="none"), print)
     assert skipped == {"available": False, "note": "accelerator section skipped (--device none)"}

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from hil.canbus import make_bus
+from hil.canbus.bus_facts import PREDICTION_MESSAGES, band_signal
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import decoded_signals, sensor_frames
@@ -23,7 +24,6 @@ from hil.sim.scenario import load_scenario
 from hil.trace.player import play
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
-from service.frames import PREDICTION_MESSAGES, band_signal
 from service.predictor import DB_MAX, DB_MIN
 
 DRIVE_S = 4.0

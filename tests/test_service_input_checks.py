@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hil.node.inputs import Entries
 from service.input_checks import StreamTiming, StuckDetector, TimingConfig, at_full_scale
-from service.inputs import Entries
 
 PERIOD_S = 0.002
 

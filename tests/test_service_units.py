@@ -9,20 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hil.canbus.bus_facts import PRED_STATUS_MESSAGE, PREDICTION_MESSAGES, band_signal
 from hil.canbus.codec import Codec, Decoded
 from hil.errors import InputFileError
 from hil.histogram import LatencyHistogram
+from hil.node.align import ImuAligner
+from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, Entries, InputStore, SignalRing
 from hil.units import DEG_PER_RAD
-from service.align import ImuAligner
 from service.config import DaemonConfig, load_config
-from service.frames import (
-    PREDICTION_MESSAGES,
-    STATUS_MESSAGE,
-    OutputEncoder,
-    PredictorState,
-    band_signal,
-)
-from service.inputs import OUT_OF_ORDER, RING_OVERFLOW, Entries, InputStore, SignalRing
+from service.frames import OutputEncoder, PredictorState
 from service.predictor import Reason
 
 REPO = Path(__file__).resolve().parent.parent
@@ -264,7 +259,7 @@ def test_output_frames_share_a_counter_and_round_trip(codec: Codec):
         frames = enc.cycle_frames(True, reasons, energy, 0.5)
         decoded = [codec.decode(m) for m in frames]
         assert all(isinstance(d, Decoded) for d in decoded)
-        assert [d.name for d in decoded] == [*PREDICTION_MESSAGES, STATUS_MESSAGE]
+        assert [d.name for d in decoded] == [*PREDICTION_MESSAGES, PRED_STATUS_MESSAGE]
         assert {d.counter for d in decoded} == {cycle}  # one counter, advancing together
     for m, d in enumerate(decoded[:3]):
         for b in range(4):

@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from hil.soak import SoakConfig, format_report, run_soak
+from hil.harness.soak import SoakConfig, format_report, run_soak
 
 pytestmark = pytest.mark.slow
 

@@ -230,8 +230,8 @@ def test_the_recorded_daemon_is_its_offline_model(bench, clean):
 def test_another_model_does_not_agree(bench, blf):
     import torch
 
+    from hil.model.checkpoint import build_network
     from hil.model.features import FeatureConfig
-    from hil.model.network import build_network
     from hil.model.network_config import NetworkConfig
 
     torch.manual_seed(0)

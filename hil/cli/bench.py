@@ -81,14 +81,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from service import bench
+    from hil.harness import bench
 
     if args.case == "suite":
         return _suite(args)
     if args.case == "faults":
         return _faults(args)
     if args.case == "restart":
-        from hil.faults.restart import format_restart, run_restart
+        from hil.harness.restart import format_restart, run_restart
 
         result = run_restart(drive_s=args.duration)
         print(format_restart(result))
@@ -136,8 +136,8 @@ def _suite(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from hil.harness.bench_suite import SuiteConfig, markdown, page, run_suite
     from hil.jsonsafe import json_safe
-    from service.bench_suite import SuiteConfig, markdown, page, run_suite
 
     config = SuiteConfig(daemon_s=args.duration, drive_s=args.drive, device=args.device)
     command = "hil bench suite" + "".join(
@@ -164,7 +164,7 @@ def _faults(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from hil.errors import HilError
-    from hil.faults.table import CASES, markdown, run_table
+    from hil.harness.fault_table import CASES, markdown, run_table
 
     total = sum(1 for name, _ in CASES if args.only is None or args.only.lower() in name.lower())
     if not total:

@@ -63,8 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.bus_only:
         return _bus_only(args)
-    from hil.demo import DemoConfig, format_summary, run_demo
     from hil.errors import HilError
+    from hil.harness.demo import DemoConfig, format_summary, run_demo
 
     if args.record or args.no_faults:
         raise HilError("--record and --no-faults belong to the bus demo (--bus-only)")
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     say(f"{config.track} at {config.speed_kmh:g} km/h, {config.duration_s:g} s in real time "
         f"on {interface}: simulator, daemon, damper ECU"
         + ("" if config.api_port is not None else ", no API"))
-    with node_session("hil.demo", "hil demo", log_lines=False) as stop:
+    with node_session("hil.harness.demo", "hil demo", log_lines=False) as stop:
         report = run_demo(config, status=status, say=say, stop=stop)
     if tty:
         print(file=sys.stderr)
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _bus_only(args: argparse.Namespace) -> int:
-    from hil.bus_demo import DemoConfig, format_report, run_demo
+    from hil.harness.bus_demo import DemoConfig, format_report, run_demo
 
     if args.interface == "udp_multicast":  # the system demo's default: this one's is virtual
         args.interface = "virtual"

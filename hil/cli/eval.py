@@ -77,11 +77,11 @@ def run(args: argparse.Namespace) -> int:
 
     from hil.jsonsafe import json_safe
     from hil.model.bundled import default_model_card
+    from hil.model.checkpoint import load_model
     from hil.model.evaluate import Condition, ConditionResult, evaluate_conditions, evaluate_drive
     from hil.model.features import FeatureConfig
     from hil.model.plots import plot_prediction_run, plot_r_per_channel
     from hil.model.report import track_report
-    from hil.model.train import load_model
     from hil.sim.scenario import load_scenario
 
     specs = args.model or [f"PI-GCNN (bundled)={default_model_card()}"]

@@ -26,8 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.errors import HilError
+    from hil.model.checkpoint import load_model
     from hil.model.export import export_onnx, onnx_matches_torch
-    from hil.model.train import load_model
 
     model, card = load_model(args.card)
     out = Path(args.out)
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
                     "sha256": hashlib.sha256(onnx_path.read_bytes()).hexdigest(),
                     "max_abs_diff_vs_torch": diff}
     (out / "model.json").write_text(json.dumps(card, indent=1, default=str) + "\n")
-    from hil.model.bundled import reference_predictions
+    from hil.model.reference import reference_predictions
 
     # What the test suite holds the model to: its predictions on a fixed simulated run.
     reference = reference_predictions(out / "model.json")

@@ -30,7 +30,7 @@ def _numbers(text: str) -> tuple[float, ...]:
 
 
 def _controllers(text: str) -> tuple[str, ...]:
-    from hil.loop.closed_loop import CONTROLLERS
+    from hil.harness.loop.closed_loop import CONTROLLERS
 
     names = tuple(v.strip() for v in text.split(",") if v.strip())
     bad = [n for n in names if n not in CONTROLLERS]
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from hil.loop.compare import Matrix, markdown_table, rows_with_change, run_matrix, save
+    from hil.harness.loop.compare import Matrix, markdown_table, rows_with_change, run_matrix, save
     from sim_ecu.config import load_config
 
     if args.delay_ms < 0:
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     rows = rows_with_change(results)
     print(markdown_table(rows))
     paths = save(results, Path(args.out), command)
-    from hil.loop.compare import summary_lines
+    from hil.harness.loop.compare import summary_lines
 
     for line in summary_lines(rows):
         print(line)
@@ -168,9 +168,9 @@ def run(args: argparse.Namespace) -> int:
 def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: ignore[no-untyped-def]
     import json
 
+    from hil.harness.loop.closed_loop import NODES, run_realtime
+    from hil.harness.loop.compare import _runner
     from hil.jsonsafe import json_safe
-    from hil.loop.closed_loop import NODES, run_realtime
-    from hil.loop.compare import _runner
 
     if len(cases) != 1:
         raise HilError(f"--realtime runs one case; this selection has {len(cases)} (give one "
@@ -183,7 +183,7 @@ def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: igno
     runner = _runner() if "daemon" in nodes else None
     print(f"hil loop: real time, {case.label}, nodes {','.join(nodes)} on {interface} "
           f"{args.channel or '(in-process)'}", file=sys.stderr)
-    with node_session("hil.loop", "hil loop", log_lines=False) as stop:
+    with node_session("hil.harness.loop", "hil loop", log_lines=False) as stop:
         result = run_realtime(case, nodes=nodes, interface=interface, channel=channel or None,
                               runner=runner, ecu_config=ecu_config, stop=stop)
     m = result.metrics

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import can
 
+from hil.canbus.bus_facts import DamperMode
 from hil.canbus.codec import Codec, Decoded
 from hil.faults.injector import FaultState
-from sim_ecu.modes import DamperMode
 
 PREVIEW = DamperMode.PREVIEW
 

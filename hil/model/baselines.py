@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hil.model.network import N_OUTPUTS, NetworkConfig
+from hil.model.network_config import N_OUTPUTS, NetworkConfig
 
 
 def _regressor(features: int, hidden: int) -> nn.Sequential:

@@ -70,7 +70,7 @@ class DriveInputs:
 def predict(model: nn.Module, inputs: DriveInputs, rows: np.ndarray,
             batch_size: int = 1024) -> np.ndarray:
     """The model's (R, 12) model-space predictions at ``rows`` of a drive (any network of
-    :func:`hil.model.network.build_network`: CWT maps or raw windows, by its config)."""
+    :func:`hil.model.checkpoint.build_network`: CWT maps or raw windows, by its config)."""
     net = model.config
     raw = net.input_kind == "raw"
     smoothed = smoothed_modes(inputs.modes, net.raw_step) if raw else None

@@ -13,8 +13,7 @@ from torch import nn
 
 from hil.model.network_config import INPUT_KINDS, N_OUTPUTS, NetworkConfig
 
-__all__ = ["INPUT_KINDS", "N_OUTPUTS", "PIGCNN", "NetworkConfig", "build_network",
-           "input_shape", "parameter_count"]
+__all__ = ["INPUT_KINDS", "N_OUTPUTS", "PIGCNN", "NetworkConfig", "input_shape", "parameter_count"]
 
 
 def _block(c_in: int, c_out: int, pool: bool) -> nn.Sequential:
@@ -76,15 +75,6 @@ class PIGCNN(nn.Module):
                 ) -> torch.Tensor:
         g, y = self.parts(maps, speed_mps, energy)
         return g * y
-
-
-def build_network(config: NetworkConfig) -> nn.Module:
-    """The network ``config.kind`` names."""
-    if config.kind == "pigcnn":
-        return PIGCNN(config)
-    from hil.model.baselines import CNN1D, BiLSTM
-
-    return {"cnn1d": CNN1D, "bilstm": BiLSTM}[config.kind](config)
 
 
 def input_shape(config: NetworkConfig, n_scales: int, n_columns: int) -> tuple[int, ...]:

@@ -34,7 +34,7 @@ class ModelRunner:
         self.backend = backend
         self.threads = threads
         if backend == "torch":
-            from hil.model.train import load_model
+            from hil.model.checkpoint import load_model
 
             self._model, self.card = load_model(self.card_path)
             self._session = None

@@ -25,11 +25,11 @@ import torch
 from torch import nn
 
 from hil.errors import InputFileError
-from hil.model.card import checked_file, read_card
+from hil.model.checkpoint import build_network
 from hil.model.data import Batch, FeatureStore, check_history
 from hil.model.features import FeatureConfig, raw_history_samples
 from hil.model.loss import LossConfig, pigcnn_loss
-from hil.model.network import NetworkConfig, build_network, parameter_count
+from hil.model.network import NetworkConfig, parameter_count
 from hil.spectral.cwt import CwtConfig
 from hil.tomlfile import read_toml
 
@@ -324,17 +324,3 @@ def save_model(model: nn.Module, config: TrainConfig, out: Path, history: list[d
     }
     (out / "model.json").write_text(json.dumps(card, indent=1, default=str) + "\n")
     return weights
-
-
-def load_model(card_path: str | Path, device: str = "cpu") -> tuple[nn.Module, dict[str, Any]]:
-    """A model from its card; the weights load with ``weights_only=True`` (no code runs)."""
-    card = read_card(card_path)
-    try:
-        network = NetworkConfig.from_dict(card["network"])
-        weights = checked_file(card_path, card["weights"], card["weights_sha256"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputFileError(f"{card_path}: not a model card ({exc!r})") from None
-    model = build_network(network)
-    model.load_state_dict(torch.load(weights, map_location=device, weights_only=True))
-    model.eval()
-    return model, card

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import PRED_STATUS_MESSAGE, PREDICTION_MESSAGES
 from hil.canbus.codec import Codec, Decoded, Rejected
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import (
@@ -62,8 +63,6 @@ MAX_FILL_SAMPLES = 1
 EARLIEST_OF_SAMPLES = 16
 #: Slack on "at or before" for the stamps' rounding in the log formats.
 TIME_SLACK_S = 5e-6
-PREDICTION_MESSAGES = tuple(f"Pred{m.capitalize()}" for m in MODES)
-STATUS_MESSAGE = "PredStatus"
 DAEMON_LABEL = "daemon (recorded)"
 BUNDLED_LABEL = "PI-GCNN (bundled)"
 
@@ -311,8 +310,8 @@ def prediction_cycles(trace: DecodedTrace) -> PredictionCycles:
     versions: Counter[int] = Counter()
     pending: dict[str, Decoded] = {}
     signals = channel_signals()
-    for d in trace.of(*PREDICTION_MESSAGES, STATUS_MESSAGE):
-        if d.name != STATUS_MESSAGE:
+    for d in trace.of(*PREDICTION_MESSAGES, PRED_STATUS_MESSAGE):
+        if d.name != PRED_STATUS_MESSAGE:
             pending[d.name] = d
             continue
         mine = {n: p for n, p in pending.items() if p.counter == d.counter}
@@ -368,7 +367,7 @@ def card_model_version(card: Mapping[str, Any]) -> int:
 def cycle_stride(sample_stride: int, codec: Codec | None = None) -> int:
     """A stride in IMU samples (``hil eval --stride``) as one in prediction cycles."""
     contract = (codec.contract if codec else load_contract())
-    per_cycle = (contract.message(STATUS_MESSAGE).cycle_time_s
+    per_cycle = (contract.message(PRED_STATUS_MESSAGE).cycle_time_s
                  / contract.message(IMU_MESSAGES[0]).cycle_time_s)
     return max(1, round(sample_stride / per_cycle))
 
@@ -550,8 +549,8 @@ def _scored_rows(drive: RebuiltDrive, cycles: PredictionCycles,
 
 def _bundled() -> tuple[dict[str, tuple[nn.Module, FeatureConfig]], dict[str, Any]]:
     from hil.model.bundled import default_model_card
+    from hil.model.checkpoint import load_model
     from hil.model.features import FeatureConfig
-    from hil.model.train import load_model
 
     model, card = load_model(default_model_card())
     return ({BUNDLED_LABEL: (model, FeatureConfig.from_dict(card["features"]))},

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from hil.loop.closed_loop import CONTROLLERS as ORDER
-from hil.loop.closed_loop import LoopResult
+from hil.harness.loop.closed_loop import CONTROLLERS as ORDER
+from hil.harness.loop.closed_loop import LoopResult
 
 
 def _plt() -> Any:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from service.bench_suite import call_times, percentiles
+from hil.harness.bench_suite import call_times, percentiles
 
 
 def device_name(device: str) -> str:

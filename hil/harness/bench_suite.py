@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from hil.child import hil_argv, hil_env
-from service.bench import bench_cwt
+from hil.harness.bench import bench_cwt
 
 SEED_CWT_S = 0.03e-3
 SEED_CNN_S = 0.22e-3
@@ -134,9 +134,9 @@ def bench_offline(drive_s: float, progress: Callable[[str], None] | None = None
     end, as ``hil eval`` does: the causal CWT of the whole drive, the model on every 10 ms
     cycle's window, the baselines and the targets. Simulation timed apart."""
     from hil.model.bundled import default_model_card
+    from hil.model.checkpoint import load_model
     from hil.model.evaluate import evaluate_drive
     from hil.model.features import FeatureConfig
-    from hil.model.train import load_model
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
 
@@ -202,7 +202,7 @@ def _daemon_brief(r: dict[str, Any]) -> dict[str, Any]:
 
 
 def _accelerator(config: SuiteConfig, say: Callable[[str], None]) -> dict[str, Any]:
-    """The same CWT and inference on an accelerator (service/bench_device.py), or why not."""
+    """The same CWT and inference on an accelerator (hil/harness/bench_device.py), or why not."""
     device = config.device
     if device == "none":
         return {"available": False, "note": "accelerator section skipped (--device none)"}
@@ -216,7 +216,7 @@ def _accelerator(config: SuiteConfig, say: Callable[[str], None]) -> dict[str, A
         if not cuda:
             return {"available": False, "note": "no GPU on this machine: CPU figures only"}
         device = "cuda"
-    from service.bench_device import bench_device
+    from hil.harness.bench_device import bench_device
 
     say(f"accelerator: the CWT and the model on {device}")
     return bench_device(device, config.inference_calls, config.batch)
@@ -333,12 +333,12 @@ def _accelerator_rows(g: dict[str, Any], c: dict[str, Any], inf: dict[str, Any]
 def page(table: str) -> str:
     """docs/benchmarks.md: the table with what it measures and how to read it."""
     return ("# Benchmarks\n\n"
-            "Written by `hil bench suite` (service/bench_suite.py); rerun it to refresh this "
+            "Written by `hil bench suite` (hil/harness/bench_suite.py); rerun it to refresh this "
             "page. Each line is one measurement on this machine against its anchor. The seed's "
             "figures are for a laptop GPU and this is a CPU without one: the ratio says how far "
             "a CPU daemon is from them, not which is better. Per-stage detail, the targets and "
             "where the time goes are in docs/daemon.md; the swap benchmark in docs/api.md. Where "
             "torch sees a GPU (or with --device), an accelerator section times the daemon's "
-            "own CWT operator and the model on it (service/bench_device.py); no GPU has run "
+            "own CWT operator and the model on it (hil/harness/bench_device.py); no GPU has run "
             "it yet.\n\n"
             + table)

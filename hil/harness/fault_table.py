@@ -74,7 +74,7 @@ def case_faults(faults: tuple[str, ...], at_s: float, contract: BusContract):  #
 
 def run_table(*, at_s: float = 1.0, duration_s: float = 4.0, only: str | None = None,
               progress: Callable[[str], None] | None = None) -> list[FaultRow]:
-    from hil.loop.closed_loop import LoopCase, run_case
+    from hil.harness.loop.closed_loop import LoopCase, run_case
     from hil.model.bundled import default_model_card
     from hil.model.runner import ModelRunner
     from hil.sim.mr_damper import MRDamperParams

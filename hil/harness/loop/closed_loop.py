@@ -38,7 +38,7 @@ from hil.faults.bus import FaultBus
 from hil.faults.injector import FaultInjector
 from hil.faults.monitor import FaultMonitor, FaultOutcome
 from hil.faults.spec import FaultSpec
-from hil.loop.plant import PlantNode
+from hil.harness.loop.plant import PlantNode
 from hil.metrics.ride import RideMetrics, ride_metrics
 from hil.model.runner import ModelRunner
 from hil.ratekeeper import RateKeeper

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.canbus.e2e import COUNTER_MODULO
+from hil.node.inputs import Entries
 from hil.units import DEG_PER_RAD
-from service.inputs import Entries
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.harness.loop.closed_loop import LoopCase, LoopResult, run_case
 from hil.jsonsafe import json_safe
-from hil.loop.closed_loop import LoopCase, LoopResult, run_case
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.scenario import load_scenario
 
@@ -197,7 +197,7 @@ def save(results: Sequence[LoopResult], out_dir: Path, command: str) -> dict[str
                                         "ecu": [r.ecu for r in results]}), indent=1) + "\n",
                   encoding="utf-8")
     paths = {"table": md, "json": js}
-    from hil.loop.plots import plot_comparison, plot_timeline
+    from hil.harness.loop.plots import plot_comparison, plot_timeline
 
     paths["plot"] = plot_comparison(rows, out_dir / "comparison.png")
     for track in dict.fromkeys(r.case.scenario.name for r in results):

@@ -94,7 +94,7 @@ def _hil(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
 def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
                 start_timeout_s: float = 120.0) -> dict[str, Any]:
     from hil.clock import MonotonicClock
-    from hil.demo import write_ecu_config
+    from hil.harness.demo import write_ecu_config
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
     from hil.trace.convert import drive_frames

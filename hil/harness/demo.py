@@ -89,7 +89,7 @@ class DemoReport:
 
 
 def demo_case(config: DemoConfig, controller: str = "preview"):  # type: ignore[no-untyped-def]
-    from hil.loop.closed_loop import LoopCase
+    from hil.harness.loop.closed_loop import LoopCase
     from hil.sim.mr_damper import MRDamperParams
     from hil.sim.scenario import load_scenario
 
@@ -111,7 +111,7 @@ def _lower_priority() -> None:
 
 def _lockstep_metrics(config: DemoConfig, controller: str) -> dict[str, Any]:
     """One comparison run (in the worker process)."""
-    from hil.loop.closed_loop import run_case
+    from hil.harness.loop.closed_loop import run_case
 
     result = run_case(demo_case(config, controller))
     return {"metrics": result.metrics.as_dict(), "wall_s": result.wall_s,
@@ -227,8 +227,8 @@ def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
 
 def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def]
     """Plant, daemon and ECU as threads of this process on the virtual bus."""
-    from hil.loop.closed_loop import run_realtime
-    from hil.loop.compare import _runner
+    from hil.harness.loop.closed_loop import run_realtime
+    from hil.harness.loop.compare import _runner
 
     api = None
     api_url: list[str | None] = [None]
@@ -310,7 +310,7 @@ def write_ecu_config(scenario, path: Path) -> Path:  # type: ignore[no-untyped-d
 
 def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
     """The daemon and the ECU as ``hil run`` and ``hil ecu`` processes, the plant here."""
-    from hil.loop.closed_loop import run_realtime
+    from hil.harness.loop.closed_loop import run_realtime
 
     out = config.out_dir
     channel = config.channel or (
@@ -375,12 +375,12 @@ def _free_port(host: str) -> int:
 def phase_lead(record) -> tuple[dict[str, Any], Any]:  # type: ignore[no-untyped-def]
     """The bundled model's lead on each obstacle hit of ``record`` (heave bands), per axle."""
     from hil.model.bundled import default_model_card
+    from hil.model.checkpoint import load_model
     from hil.model.evaluate import evaluate_drive
     from hil.model.features import FeatureConfig
     from hil.model.plots import channel_name
     from hil.model.report import lead_timings
     from hil.model.shock_timing import lead_summary
-    from hil.model.train import load_model
 
     model, card = load_model(default_model_card())
     pred = evaluate_drive(record, {"PI-GCNN": (model, FeatureConfig.from_dict(card["features"]))})

@@ -148,8 +148,8 @@ def _ms(summary: dict[str, Any], key: str) -> float | None:
 
 def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
              stop: threading.Event | None = None) -> SoakReport:
-    from hil.demo import DemoConfig, _free_port, _Node, demo_case, write_ecu_config
-    from hil.loop.closed_loop import run_realtime
+    from hil.harness.demo import DemoConfig, _free_port, _Node, demo_case, write_ecu_config
+    from hil.harness.loop.closed_loop import run_realtime
 
     stop = stop or threading.Event()
     out = config.out_dir
