@@ -102,7 +102,7 @@ def skyhook_currents(body_velocity_mps: np.ndarray, relative_velocity_mps: np.nd
     (4,) currents; ``sky_ns_per_m`` overrides the configured coefficient."""
     c_sky = cfg.skyhook_ns_per_m if sky_ns_per_m is None else sky_ns_per_m
     demand_n = -c_sky * np.asarray(body_velocity_mps, dtype=float)
-    i = damper.current_for_force_a(relative_velocity_mps, demand_n, iterations=16)
+    i = damper.current_for_force_a(relative_velocity_mps, demand_n)
     return np.clip(i, cfg.current_min_a, cfg.current_max_a)
 
 

@@ -192,6 +192,34 @@ def test_current_for_force_inverts_the_characteristic() -> None:
     assert p.current_for_force_a(0.4, -1e6) == pytest.approx(2.0)
     assert p.current_for_force_a(0.4, -1.0) == pytest.approx(0.0)
     assert p.current_for_force_a(0.4, +500.0) == pytest.approx(0.0)
+    assert p.current_for_force_a(0.0, -500.0) == pytest.approx(0.0)
+    assert p.current_for_force_a(float("nan"), -500.0) == pytest.approx(2.0)
+
+
+def _bisection_a(p: MRDamperParams, v: float, f: float, halvings: int = 60) -> float:
+    """The inverse by bisection on the characteristic: slow and sure, the oracle."""
+    want = abs(f) if f * v < 0 else 0.0
+    lo, hi = p.current_min_a, p.current_max_a
+    for _ in range(halvings):
+        mid = 0.5 * (lo + hi)
+        if abs(float(p.force_at_n(v, mid))) >= want:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
+def test_current_for_force_agrees_with_bisection_everywhere() -> None:
+    """Reachable or not, slow or fast, soft or firm: within a µA of the oracle (the DBC
+    resolves 2 mA)."""
+    p = MRDamperParams()
+    rng = np.random.default_rng(3)
+    v = np.concatenate([rng.normal(0, 0.3, 300), rng.normal(0, 0.005, 100)])
+    f = np.concatenate([rng.normal(0, 4000, 300), rng.normal(0, 400, 100)])
+    got = p.current_for_force_a(v, f)
+    want = np.array([_bisection_a(p, a, b) for a, b in zip(v, f, strict=True)])
+    assert np.abs(got - want).max() < 1e-6
+    assert 0.1 < np.mean((got > 0.0) & (got < 2.0)) < 0.9  # both saturated and interior
 
 
 # ---- command clamps ----------------------------------------------------------------------

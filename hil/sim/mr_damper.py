@@ -140,28 +140,58 @@ class MRDamperParams:
 
     def current_for_force_a(
         self, velocity_mps: np.ndarray | float, force_n: np.ndarray | float,
-        iterations: int = 50,
+        tolerance_a: float = 1e-9,
     ) -> np.ndarray:
-        """The steady-state current giving the force closest to ``force_n`` at a velocity.
+        """The steady-state current giving the force closest to ``force_n`` at a velocity;
+        broadcasts.
 
         Saturates: a demand softer than the softest force, or of the sign no passive damper
-        can give, yields ``current_min_a``; one firmer than the firmest ``current_max_a``.
-        Bisection on the characteristic, which is monotonic in current; ``iterations``
-        halvings of the current range (16 resolve 2 A to 31 µA, below the DBC's 2 mA).
+        can give, yields ``current_min_a``; one firmer than the firmest ``current_max_a``; a
+        velocity or force that is no number, ``current_max_a``. Solved per element in plain
+        Python (a control cycle's four corners cost a few µs, where numpy's per-call
+        overhead made a bisection cost half a millisecond).
         """
-        v = np.asarray(velocity_mps, dtype=float)
-        want = np.abs(np.asarray(force_n, dtype=float)) * (
-            np.sign(np.asarray(force_n, dtype=float)) == -np.sign(v)
-        )
-        v, want = np.broadcast_arrays(v, want)
-        lo = np.full(v.shape, float(self.current_min_a))
-        hi = np.full(v.shape, float(self.current_max_a))
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            firmer = np.abs(self.force_at_n(v, mid)) >= want
-            hi = np.where(firmer, mid, hi)
-            lo = np.where(firmer, lo, mid)
-        return 0.5 * (lo + hi)
+        v, f = np.broadcast_arrays(np.asarray(velocity_mps, dtype=float),
+                                   np.asarray(force_n, dtype=float))
+        out = np.empty(v.shape)
+        flat = out.reshape(-1)
+        for k, (vk, fk) in enumerate(zip(v.ravel().tolist(), f.ravel().tolist(), strict=True)):
+            flat[k] = self._current_for(vk, fk, tolerance_a)
+        return out
+
+    def _current_for(self, velocity_mps: float, force_n: float, tolerance_a: float) -> float:
+        """Newton's method on the force magnitude ``m(i) - want``, from the softest current.
+
+        ``m(i) = (c0 + g·i)·|v| + (y0 + Y·(1 - exp(-i/is)))·tanh(|v|/vs)`` rises and is
+        concave in ``i``, so every Newton step from a current below the root lands at or
+        below it: the iterates rise monotonically onto the root, never overshoot the
+        current range, and converge quadratically (5-6 steps to 1e-9 A).
+        """
+        lo, hi = self.current_min_a, self.current_max_a
+        if not (math.isfinite(velocity_mps) and math.isfinite(force_n)):
+            return hi
+        if velocity_mps == 0.0 or force_n == 0.0 or (force_n > 0.0) == (velocity_mps > 0.0):
+            return lo  # no demand, or one of the sign a passive damper cannot give
+        want, speed = abs(force_n), abs(velocity_mps)
+        shape = math.tanh(speed / self.smoothing_velocity_mps)
+        c0, g = self.viscous_ns_per_m, self.viscous_growth_ns_per_m_per_a
+        y0, y_max, i_sat = self.yield_zero_n, self.yield_max_n, self.yield_saturation_a
+
+        def excess_n(i: float) -> float:
+            return (c0 + g * i) * speed + (y0 - y_max * math.expm1(-i / i_sat)) * shape - want
+
+        if excess_n(lo) >= 0.0:
+            return lo
+        if excess_n(hi) <= 0.0:
+            return hi
+        i = lo
+        for _ in range(60):
+            slope = g * speed + y_max / i_sat * math.exp(-i / i_sat) * shape
+            step = -excess_n(i) / slope
+            i = min(i + step, hi)
+            if step < tolerance_a:
+                break
+        return i
 
 
 class MRDamper:
