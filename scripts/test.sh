@@ -3,6 +3,7 @@
 # a real SocketCAN, directly where this kernel has CAN, otherwise inside a VM
 # (scripts/vcan_vm.py). Prints the time split and a closing line with the totals.
 #   HIL_VCAN=auto|host|vm|off   where to run the vcan suite (default auto; off is refused in CI)
+#   HIL_TEST_WORKERS=N          pytest-xdist workers for the host tests (default 2; 1: serial)
 #   extra arguments go to the host pytest run, e.g. scripts/test.sh -k codec
 set -uo pipefail
 
@@ -37,11 +38,27 @@ t=$(now)
 T_SETUP=$(since "$t")
 
 STATUS=0
+WORKERS="${HIL_TEST_WORKERS:-2}"
+T_START=$(now)
+# Where the vcan suite runs in a VM, it starts first and runs beside the host tests at the
+# lowest CPU priority: software emulation is CPU-bound and its tests judge no timing, so it
+# takes what the host tests leave (they mostly wait on real time), and a nice-19 process
+# weighs on them about 1/70 of a nice-0 one.
+VM_PID=""
+if [[ "$MODE" == vm ]]; then
+  echo "== vcan tests inside a VM (this kernel has no SocketCAN), beside the host tests at nice 19"
+  nice -n 19 "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" >"$OUT/vm.log" 2>&1 &
+  VM_PID=$!
+fi
+
 t=$(now)
 echo "== lint: ruff check"
 "$VENV/bin/ruff" check . || STATUS=1
-echo "== host tests"
-HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan" --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
+echo "== host tests ($WORKERS workers; a test file stays on one worker)"
+XDIST=()
+[[ "$WORKERS" -gt 1 ]] && XDIST=(-n "$WORKERS" --dist loadfile)
+HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan" "${XDIST[@]}" \
+  --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
 T_HOST=$(since "$t")
 
 T_BOOT=0; T_VCAN=0; VCAN_WHERE="$MODE"
@@ -58,21 +75,23 @@ if [[ "$MODE" == host ]]; then
     --junitxml="$OUT/vcan-junit.xml" || STATUS=1
   T_VCAN=$(since "$t")
 elif [[ "$MODE" == vm ]]; then
-  echo "== vcan tests inside a VM (this kernel has no SocketCAN)"
-  "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" || STATUS=1
+  echo "== waiting for the VM's vcan tests (started $(since "$T_START") s ago)"
+  wait "$VM_PID" || STATUS=1
+  cat "$OUT/vm.log"
   [[ -f "$OUT/vm/vcan-junit.xml" ]] && cp "$OUT/vm/vcan-junit.xml" "$OUT/vcan-junit.xml"
   if [[ -f "$OUT/vm/vcan-timing.json" ]]; then
     read -r T_BOOT T_VCAN < <("$VENV/bin/python" -c 'import json,sys; d=json.load(open(sys.argv[1])); print(d["vm_boot_s"], d["vcan_tests_s"])' "$OUT/vm/vcan-timing.json")
     VCAN_WHERE="VM ($("$VENV/bin/python" -c 'import json,sys; print(json.load(open(sys.argv[1]))["kernel"])' "$OUT/vm/vcan-timing.json"))"
   fi
 fi
+T_TESTS=$(since "$T_START")
 
-"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" <<'PY'
+"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" "$T_TESTS" <<'PY'
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-out, mode, where, t_setup, t_host, t_boot, t_vcan, status = sys.argv[1:]
+out, mode, where, t_setup, t_host, t_boot, t_vcan, status, t_tests = sys.argv[1:]
 
 def counts(path):
     if not path.exists():
@@ -98,7 +117,8 @@ def failed_cases(path):
 host = counts(Path(out) / "host-junit.xml") or dict(tests=0, passed=0, failures=0, errors=1, skipped=0)
 vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
 print()
-print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s")
+print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s "
+      f"(host and VM side by side: {t_tests} s from the first test to the last)")
 print(f"host tests: {host['passed']} passed, {host['failures'] + host['errors']} failed, {host['skipped']} skipped")
 if mode == "off":
     print("vcan tests: not run (HIL_VCAN=off)")
