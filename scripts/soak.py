@@ -26,7 +26,8 @@ def main() -> int:
     p.add_argument("--out", default="runs/soak", help="output folder")
     args = p.parse_args()
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    for sig in (signal.SIGINT, signal.SIGTERM):  # either ends it with the report so far
+        signal.signal(sig, lambda *_: stop.set())
     report = run_soak(SoakConfig(duration_s=args.duration, sample_every_s=args.sample_every,
                                  out_dir=Path(args.out)),
                       status=lambda line: print(line, file=sys.stderr, flush=True), stop=stop)

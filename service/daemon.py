@@ -26,10 +26,21 @@ from typing import Any
 import can
 
 from hil.blas import one_blas_thread
-from hil.canbus.bus_facts import PRED_HEARTBEAT_MESSAGE
+from hil.canbus.bus_facts import (
+    ACCEL_SIGNALS,
+    IMU_ACCEL_MESSAGE,
+    IMU_RATE_MESSAGE,
+    INPUT_MESSAGES,
+    PRED_HEARTBEAT_MESSAGE,
+    RATE_SIGNALS,
+    REASON_PREFIX,
+    WHEEL_MESSAGE,
+    PredictorState,
+    Reason,
+    check_contract,
+)
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
-from hil.canbus.drive_frames import IMU_MESSAGES, WHEEL_MESSAGE
 from hil.canbus.factory import kernel_filters, make_bus
 from hil.canbus.link import BusLink, run_cycles
 from hil.canbus.receiver import FrameReceiver
@@ -41,7 +52,7 @@ from hil.ratekeeper import RateKeeper
 from hil.slackgc import SlackCollector
 from hil.units import DEG_PER_RAD
 from service.config import DaemonConfig
-from service.frames import OutputEncoder, PredictorState
+from service.frames import OutputEncoder
 from service.latency import RecentLatencies, StageLatencies
 from service.model_swap import LoadedModel, ModelRejected, ModelSlot, onnx_sha256
 from service.predictor import CycleOutput, Predictor, StepConfig
@@ -50,7 +61,6 @@ from service.shadow import ShadowRunner
 
 log = logging.getLogger("hil.run")
 
-INPUT_MESSAGES = (*IMU_MESSAGES, WHEEL_MESSAGE)
 HORIZON_S = 0.5  # the targets' horizon (hil.spectral.targets.future_band_energy)
 #: Phase lock: cycles whose input age is looked at, and the slack before a re-anchor.
 PHASE_WINDOW_CYCLES = 10
@@ -79,8 +89,8 @@ def step_config(config: DaemonConfig, contract: BusContract, *, degraded: bool) 
     """The cycle's limits: the daemon's config, and the DBC for what it leaves open (the
     IMU's full scale is the range of its signals)."""
     # A sample within one bus LSB of full scale is at it (the sensor's rail, quantised).
-    accel_sig = contract.cantools_message("ImuAccel").get_signal_by_name("AccelX_mps2")
-    rate_sig = contract.cantools_message("ImuRate").get_signal_by_name("RateX_dps")
+    accel_sig = contract.cantools_message(IMU_ACCEL_MESSAGE).get_signal_by_name(ACCEL_SIGNALS[0])
+    rate_sig = contract.cantools_message(IMU_RATE_MESSAGE).get_signal_by_name(RATE_SIGNALS[0])
     accel = (config.accel_full_scale_mps2 or _range_max(accel_sig)) - accel_sig.scale
     rate_dps = (config.rate_full_scale_dps or _range_max(rate_sig)) - rate_sig.scale
     return StepConfig(imu_gap_limit_s=config.imu_gap_limit_ms * 1e-3,
@@ -127,14 +137,16 @@ class Daemon:
                  open_bus: Callable[[], can.BusABC] | None = None,
                  clock: Clock | None = None, contract: BusContract | None = None,
                  timer: Callable[[], float] = time.perf_counter,
-                 wall: Callable[[], float] = time.time, history: int = 1000) -> None:
+                 wall: Callable[[], float] = time.time, history: int = 1000,
+                 model_dir: Path | None = None) -> None:
         self.config = config
         self.contract = contract or load_contract(config.dbc)
+        check_contract(self.contract)
         self.clock = clock or MonotonicClock()
         self.timer = timer
         self.runner = runner
         fs = runner.features.sample_rate_hz
-        imu_hz = self.contract.message("ImuAccel").rate_hz
+        imu_hz = self.contract.message(IMU_ACCEL_MESSAGE).rate_hz
         if abs(fs - imu_hz) > 1e-6:
             raise HilError(f"the model samples at {fs:g} Hz but the DBC's IMU sends at "
                            f"{imu_hz:g} Hz; they must be equal")
@@ -148,8 +160,12 @@ class Daemon:
                                                        degraded=runner.backend != "onnxruntime"),
                                    timer=timer)
         self.encoder = OutputEncoder(self.codec, model_version(runner), HORIZON_S * 1e3)
+        # Uploads: the config's limits; kept in model_dir (hil run: api_model_dir), or in a
+        # temporary folder when it is None (daemons of tests and benches).
         self.models = ModelSlot(LoadedModel(runner, runner.card_path, onnx_sha256(runner),
-                                            wall(), "start"))
+                                            wall(), "start"), store_dir=model_dir,
+                                max_upload_bytes=int(config.api_max_upload_mb * 1024 * 1024),
+                                keep_uploads=config.api_keep_models)
         self.link = BusLink(open_bus or bus_factory(config, self.contract), self.clock,
                             self.listener.on_message_received, self.contract,
                             channel=config.channel,
@@ -337,7 +353,7 @@ class Daemon:
         if len(self._ages_s) < PHASE_WINDOW_CYCLES:
             return
         lead_s = min(self._ages_s) - self.config.phase_lock_margin_ms * 1e-3
-        imu_period_s = self.contract.message("ImuAccel").cycle_time_s
+        imu_period_s = self.contract.message(IMU_ACCEL_MESSAGE).cycle_time_s
         # An age beyond an IMU period is not a phase (a gap, or timestamps on another clock).
         if PHASE_HYSTERESIS_S < lead_s < imu_period_s:
             self.keeper.shift(-lead_s)
@@ -351,7 +367,8 @@ class Daemon:
         return PredictorState.DEGRADED if self._ever_valid else PredictorState.STARTING
 
     def _send_final(self) -> None:
-        frames = self.encoder.cycle_frames(False, frozenset(), None, None)
+        """The last PredStatus says why it is invalid (Stopping); the heartbeat too."""
+        frames = self.encoder.cycle_frames(False, frozenset({Reason.STOPPING}), None, None)
         frames.append(self.encoder.heartbeat(PredictorState.STOPPING,
                                              self.clock.now() - self._start_s))
         self.link.send(frames)
@@ -364,7 +381,7 @@ class Daemon:
         t_s = self.clock.now() - self._start_s
         valid = 100.0 * c.valid_cycles / c.cycles if c.cycles else 0.0
         last = self.recent[-1] if self.recent else None
-        why = ",".join(sorted(r.value.removeprefix("Reason") for r in last.reasons)) \
+        why = ",".join(sorted(r.value.removeprefix(REASON_PREFIX) for r in last.reasons)) \
             if last else "-"
         bus = "up" if self.bus_health.up else "DOWN"
         return (f"t={t_s:7.1f}s cycles={c.cycles} missed={keeper.missed_total if keeper else 0}"

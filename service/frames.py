@@ -8,19 +8,22 @@ import math
 import can
 
 from hil.canbus.bus_facts import (
+    BANDS,
+    GATE_LEVEL_SIGNAL,
+    HORIZON_SIGNAL,
+    INPUT_COUNTER_SIGNAL,
+    MODEL_VERSION_SIGNAL,
     PRED_HEARTBEAT_MESSAGE,
     PRED_STATUS_MESSAGE,
+    PRED_VALID_SIGNAL,
     PREDICTION_MESSAGES,
+    PREDICTOR_STATE_SIGNAL,
+    UPTIME_SIGNAL,
+    PredictorState,
+    Reason,
     band_signal,
 )
 from hil.canbus.codec import Codec, Packer
-from service.predictor import Reason
-
-
-class PredictorState:
-    """PredHeartbeat.PredictorState values (the DBC's value table)."""
-
-    STARTING, RUNNING, DEGRADED, STOPPING = 0, 1, 2, 3
 
 
 class OutputEncoder:
@@ -36,17 +39,20 @@ class OutputEncoder:
         frames = []
         for m, name in enumerate(PREDICTION_MESSAGES):
             values = {band_signal(name, b): (math.nan if energy_db is None
-                                             else float(energy_db[m][b])) for b in range(4)}
+                                             else float(energy_db[m][b]))
+                      for b in range(len(BANDS))}
             frames.append(self.packer.pack(name, values, saturate=True).message)
         status = {r.value: float(r in reasons) for r in Reason}
-        status.update(PredValid=float(valid), ModelVersion=float(self.model_version),
-                      GateLevel=math.nan if gate is None else gate,
-                      Horizon_ms=self.horizon_ms,
-                      InputCounter=float(input_counter or 0))
+        status.update({PRED_VALID_SIGNAL: float(valid),
+                       MODEL_VERSION_SIGNAL: float(self.model_version),
+                       GATE_LEVEL_SIGNAL: math.nan if gate is None else gate,
+                       HORIZON_SIGNAL: self.horizon_ms,
+                       INPUT_COUNTER_SIGNAL: float(input_counter or 0)})
         frames.append(self.packer.pack(PRED_STATUS_MESSAGE, status, saturate=True).message)
         return frames
 
-    def heartbeat(self, state: int, uptime_s: float) -> can.Message:
+    def heartbeat(self, state: PredictorState, uptime_s: float) -> can.Message:
         return self.packer.pack(PRED_HEARTBEAT_MESSAGE,
-                                {"PredictorState": float(state), "Uptime_s": float(int(uptime_s))},
+                                {PREDICTOR_STATE_SIGNAL: float(state),
+                                 UPTIME_SIGNAL: float(int(uptime_s))},
                                 saturate=True).message

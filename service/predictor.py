@@ -21,6 +21,7 @@ turn its output into dB per band. What makes a prediction invalid:
 So every fault shows in the status frame of the first cycle after it arrives, and the
 prediction resumes by itself one healthy window later. ReasonDegraded (the PyTorch fallback)
 and ReasonSaturated (an energy clamped to the frame's range) do not invalidate it.
+ReasonStopping is the daemon's, not the cycle's: its last PredStatus, sent as it stops.
 """
 
 from __future__ import annotations
@@ -30,10 +31,18 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 
+from hil.canbus.bus_facts import (
+    DB_MAX,
+    DB_MIN,
+    IMU_ACCEL_MESSAGE,
+    IMU_MESSAGES,
+    IMU_RATE_MESSAGE,
+    WHEEL_MESSAGE,
+    Reason,
+)
 from hil.canbus.codec import RejectKind
 from hil.model.features import from_model_space
 from hil.model.incremental import IncrementalFeatures
@@ -43,30 +52,11 @@ from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputSnapshot
 from hil.units import DEG_PER_RAD
 from service.input_checks import StreamTiming, StuckDetector, TimingConfig, at_full_scale
 
-#: The predicted-energy frames' range (dB).
-DB_MIN, DB_MAX = -100.0, 104.7
-IMU_STREAMS = ("ImuAccel", "ImuRate")
-
-
-class Reason(StrEnum):
-    """Reason bits of PredStatus; the value is the DBC signal."""
-
-    STALE_INPUT = "ReasonStaleInput"
-    INPUT_E2E = "ReasonInputE2EError"
-    DEGRADED = "ReasonDegraded"
-    MODEL_SWAPPING = "ReasonModelSwapping"
-    SATURATED = "ReasonSaturated"
-    WARMING_UP = "ReasonWarmingUp"
-    INPUT_OUT_OF_RANGE = "ReasonInputOutOfRange"
-    INPUT_STUCK = "ReasonInputStuck"
-    INPUT_SATURATED = "ReasonInputSaturated"
-    INPUT_TIMING = "ReasonInputTiming"
-
-
 #: Reasons that make PredValid 0.
 INVALIDATING = frozenset({Reason.STALE_INPUT, Reason.INPUT_E2E, Reason.WARMING_UP,
                           Reason.INPUT_OUT_OF_RANGE, Reason.MODEL_SWAPPING,
-                          Reason.INPUT_STUCK, Reason.INPUT_SATURATED, Reason.INPUT_TIMING})
+                          Reason.INPUT_STUCK, Reason.INPUT_SATURATED, Reason.INPUT_TIMING,
+                          Reason.STOPPING})
 
 _FAULT_REASON = {
     RejectKind.BAD_CRC.value: Reason.INPUT_E2E,
@@ -149,9 +139,9 @@ class Predictor:
         self._full_scale = np.array([cfg.accel_full_scale_mps2] * 3
                                     + [cfg.rate_full_scale_radps] * 3)
         self.timing = {
-            "ImuAccel": self._timing(1.0 / fs, cfg.imu_gap_limit_s),
-            "ImuRate": self._timing(1.0 / fs, cfg.imu_gap_limit_s),
-            "WheelSpeeds": self._timing(cfg.wheel_period_s, cfg.wheel_timeout_s),
+            IMU_ACCEL_MESSAGE: self._timing(1.0 / fs, cfg.imu_gap_limit_s),
+            IMU_RATE_MESSAGE: self._timing(1.0 / fs, cfg.imu_gap_limit_s),
+            WHEEL_MESSAGE: self._timing(cfg.wheel_period_s, cfg.wheel_timeout_s),
         }
         self._timing_off: set[str] = set()  # streams whose timing was off last cycle
         self._implausible: set[str] = set()  # "stuck", "saturated" in the last IMU block
@@ -199,17 +189,17 @@ class Predictor:
             self.timing[fault.stream].reset()
             self._latched_until[reason] = max(self._latched_until.get(reason, -math.inf),
                                               fault.rx_time_s + self.window_s)
-            imu_fault |= fault.stream in IMU_STREAMS
-        timing_off = {name for name, entries in (("ImuAccel", inputs.imu_accel),
-                                                 ("ImuRate", inputs.imu_rate),
-                                                 ("WheelSpeeds", inputs.wheel_speeds))
+            imu_fault |= fault.stream in IMU_MESSAGES
+        timing_off = {name for name, entries in ((IMU_ACCEL_MESSAGE, inputs.imu_accel),
+                                                 (IMU_RATE_MESSAGE, inputs.imu_rate),
+                                                 (WHEEL_MESSAGE, inputs.wheel_speeds))
                       if entries is not None and self.timing[name].feed(entries)}
         for name in timing_off - self._timing_off:  # counted once per stream and episode
             c.faults[f"timing_{name}"] += 1
         self._timing_off = timing_off
         if timing_off:
             self._latch(Reason.INPUT_TIMING, now_s)
-            imu_fault |= bool(timing_off & set(IMU_STREAMS))
+            imu_fault |= bool(timing_off & set(IMU_MESSAGES))
         if imu_fault:
             self.restart_window()
 

@@ -27,11 +27,12 @@ from typing import Any
 
 import numpy as np
 
+from hil.canbus.bus_facts import BANDS
+from hil.drive import MODES
 from hil.model.features import FeatureConfig
-from hil.spectral.bands import BAND_NAMES
 
 HORIZON_S = 0.5
-CHANNELS = tuple(f"{m}_{b}" for m in ("heave", "pitch", "roll") for b in BAND_NAMES)
+CHANNELS = tuple(f"{m}_{b}" for m in MODES for b in BANDS)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil.canbus.bus_facts import FaultBit
 from hil.node.align import ImuAligner
 from hil.sim.mr_damper import MRDamperParams
 from sim_ecu.control import N_CORNERS, ControlConfig, currents_for
@@ -28,7 +29,7 @@ MAX_IMU_FILL = 1
 class EcuCycle:
     time_s: float
     mode: DamperMode
-    faults: frozenset[str]
+    faults: frozenset[FaultBit]
     changed: bool
     currents_a: np.ndarray  # (4,) FL, FR, RL, RR
     body_velocity_mps: np.ndarray  # (4,)

@@ -6,13 +6,16 @@ from __future__ import annotations
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import (
+    CURRENT_SIGNALS,
+    DAMPER_CMD_MESSAGE,
+    DAMPER_MODE_SIGNAL,
+    DAMPER_STATUS_MESSAGE,
+    MODE_TRANSITIONS_SIGNAL,
+    DamperMode,
+    FaultBit,
+)
 from hil.canbus.codec import Codec, Packer
-from hil.drive import WHEELS
-from sim_ecu.modes import FAULT_BITS, DamperMode
-
-COMMAND_MESSAGE = "DamperCmd"
-DAMPER_STATUS_MESSAGE = "DamperStatus"
-CURRENT_SIGNALS = tuple(f"DamperCurrent{w}_A" for w in WHEELS)
 
 
 class EcuEncoder:
@@ -21,10 +24,11 @@ class EcuEncoder:
 
     def command(self, currents_a: np.ndarray) -> can.Message:
         values = dict(zip(CURRENT_SIGNALS, (float(i) for i in currents_a), strict=True))
-        return self.packer.pack(COMMAND_MESSAGE, values, saturate=True).message
+        return self.packer.pack(DAMPER_CMD_MESSAGE, values, saturate=True).message
 
-    def status(self, mode: DamperMode, faults: frozenset[str], transitions: int
+    def status(self, mode: DamperMode, faults: frozenset[FaultBit], transitions: int
                ) -> can.Message:
-        values = {bit: float(bit in faults) for bit in FAULT_BITS}
-        values.update(DamperMode=float(int(mode)), ModeTransitions=float(transitions % 256))
+        values = {bit.value: float(bit in faults) for bit in FaultBit}
+        values.update({DAMPER_MODE_SIGNAL: float(int(mode)),
+                       MODE_TRANSITIONS_SIGNAL: float(transitions % 256)})
         return self.packer.pack(DAMPER_STATUS_MESSAGE, values, saturate=True).message

@@ -20,9 +20,20 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from hil.canbus.bus_facts import PRED_STATUS_MESSAGE, PREDICTION_MESSAGES, band_signal
+from hil.canbus.bus_facts import (
+    BANDS,
+    GATE_LEVEL_SIGNAL,
+    HORIZON_SIGNAL,
+    IMU_MESSAGES,
+    PRED_STATUS_MESSAGE,
+    PRED_VALID_SIGNAL,
+    PREDICTION_MESSAGES,
+    TRAVEL_MESSAGE,
+    TRAVEL_SIGNALS,
+    WHEEL_MESSAGE,
+    band_signal,
+)
 from hil.canbus.codec import Decoded, Rejected
-from hil.canbus.drive_frames import IMU_MESSAGES, TRAVEL_MESSAGE, TRAVEL_SIGNALS
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
 from hil.node.inputs import InputListener, InputSnapshot, InputStore, rejected_message
@@ -102,20 +113,20 @@ class EcuListener(can.Listener):
         status, parts = frame, self._cycle
         self._cycle = {}
         complete = all(n in parts for n in PREDICTION_MESSAGES)
-        valid = status.values.get("PredValid") == 1.0
+        valid = status.values.get(PRED_VALID_SIGNAL) == 1.0
         self.prediction_says_invalid = not valid
         if not (valid and complete):
             self.predictions_invalid += 1
             return
         try:
-            energy = np.array([[parts[m].values[band_signal(m, b)] for b in range(4)]
+            energy = np.array([[parts[m].values[band_signal(m, b)] for b in range(len(BANDS))]
                                for m in PREDICTION_MESSAGES])
         except KeyError:  # a band at SNA although PredValid = 1: not usable
             self.prediction_says_invalid = True
             self.predictions_invalid += 1
             return
-        self.latest = Prediction(now_s, energy, status.values.get("GateLevel"),
-                                 status.values.get("Horizon_ms", float("nan")))
+        self.latest = Prediction(now_s, energy, status.values.get(GATE_LEVEL_SIGNAL),
+                                 status.values.get(HORIZON_SIGNAL, float("nan")))
         self.predictions_valid += 1
 
     def take(self) -> EcuInputs:
@@ -125,7 +136,7 @@ class EcuListener(can.Listener):
     def health(self) -> InputHealth:
         """The inputs' health as of now, for :meth:`sim_ecu.modes.ModeManager.step`."""
         imu = [self.store.rings[n].latest() for n in IMU_MESSAGES]
-        wheel = self.store.rings["WheelSpeeds"].latest()
+        wheel = self.store.rings[WHEEL_MESSAGE].latest()
         return InputHealth(
             last_valid_prediction_s=None if self.latest is None else self.latest.received_s,
             last_prediction_e2e_error_s=self.last_prediction_e2e_error_s,

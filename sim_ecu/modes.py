@@ -25,11 +25,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hil.canbus.bus_facts import DamperMode
+from hil.canbus.bus_facts import DamperMode, FaultBit
 
-#: DamperStatus fault bits, by DBC signal name.
-FAULT_BITS = ("FaultPredStale", "FaultPredE2E", "FaultPredInvalid", "FaultImuLost",
-              "FaultImuE2E", "FaultWheelSpeedLost", "FaultActuator", "FaultInternal")
+#: The faults that leave no semi-active law to run.
+FAILSAFE_FAULTS = frozenset({FaultBit.IMU_LOST, FaultBit.IMU_E2E, FaultBit.ACTUATOR})
 CONFIGURABLE = (DamperMode.PASSIVE, DamperMode.SKYHOOK, DamperMode.PREVIEW)
 
 
@@ -74,7 +73,7 @@ class InputHealth:
 @dataclass(frozen=True)
 class ModeDecision:
     mode: DamperMode
-    faults: frozenset[str]
+    faults: frozenset[FaultBit]
     changed: bool
 
 
@@ -83,7 +82,7 @@ class Transition:
     time_s: float
     old: DamperMode
     new: DamperMode
-    faults: frozenset[str]
+    faults: frozenset[FaultBit]
 
 
 @dataclass
@@ -100,7 +99,7 @@ class ModeManager:
 
     def step(self, now_s: float, health: InputHealth) -> ModeDecision:
         cfg = self.config
-        faults = set()
+        faults: set[FaultBit] = set()
 
         def stale(last_s: float | None, timeout_s: float) -> bool:
             return last_s is None or now_s - last_s > timeout_s
@@ -109,29 +108,29 @@ class ModeManager:
             return error_s is not None and now_s - error_s <= window_s
 
         if stale(health.last_valid_prediction_s, cfg.prediction_timeout_s):
-            faults.add("FaultPredStale")
+            faults.add(FaultBit.PRED_STALE)
         if recent(health.last_prediction_e2e_error_s, cfg.prediction_timeout_s):
-            faults.add("FaultPredE2E")
+            faults.add(FaultBit.PRED_E2E)
         if health.prediction_says_invalid:
-            faults.add("FaultPredInvalid")
+            faults.add(FaultBit.PRED_INVALID)
         if faults:
             self._last_prediction_fault_s = now_s
         if stale(health.last_imu_s, cfg.imu_timeout_s):
-            faults.add("FaultImuLost")
+            faults.add(FaultBit.IMU_LOST)
         if recent(health.last_imu_e2e_error_s, cfg.imu_timeout_s):
-            faults.add("FaultImuE2E")
+            faults.add(FaultBit.IMU_E2E)
         if stale(health.last_wheel_s, cfg.wheel_timeout_s):
-            faults.add("FaultWheelSpeedLost")
+            faults.add(FaultBit.WHEEL_SPEED_LOST)
         if (health.actuator_fault or stale(health.last_travel_s, cfg.travel_timeout_s)
                 or recent(health.last_travel_e2e_error_s, cfg.travel_timeout_s)):
-            faults.add("FaultActuator")
+            faults.add(FaultBit.ACTUATOR)
         if health.internal_fault:
-            faults.add("FaultInternal")
+            faults.add(FaultBit.INTERNAL)
             self._hard_fault = True
 
         if self._hard_fault:
             new = DamperMode.HARD_FAULT
-        elif faults & {"FaultImuLost", "FaultImuE2E", "FaultActuator"}:
+        elif faults & FAILSAFE_FAULTS:
             new = DamperMode.FAILSAFE
         elif cfg.requested is not DamperMode.PREVIEW:
             new = cfg.requested

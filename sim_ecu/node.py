@@ -20,13 +20,23 @@ from collections.abc import Callable
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import (
+    DAMPER_STATUS_MESSAGE,
+    FAULT_PREFIX,
+    IMU_ACCEL_MESSAGE,
+    INPUT_MESSAGES,
+    TRAVEL_MESSAGE,
+    DamperMode,
+    FaultBit,
+    check_contract,
+)
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
-from hil.canbus.drive_frames import IMU_MESSAGES, TRAVEL_MESSAGE, WHEEL_MESSAGE
 from hil.canbus.factory import kernel_filters, make_bus
 from hil.canbus.link import BusLink, run_cycles
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock, MonotonicClock
+from hil.histogram import LatencyHistogram
 from hil.node.inputs import InputStore
 from hil.ratekeeper import RateKeeper
 from hil.sim.params import load_vehicle
@@ -34,13 +44,11 @@ from hil.sim.sensors import imu_offset_from_cg_m
 from sim_ecu.config import EcuConfig
 from sim_ecu.controller import EcuController, EcuCycle
 from sim_ecu.estimator import EstimatorConfig
-from sim_ecu.frames import DAMPER_STATUS_MESSAGE, EcuEncoder
+from sim_ecu.frames import EcuEncoder
 from sim_ecu.inputs import PREDICTOR_MESSAGES, EcuListener
-from sim_ecu.modes import FAULT_BITS, DamperMode
 
 log = logging.getLogger("hil.ecu")
 
-INPUT_MESSAGES = (*IMU_MESSAGES, WHEEL_MESSAGE)
 RECEIVED_MESSAGES = (*INPUT_MESSAGES, *PREDICTOR_MESSAGES, TRAVEL_MESSAGE)
 
 
@@ -58,6 +66,7 @@ class EcuNode:
                  wall: Callable[[], float] = time.time, keep_history: bool = False) -> None:
         self.config = config
         self.contract = contract or load_contract(config.dbc)
+        check_contract(self.contract)
         self.clock = clock or MonotonicClock()
         codec = Codec(self.contract)
         rates = {n: self.contract.message(n).rate_hz for n in INPUT_MESSAGES}
@@ -66,7 +75,7 @@ class EcuNode:
                                     frame_timestamps=config.frame_timestamps)
         self.controller = EcuController(
             config.control, config.modes, config.damper,
-            estimator_config(config, self.contract.message("ImuAccel").rate_hz))
+            estimator_config(config, self.contract.message(IMU_ACCEL_MESSAGE).rate_hz))
         self.encoder = EcuEncoder(codec)
         if open_bus is None:
             filters = kernel_filters(self.contract, RECEIVED_MESSAGES) \
@@ -82,6 +91,7 @@ class EcuNode:
         self.started = threading.Event()
         self.keep_history = keep_history
         self.history: list[EcuCycle] = []
+        self.step_latency = LatencyHistogram()
         self.last: EcuCycle | None = None
         self.mode_cycles: Counter[str] = Counter()
         self.fault_cycles: Counter[str] = Counter()
@@ -109,7 +119,9 @@ class EcuNode:
     def cycle(self) -> EcuCycle:
         """One control cycle at the clock's now: step, then DamperCmd (and DamperStatus)."""
         now_s = self.clock.now()
+        t0 = time.perf_counter()
         out = self.controller.step(now_s, self.listener.take())
+        self.step_latency.record(time.perf_counter() - t0)
         self.last = out
         self.mode_cycles[out.mode.name] += 1
         self.fault_cycles.update(out.faults)
@@ -138,7 +150,8 @@ class EcuNode:
         last = self.last
         keeper = self.keeper
         mode = last.mode.name.lower() if last else "-"
-        faults = ",".join(sorted(f.removeprefix("Fault") for f in last.faults)) if last else "-"
+        faults = (",".join(sorted(f.removeprefix(FAULT_PREFIX) for f in last.faults))
+                  if last else "-")
         currents = " ".join(f"{i:.2f}" for i in last.currents_a) if last else "-"
         return (f"t={self.clock.now() - self._start_s:7.1f}s cycles={self.controller.cycles} "
                 f"missed={keeper.missed_total if keeper else 0} mode={mode} "
@@ -155,13 +168,18 @@ class EcuNode:
             "missed_deadlines": keeper.missed_total if keeper else 0,
             "requested_mode": self.config.mode,
             "mode_cycles": dict(self.mode_cycles),
-            "fault_cycles": {b: self.fault_cycles.get(b, 0) for b in FAULT_BITS},
+            "fault_cycles": {b.value: self.fault_cycles.get(b, 0) for b in FaultBit},
             "transitions": [{"time_s": round(t.time_s - self._start_s, 6),
                              "from": t.old.name.lower(), "to": t.new.name.lower(),
-                             "faults": sorted(t.faults)} for t in modes.transitions],
+                             "faults": sorted(f.value for f in t.faults)}
+                            for t in modes.transitions],
             "predictions_valid": self.listener.predictions_valid,
             "predictions_invalid": self.listener.predictions_invalid,
             "imu_restarts": self.controller.imu_restarts,
+            # The cycle's compute (take the inputs, step the controller), wall time.
+            "step": {(k.removesuffix("_s") + "_ms" if k.endswith("_s") else k):
+                     (v * 1e3 if k.endswith("_s") else v)
+                     for k, v in self.step_latency.summary().items()},
             "frames_stored": dict(self.listener.store.stored),
             "input_faults": dict(self.listener.store.fault_counts),
             "frames_sent": dict(self.link.sent),
@@ -177,6 +195,8 @@ class EcuNode:
             "cycles per mode: " + _counts(d["mode_cycles"]),
             "cycles with fault: " + _counts({k: v for k, v in d["fault_cycles"].items() if v}),
             f"mode transitions: {len(d['transitions'])}",
+            f"step (inputs + controller): p50 {d['step']['p50_ms']:.3f} ms, "
+            f"p99 {d['step']['p99_ms']:.3f} ms, max {d['step']['max_ms']:.3f} ms",
         ]
         for t in d["transitions"][:20]:
             lines.append(f"  t={t['time_s']:.3f}s {t['from']} -> {t['to']} "

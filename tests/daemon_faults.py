@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import can
 import pytest
 
-from hil.canbus.bus_facts import PREDICTION_MESSAGES, band_signal
+from hil.canbus.bus_facts import PREDICTION_MESSAGES, Reason, band_signal
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import sensor_frames
@@ -24,7 +24,6 @@ from hil.canbus.replay import ReplayBus
 from hil.clock import ManualClock
 from service.config import DaemonConfig
 from service.daemon import INPUT_MESSAGES, Daemon, open_runner
-from service.predictor import Reason
 
 START_S = 100.0  # timestamp of the first sensor frame
 SIM_S = 7.0

@@ -8,11 +8,10 @@ import math
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import ACCEL_SIGNALS, RATE_SIGNALS, TRAVEL_SIGNALS, WHEEL_SIGNALS
 from hil.canbus.codec import Codec, Packer
 from hil.canbus.contract import load_contract
-from hil.canbus.drive_frames import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
 from service.frames import OutputEncoder
-from sim_ecu.inputs import TRAVEL_SIGNALS
 
 CODEC = Codec(load_contract())
 ENERGY_DB = np.array([[-20.0, -30.0, -40.0, -50.0]] * 3)

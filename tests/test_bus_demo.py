@@ -10,17 +10,17 @@ import pytest
 from hil.canbus import Decoded
 from hil.canbus.codec import RejectKind
 from hil.cli import main
-from hil.harness.bus_demo import IMU_PERIOD_S, DemoConfig, run_demo
+from hil.harness.bus_demo import IMU_PERIOD_S, BusDemoConfig, run_bus_demo
 
 _channels = itertools.count()
 
 
-def _config(**kw) -> DemoConfig:
-    return DemoConfig(channel=f"demo-test-{next(_channels)}", **kw)
+def _config(**kw) -> BusDemoConfig:
+    return BusDemoConfig(channel=f"demo-test-{next(_channels)}", **kw)
 
 
 def test_every_injected_fault_is_detected_and_counted_once():
-    report = run_demo(_config(duration_s=2.5))
+    report = run_bus_demo(_config(duration_s=2.5))
     assert report.errors == []
     assert dict(report.rejects) == dict(report.injected)
     assert set(report.injected) == {RejectKind.BAD_CRC, RejectKind.WRONG_DLC,
@@ -39,7 +39,7 @@ def test_every_injected_fault_is_detected_and_counted_once():
 
 
 def test_sensor_node_keeps_the_dbc_rate_without_drift():
-    report = run_demo(_config(duration_s=2.0, inject_faults=False))
+    report = run_bus_demo(_config(duration_s=2.0, inject_faults=False))
     assert sum(report.rejects.values()) == 0
     # Each 2 ms deadline of the node's run either sent one frame pair or was counted as
     # missed: no drift (to the one deadline it woke at and found the stop).
@@ -56,7 +56,7 @@ def test_sensor_node_keeps_the_dbc_rate_without_drift():
 
 def test_recording_is_a_candump_log_that_python_can_reads_back(tmp_path, codec):
     path = tmp_path / "demo.log"
-    report = run_demo(_config(duration_s=1.5, record_path=str(path)))
+    report = run_bus_demo(_config(duration_s=1.5, record_path=str(path)))
     frames = list(can.LogReader(str(path)))
     decoded = [codec.decode(m) for m in frames]
     accepted = [d for d in decoded if isinstance(d, Decoded)]
@@ -77,7 +77,8 @@ def test_cli_demo_prints_the_summary(capsys):
     assert "bus load measured (exact bit stuffing)" in out
 
 
-def test_ctrl_c_ends_the_demo_with_the_summary_so_far():
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_ends_the_demo_with_the_summary_so_far(sig):
     import signal
     import subprocess
     import sys
@@ -92,8 +93,9 @@ def test_ctrl_c_ends_the_demo_with_the_summary_so_far():
     assert proc.stderr is not None
     assert proc.stderr.readline().startswith("hil demo: virtual bus")  # started
     time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=20)
-    assert proc.returncode == 0, out
+    proc.send_signal(getattr(signal, sig))
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out + err
     assert "(interrupted)" in out.splitlines()[0]
     assert "result: OK" in out
+    assert "Traceback" not in err

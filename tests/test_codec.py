@@ -274,8 +274,8 @@ def test_gate_level_sna_decodes_as_not_available(contract: BusContract, codec: C
     raw = {"PredValid": 0, "ReasonStaleInput": 0, "ReasonInputE2EError": 0, "ReasonDegraded": 0,
            "ReasonModelSwapping": 0, "ReasonSaturated": 0, "ReasonWarmingUp": 0,
            "ReasonInputOutOfRange": 0, "ReasonInputStuck": 0, "ReasonInputSaturated": 0,
-           "ReasonInputTiming": 0, "ModelVersion": 7, "GateLevel": 255, "Horizon_ms": 20,
-           "InputCounter": 3}
+           "ReasonInputTiming": 0, "ReasonStopping": 0, "ModelVersion": 7, "GateLevel": 255,
+           "Horizon_ms": 20, "InputCounter": 3}
     decoded = codec.decode(_msg(0x203, _raw_frame(contract, "PredStatus", raw, 1)))
     assert isinstance(decoded, Decoded), decoded
     assert decoded.not_available == frozenset({"GateLevel"})

@@ -4,15 +4,20 @@ the comparison runs beside it, and the summary, JSON and HTML report at the end.
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.harness.demo import COMPARED, DemoConfig, format_summary, run_demo
+from hil.harness.demo import COMPARED, Comparison, DemoConfig, format_summary, run_demo
 
 
 @pytest.mark.slow
@@ -76,13 +81,15 @@ def test_the_demo_in_one_process_on_the_virtual_bus(tmp_path):
     """--interface virtual: the nodes as threads of this process (overloaded on two cores,
     docs/demo.md: only that it runs and reports is checked)."""
     config = DemoConfig(duration_s=4.0, interface="virtual", api_port=0, compare=False,
-                        out_dir=tmp_path, status_every_s=0.2)
+                        lead=False, out_dir=tmp_path, status_every_s=0.2)
     status: list[str] = []
     report = run_demo(config, status=status.append)
     assert report.daemon["cycles"] > 300 and report.plant_cycles > 0
     assert set(report.comfort) == {"preview (real time)"}
     assert status and "t=" in status[-1]
-    assert (tmp_path / "demo.html").is_file()
+    # --no-lead: no offline model run, said so; the page has the other three plots.
+    assert report.phase_lead == {} and "not computed (--no-lead)" in format_summary(report)
+    assert (tmp_path / "demo.html").read_text().count("<img") == 3
 
 
 def test_bus_demo_options_need_bus_only(capsys):
@@ -108,3 +115,104 @@ def test_a_taken_dashboard_port_is_one_clear_error(tmp_path):
     message = str(err.value)
     assert message.startswith("hil run did not start") and str(port) in message
     assert "daemon.log" in message
+
+
+def _ignored_signals(pid: int) -> set[int]:
+    mask = next(int(line.split()[1], 16) for line in Path(f"/proc/{pid}/status").read_text()
+                .splitlines() if line.startswith("SigIgn:"))
+    return {n + 1 for n in range(64) if mask >> n & 1}
+
+
+def test_the_comparison_worker_outlives_group_signals_and_close_ends_it():
+    """Ctrl-C in a terminal and timeout(1) signal the whole process group: the lockstep
+    worker must not die of them (the demo then failed with BrokenProcessPool), and the
+    demo, not the signal, ends it."""
+    comparison = Comparison(DemoConfig(duration_s=30.0))
+    try:
+        pid = comparison.proc.pid
+        deadline = time.monotonic() + 30.0
+        while not {signal.SIGINT, signal.SIGTERM} <= _ignored_signals(pid):
+            assert comparison.proc.is_alive() and time.monotonic() < deadline
+            time.sleep(0.05)
+        os.kill(pid, signal.SIGTERM)
+        os.kill(pid, signal.SIGINT)
+        time.sleep(0.3)
+        assert comparison.proc.is_alive()
+        stop = threading.Event()
+        stop.set()  # a Ctrl-C or SIGTERM of the demo itself
+        assert comparison.results(stop) is None
+    finally:
+        comparison.close()
+    assert not comparison.proc.is_alive() and comparison.proc.exitcode == -signal.SIGKILL
+
+
+def _session_processes(sid: int) -> list[int]:
+    """The live processes of session ``sid`` (a zombie has ended)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # state ppid pgrp session ...
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("duration", "marker", "to_group"), [
+    # kill PID in the real-time part: the plant, hil run and hil ecu are running
+    ("30s", "daemon and ECU running as processes", False),
+    # timeout(1) or a service manager: the whole group, while the lockstep runs are awaited
+    ("4s", "waiting for the passive and skyhook runs", True),
+], ids=["real-time-part", "comparison-group"])
+def test_sigterm_ends_the_demo_as_ctrl_c_does(tmp_path, duration, marker, to_group):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil", "demo", "--duration", duration, "--no-api", "--out",
+         str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)  # its own session: every process it starts is counted
+    assert proc.stderr is not None
+    err_lines = []
+    try:
+        for line in proc.stderr:
+            err_lines.append(line)
+            if marker in line:
+                break
+        assert marker in err_lines[-1], "".join(err_lines)
+        children = [p for p in _session_processes(proc.pid) if p != proc.pid]
+        assert children, "no child processes to stop"  # the worker (and hil run, hil ecu)
+        if not to_group:
+            # Some track driven (a stop in the plant's lead-in has no track to report): the
+            # ECU leaves fail-safe once the plant's frames arrive, 2 s before the track.
+            deadline = time.monotonic() + 60.0
+            while "mode failsafe -> " not in (tmp_path / "ecu.log").read_text():
+                assert time.monotonic() < deadline, "the ECU never heard the plant"
+                time.sleep(0.2)
+            time.sleep(8.0)
+        if to_group:
+            os.killpg(proc.pid, signal.SIGTERM)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    err = "".join(err_lines) + err
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and "BrokenProcessPool" not in err, err
+    first = out.splitlines()[0]
+    assert first.startswith("hil demo: ") and first.endswith("(interrupted)"), out
+    for needle in ("daemon latency", "preview (real time)", "phase lead",
+                   f"wrote {tmp_path / 'demo.json'}"):
+        assert needle in out, out
+    assert "(lockstep)" not in out  # neither comparison run was waited for
+    saved = json.loads((tmp_path / "demo.json").read_text())
+    assert saved["interrupted"] is True and (tmp_path / "demo.html").is_file()
+    assert saved["daemon"]["cycles"] > 0  # hil run ended with its summary
+    deadline = time.monotonic() + 5.0
+    while (left := _session_processes(proc.pid)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert left == [], f"processes left behind: {left}"

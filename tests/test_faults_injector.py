@@ -179,8 +179,8 @@ def test_fault_bus_and_monitor_time_the_reaction():
     base = {"ReasonStaleInput": 0, "ReasonInputE2EError": 0, "ReasonDegraded": 0,
             "ReasonModelSwapping": 0, "ReasonSaturated": 0, "ReasonWarmingUp": 0,
             "ReasonInputOutOfRange": 0, "ReasonInputStuck": 0, "ReasonInputSaturated": 0,
-            "ReasonInputTiming": 0, "ModelVersion": 1, "GateLevel": 0.5, "Horizon_ms": 500,
-            "InputCounter": 0}
+            "ReasonInputTiming": 0, "ReasonStopping": 0, "ModelVersion": 1, "GateLevel": 0.5,
+            "Horizon_ms": 500, "InputCounter": 0}
     faults = dict.fromkeys(("FaultPredStale", "FaultPredE2E", "FaultPredInvalid",
                             "FaultImuLost", "FaultImuE2E", "FaultWheelSpeedLost",
                             "FaultActuator", "FaultInternal"), 0)

@@ -50,6 +50,7 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from hil.canbus import e2e
+from hil.canbus.bus_facts import DB_MAX, DB_MIN
 from hil.canbus.codec import Codec, Decoded, Rejected, RejectKind
 from hil.canbus.contract import load_contract
 from hil.canbus.receiver import FrameReceiver
@@ -58,7 +59,7 @@ from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputListener, InputSto
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from service.predictor import _FAULT_REASON as FAULT_REASON
-from service.predictor import DB_MAX, DB_MIN, INVALIDATING, CycleOutput, Predictor
+from service.predictor import INVALIDATING, CycleOutput, Predictor
 from tests.fuzz_frames import (
     CONTRACT,
     FOREIGN,

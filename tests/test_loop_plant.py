@@ -6,14 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hil.canbus.bus_facts import CURRENT_SIGNALS, TRAVEL_SIGNALS
 from hil.canbus.codec import Decoded, Packer
 from hil.canbus.drive_frames import decoded_signals
 from hil.clock import ManualClock
+from hil.errors import HilError
 from hil.harness.loop.closed_loop import StampedVirtualBus, run_lockstep
-from hil.harness.loop.plant import TRAVEL_SIGNALS, PlantNode
+from hil.harness.loop.plant import PlantNode
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.scenario import load_scenario
-from sim_ecu.frames import CURRENT_SIGNALS
 from tests.ecu_traffic import CODEC
 
 SCENARIO = load_scenario("track_a").with_overrides(duration_s=1.0)
@@ -125,3 +126,17 @@ def test_a_command_acts_from_the_next_plant_cycle_and_a_bad_one_is_held():
     # The coil lags: 150 ms (6 time constants) after the step from 1.0 A it has settled.
     np.testing.assert_allclose(eff[k], cmd[k], atol=0.01)
     assert abs(eff[round(0.11 * 500), 3] - 1.0) > 0.02  # 9 ms in, on its way
+
+
+def test_a_plant_stopped_in_its_lead_in_says_so_in_one_line():
+    """Stopped before the first track sample (a Ctrl-C or SIGTERM right after the start),
+    there is no drive: a user-facing error, not an IndexError from an empty array."""
+    clock = ManualClock(-SCENARIO.lead_in_s)
+    plant = PlantNode(SCENARIO, MRDamperParams(), clock=clock, contract=CODEC.contract,
+                      open_bus=lambda: StampedVirtualBus(clock, channel=f"lead-{id(clock)}"))
+    plant.start()
+    for _ in range(10):  # 10 ms of the lead-in, far from the track's start
+        plant.cycle()
+        clock.advance(0.001)
+    with pytest.raises(HilError, match="lead-in, before the track began"):
+        plant.record()

@@ -44,7 +44,8 @@ from hil.canbus.drive_frames import sensor_frames
 from hil.canbus.factory import kernel_filters
 from hil.canbus.replay import ReplayBus
 from hil.clock import ManualClock
-from service.api.app import MULTIPART_SLACK_BYTES, UPLOAD_PATHS, create_app
+from service.api.app import create_app
+from service.api.middleware import MULTIPART_SLACK_BYTES, UPLOAD_PATHS
 from service.api.server import ApiServer
 from service.config import DaemonConfig, load_config
 from service.daemon import INPUT_MESSAGES, Daemon, model_version

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.harness.bench import bench_cwt, format_cwt
+from hil.harness.bench import bench_cwt, bench_ecu, format_cwt, format_ecu
 
 
 def test_cwt_bench_checks_equality_with_the_offline_map():
@@ -35,3 +35,12 @@ def test_swap_bench_swaps_through_the_real_api_server():
     assert sw["in_swap_missed"] == sum(w["missed"] for w in windows)
     assert "while a swap was in flight" in format_swaps(sw)
     assert result["not_received"] == 0 and result["cycles"] > 300
+
+
+def test_ecu_bench_times_every_cycle_of_the_loop():
+    r = bench_ecu(2.0, cpu=None)
+    step = r["step"]
+    # 2 s of track plus the simulator's lead-in, one ECU cycle each 5 ms, each one timed.
+    assert r["cycles"] == step["count"] > 400
+    assert 0.0 < step["min_ms"] <= step["p50_ms"] <= step["p99_ms"] <= step["max_ms"] < 1000
+    assert "p50" in format_ecu(r) and f"{r['cycles']} cycles" in format_ecu(r)

@@ -13,18 +13,28 @@ import numpy as np
 import pytest
 
 from hil.canbus import make_bus
-from hil.canbus.bus_facts import PREDICTION_MESSAGES, band_signal
+from hil.canbus.bus_facts import (
+    DB_MAX,
+    DB_MIN,
+    PRED_HEARTBEAT_MESSAGE,
+    PRED_STATUS_MESSAGE,
+    PREDICTION_MESSAGES,
+    PredictorState,
+    Reason,
+    band_signal,
+)
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import decoded_signals, sensor_frames
-from hil.clock import MonotonicClock
+from hil.canbus.replay import ReplayBus
+from hil.clock import ManualClock, MonotonicClock
 from hil.model.features import feature_maps, from_model_space, input_modes, power_map
 from hil.sim.run import simulate
 from hil.sim.scenario import load_scenario
 from hil.trace.player import play
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
-from service.predictor import DB_MAX, DB_MIN
+from service.predictor import INVALIDATING
 
 DRIVE_S = 4.0
 _channels = itertools.count()
@@ -159,3 +169,31 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     assert np.ptp(online[:, 0, 1]) > 3.0
     gates = np.array([o.gate for o in valid_cycles])
     assert gates.min() > 0.0 and gates.max() <= 1.0
+
+
+def test_the_last_prediction_status_says_stopping(drive, runner):
+    """Lockstep on recorded frames: valid predictions until the stop, then one PredStatus
+    with PredValid = 0 and ReasonStopping = 1 (no other reason), and the Stopping heartbeat."""
+    codec = Codec(load_contract())
+    clock = ManualClock(-0.005)
+    bus = ReplayBus(list(sensor_frames(drive, codec)), clock)
+    config = DaemonConfig(interface="virtual", duration_s=2.0, status_every_s=0)
+    daemon = Daemon(config, runner, open_bus=lambda: bus, clock=clock, wall=clock.now)
+    assert daemon.run() == 0
+    decoded = [codec.decode(m) for m in bus.sent]
+    assert all(isinstance(d, Decoded) for d in decoded)
+    status = [d for d in decoded if d.name == PRED_STATUS_MESSAGE]
+    assert len(status) == daemon.predictor.counters.cycles + 1
+    *cycles, last = status
+    assert any(d.values["PredValid"] == 1 for d in cycles)  # it ran healthy up to the stop
+    assert cycles[-1].values["PredValid"] == 1
+    assert all(d.values["ReasonStopping"] == 0 for d in cycles)
+    assert last.values["PredValid"] == 0 and last.values["ReasonStopping"] == 1
+    assert {r for r in Reason if last.values[r.value] == 1} == {Reason.STOPPING}
+    heave = [d for d in decoded if d.name == PREDICTION_MESSAGES[0]][-1]
+    assert heave.counter == last.counter
+    assert heave.not_available == {band_signal(PREDICTION_MESSAGES[0], b) for b in range(4)}
+    assert decoded[-1].name == PRED_HEARTBEAT_MESSAGE
+    assert decoded[-1].values["PredictorState"] == PredictorState.STOPPING
+    # A cycle that saw it would not predict either.
+    assert Reason.STOPPING in INVALIDATING

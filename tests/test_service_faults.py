@@ -12,9 +12,8 @@ import can
 import pytest
 
 from hil.canbus import e2e
+from hil.canbus.bus_facts import PredictorState, Reason
 from hil.canbus.codec import RejectKind
-from service.frames import PredictorState
-from service.predictor import Reason
 from tests.daemon_faults import (
     CODEC,
     CONTRACT,
@@ -57,7 +56,8 @@ def test_baseline_clean_run(baseline, window_s):
 
 def test_final_frames_say_stopping(baseline):
     last = baseline.statuses[-1]
-    assert not last.valid
+    assert not last.valid and last.reasons == {Reason.STOPPING.value}
+    assert all(Reason.STOPPING.value not in s.reasons for s in baseline.cycles)
     assert last.heave.not_available == HEAVE_SIGNALS
     t_final, final = baseline.heartbeats[-1]
     assert final.values["PredictorState"] == PredictorState.STOPPING

@@ -13,8 +13,8 @@ import can
 import pytest
 
 from hil.canbus import e2e
+from hil.canbus.bus_facts import Reason
 from hil.canbus.codec import Decoded
-from service.predictor import Reason
 from tests.daemon_faults import (
     CODEC,
     CONTRACT,

@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.canbus.bus_facts import PRED_STATUS_MESSAGE, PREDICTION_MESSAGES, band_signal
+from hil.canbus.bus_facts import (
+    PRED_STATUS_MESSAGE,
+    PREDICTION_MESSAGES,
+    PredictorState,
+    Reason,
+    band_signal,
+)
 from hil.canbus.codec import Codec, Decoded
 from hil.errors import InputFileError
 from hil.histogram import LatencyHistogram
@@ -17,8 +23,7 @@ from hil.node.align import ImuAligner
 from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, Entries, InputStore, SignalRing
 from hil.units import DEG_PER_RAD
 from service.config import DaemonConfig, load_config
-from service.frames import OutputEncoder, PredictorState
-from service.predictor import Reason
+from service.frames import OutputEncoder
 
 REPO = Path(__file__).resolve().parent.parent
 

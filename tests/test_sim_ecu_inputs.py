@@ -7,10 +7,11 @@ import can
 import numpy as np
 import pytest
 
+from hil.canbus.bus_facts import TRAVEL_SIGNALS
 from hil.canbus.codec import Packer
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import ManualClock
-from sim_ecu.inputs import TRAVEL_SIGNALS, EcuListener
+from sim_ecu.inputs import EcuListener
 from sim_ecu.modes import DamperMode, ModeManager
 from tests.ecu_traffic import CODEC, ENERGY_DB, traffic
 

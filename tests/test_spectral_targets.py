@@ -8,15 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hil.canbus.bus_facts import BANDS, DB_MAX, DB_MIN, PREDICTION_MESSAGES, band_signal
 from hil.spectral import (
-    BAND_NAMES,
-    DBC_DB_MAX,
-    DBC_DB_MIN,
-    MODES,
     CwtConfig,
     current_band_power,
     db_to_energy,
-    dbc_signal_name,
     energy_to_db,
     future_band_energy,
     past_band_energy,
@@ -158,7 +154,7 @@ def test_energy_to_db_floor_and_inverse():
 
 
 def test_saturation_helper_matches_bus_range():
-    db = np.array([-300.0, DBC_DB_MIN, -99.95, 0.0, 104.65, DBC_DB_MAX, 300.0, np.nan])
+    db = np.array([-300.0, DB_MIN, -99.95, 0.0, 104.65, DB_MAX, 300.0, np.nan])
     assert saturates_dbc(db).tolist() == [True, True, False, False, False, True, True, False]
     assert saturates_dbc(energy_to_db(0.0))
     assert not saturates_dbc(energy_to_db(1e10))  # 100 dB still fits
@@ -167,7 +163,7 @@ def test_saturation_helper_matches_bus_range():
 
 def test_signal_names_are_the_dbc_ones():
     dbc = (ROOT / "dbc/pigcnn_bus.dbc").read_text()
-    names = [dbc_signal_name(m, b) for m in MODES for b in range(len(BAND_NAMES))]
+    names = [band_signal(m, b) for m in PREDICTION_MESSAGES for b in range(len(BANDS))]
     assert names[0] == "Heave_0_3Hz_dB" and names[-1] == "Roll_15_20Hz_dB"
     for name in names:
         assert f" SG_ {name} :" in dbc, name

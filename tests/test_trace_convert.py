@@ -10,9 +10,10 @@ import can
 import numpy as np
 import pytest
 
+from hil.canbus.bus_facts import TRAVEL_SIGNALS
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
-from hil.canbus.drive_frames import TRAVEL_SIGNALS, decoded_signals
+from hil.canbus.drive_frames import decoded_signals
 from hil.errors import InputFileError
 from hil.pvs.layout import write_pvs_folder
 from hil.pvs.loader import load_pvs

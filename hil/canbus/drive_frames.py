@@ -13,19 +13,21 @@ from collections.abc import Iterator
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import (
+    ACCEL_SIGNALS,
+    IMU_ACCEL_MESSAGE,
+    IMU_RATE_MESSAGE,
+    INPUT_MESSAGES,
+    RATE_SIGNALS,
+    TRAVEL_MESSAGE,
+    TRAVEL_SIGNALS,
+    WHEEL_MESSAGE,
+    WHEEL_SIGNALS,
+)
 from hil.canbus.codec import Codec, Decoded, Packer
-from hil.drive import WHEELS, DriveRecord
+from hil.drive import DriveRecord
 from hil.errors import InputFileError
 from hil.units import DEG_PER_RAD
-
-IMU_MESSAGES = ("ImuAccel", "ImuRate")
-WHEEL_MESSAGE = "WheelSpeeds"
-ACCEL_SIGNALS = ("AccelX_mps2", "AccelY_mps2", "AccelZ_mps2")
-RATE_SIGNALS = ("RateX_dps", "RateY_dps", "RateZ_dps")
-WHEEL_SIGNALS = tuple(f"WheelSpeed{w}_mps" for w in WHEELS)
-#: The dampers' position sensors (the closed loop's plant sends them, the ECU reads them).
-TRAVEL_MESSAGE = "SuspensionTravel"
-TRAVEL_SIGNALS = tuple(f"Travel{w}_mm" for w in WHEELS)
 
 
 def samples_per_frame(codec: Codec, name: str, sample_rate_hz: float) -> int:
@@ -49,7 +51,7 @@ def sensor_frames(record: DriveRecord, codec: Codec, *, start_s: float = 0.0,
     dampers' SuspensionTravel frames, from a simulated drive's deflection (a record without
     it is an error: PVS drives have no travel sensors)."""
     fs = record.sample_rate_hz
-    imu_step = samples_per_frame(codec, "ImuAccel", fs)
+    imu_step = samples_per_frame(codec, IMU_ACCEL_MESSAGE, fs)
     wheel_step = samples_per_frame(codec, WHEEL_MESSAGE, fs)
     packer = Packer(codec)
     accel = record.imu_accel_mps2
@@ -65,9 +67,11 @@ def sensor_frames(record: DriveRecord, codec: Codec, *, start_s: float = 0.0,
         while k < len(travel_t_s) and travel_t_s[k] < t_drive - eps_s:  # between IMU samples
             yield _travel_frame(packer, travel_mm[k], start_s + float(travel_t_s[k]))
             k += 1
-        yield packer.pack("ImuAccel", dict(zip(ACCEL_SIGNALS, accel[i].tolist(), strict=True)),
+        yield packer.pack(IMU_ACCEL_MESSAGE,
+                          dict(zip(ACCEL_SIGNALS, accel[i].tolist(), strict=True)),
                           timestamp=t_s, saturate=True).message
-        yield packer.pack("ImuRate", dict(zip(RATE_SIGNALS, rate_dps[i].tolist(), strict=True)),
+        yield packer.pack(IMU_RATE_MESSAGE,
+                          dict(zip(RATE_SIGNALS, rate_dps[i].tolist(), strict=True)),
                           timestamp=t_s, saturate=True).message
         if i % wheel_step == 0:
             yield packer.pack(WHEEL_MESSAGE,
@@ -106,8 +110,8 @@ def decoded_signals(messages: list[can.Message], codec: Codec
     """What a receiver of ``messages`` gets, as arrays: IMU specific force (n, 3) m/s²,
     angular rate (n, 3) rad/s, wheel speeds (m, 4) m/s, with the bus's quantisation.
     Every frame must decode (this is for traffic made by :func:`sensor_frames`)."""
-    columns: dict[str, list[list[float]]] = {n: [] for n in (*IMU_MESSAGES, WHEEL_MESSAGE)}
-    order = {"ImuAccel": ACCEL_SIGNALS, "ImuRate": RATE_SIGNALS, WHEEL_MESSAGE: WHEEL_SIGNALS}
+    columns: dict[str, list[list[float]]] = {n: [] for n in INPUT_MESSAGES}
+    order = dict(zip(INPUT_MESSAGES, (ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS), strict=True))
     for msg in messages:
         decoded = codec.decode(msg)
         if not isinstance(decoded, Decoded):
@@ -115,5 +119,6 @@ def decoded_signals(messages: list[can.Message], codec: Codec
         if decoded.name in columns:
             columns[decoded.name].append(
                 [decoded.values.get(s, float("nan")) for s in order[decoded.name]])
-    return (np.array(columns["ImuAccel"]), np.array(columns["ImuRate"]) / DEG_PER_RAD,
+    return (np.array(columns[IMU_ACCEL_MESSAGE]),
+            np.array(columns[IMU_RATE_MESSAGE]) / DEG_PER_RAD,
             np.array(columns[WHEEL_MESSAGE]))

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract
 
-# Physical values per message, and the counter that selects the data ID.
+# Physical values per message, and the counter that selects the data ID. The names are spelled
+# out, not taken from hil.canbus.bus_facts: a renamed signal must change these vectors.
 EXAMPLES: dict[str, tuple[int, dict[str, float]]] = {
     "DamperCmd": (0, {"DamperCurrentFL_A": 0.5, "DamperCurrentFR_A": 1.25,
                       "DamperCurrentRL_A": 2.0, "DamperCurrentRR_A": 0.0}),
@@ -31,7 +32,8 @@ EXAMPLES: dict[str, tuple[int, dict[str, float]]] = {
     "PredStatus": (7, {"PredValid": 1, "ReasonStaleInput": 0, "ReasonInputE2EError": 0,
                        "ReasonDegraded": 0, "ReasonModelSwapping": 0, "ReasonSaturated": 0,
                        "ReasonWarmingUp": 0, "ReasonInputOutOfRange": 0, "ReasonInputStuck": 0,
-                       "ReasonInputSaturated": 0, "ReasonInputTiming": 0, "ModelVersion": 1,
+                       "ReasonInputSaturated": 0, "ReasonInputTiming": 0, "ReasonStopping": 0,
+                       "ModelVersion": 1,
                        "GateLevel": 0.8, "Horizon_ms": 500, "InputCounter": 5}),
     "DamperStatus": (8, {"DamperMode": 2, "FaultPredStale": 0, "FaultPredE2E": 0,
                          "FaultPredInvalid": 0, "FaultImuLost": 0, "FaultImuE2E": 0,

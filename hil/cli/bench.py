@@ -41,13 +41,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "restart: a drive's sensor traffic in real time on a host-local udp_multicast bus, "
         "hil ecu and hil run as processes; once the ECU is in preview the daemon gets "
         "SIGKILL and is started again: its start-up time, the time to valid predictions, "
-        "what the ECU did in the gap (--duration: the drive, default 60s).",
+        "what the ECU did in the gap (--duration: the drive, default 60s). ecu: the damper "
+        "ECU's cycle compute (its inputs taken, its controller stepped) in a lockstep closed "
+        "loop on Track B with skyhook, --duration of track (at most the whole track).",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
         "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0 | "
-        "hil bench suite | hil bench faults --only stuck",
+        "hil bench suite | hil bench faults --only stuck | hil bench ecu --duration 20s",
     )
     p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
-                                   "swap", "suite", "faults", "restart"))
+                                   "swap", "suite", "faults", "restart", "ecu"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -114,6 +116,9 @@ def run(args: argparse.Namespace) -> int:
     elif args.case == "jitter":
         result = bench.bench_jitter(args.duration, cpu=args.cpu)
         print(bench.format_jitter(result))
+    elif args.case == "ecu":
+        result = bench.bench_ecu(args.duration, cpu=args.cpu)
+        print(bench.format_ecu(result))
     else:
         result = bench.bench_daemon(
             args.duration, cpu=args.cpu, backend=args.backend,

@@ -25,9 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Meanwhile a second process drives the same road with the passive and skyhook "
         "controllers (lockstep) for comparison. At the end: latency percentiles, missed "
         "cycles, ECU modes, the ride comfort of the three, the model's phase lead on the "
-        "obstacles, and OUT/demo.json and OUT/demo.html. Ctrl-C ends it with the summary so "
-        "far. --bus-only runs the bus demo instead: the sensor nodes, a fault injector and an "
-        "E2E-checking receiver (also on --iface vcan0).",
+        "obstacles, and OUT/demo.json and OUT/demo.html. Ctrl-C (or SIGTERM) ends it with the "
+        "summary so far. --bus-only runs the bus demo instead: the sensor nodes, a rogue node "
+        "injecting faults and an E2E-checking receiver (also on --iface vcan0).",
         epilog="Examples: hil demo | hil demo --duration 20s --no-compare | hil demo --iface "
         "vcan0 | hil demo --bus-only --iface vcan0 --duration 10",
     )
@@ -42,6 +42,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-api", action="store_true", help="no API and dashboard")
     p.add_argument("--no-compare", action="store_true",
                    help="skip the passive and skyhook runs of the same drive")
+    p.add_argument("--no-lead", action="store_true",
+                   help="skip the model's phase lead at the end (an offline run of the "
+                   "bundled model over the drive: seconds here, many minutes on an emulated "
+                   "machine)")
     p.add_argument("--out", type=Path, default=Path("runs/demo"),
                    help="where demo.json and demo.html go (default: runs/demo)")
     p.add_argument("--start-timeout", type=positive_seconds, default=60.0, metavar="SECONDS",
@@ -74,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
                         # No channel given: the demo draws a fresh one (a multicast group).
                         interface=interface, channel=channel if args.channel else None,
                         api_port=None if args.no_api or not args.api_port else args.api_port,
-                        compare=not args.no_compare, out_dir=args.out,
+                        compare=not args.no_compare, lead=not args.no_lead,
+                        out_dir=args.out,
                         start_timeout_s=args.start_timeout)
     tty = sys.stderr.isatty()
 
@@ -97,15 +102,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _bus_only(args: argparse.Namespace) -> int:
-    from hil.harness.bus_demo import DemoConfig, format_report, run_demo
+    from hil.harness.bus_demo import BusDemoConfig, format_report, run_bus_demo
 
     if args.interface == "udp_multicast":  # the system demo's default: this one's is virtual
         args.interface = "virtual"
     interface, channel = resolve_bus(args, virtual_channel="hil-demo")
     contract = load_contract(args.dbc)
-    config = DemoConfig(duration_s=args.duration or 10.0, interface=interface, channel=channel,
-                        inject_faults=not args.no_faults, record_path=args.record,
-                        dbc_path=args.dbc)
+    config = BusDemoConfig(duration_s=args.duration or 10.0, interface=interface,
+                           channel=channel, inject_faults=not args.no_faults,
+                           record_path=args.record, dbc_path=args.dbc)
     tty = sys.stderr.isatty()
 
     def status(line: str) -> None:
@@ -113,7 +118,8 @@ def _bus_only(args: argparse.Namespace) -> int:
             print("\r" + line, end="", file=sys.stderr, flush=True)
 
     print(f"hil demo: {interface} bus {channel!r}, {config.duration_s:g} s", file=sys.stderr)
-    report = run_demo(config, status=status)
+    with node_session("hil.harness.bus_demo", "hil demo", log_lines=False) as stop:
+        report = run_bus_demo(config, status=status, stop=stop)  # SIGTERM ends it as Ctrl-C
     if tty:
         print(file=sys.stderr)
     print(format_report(report, contract))

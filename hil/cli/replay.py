@@ -31,8 +31,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Send the frames of a trace at their recorded times: each frame's send time is "
             "its own timestamp from the trace's first frame, divided by --speed, on a "
             "monotonic clock, so nothing drifts however long it runs. Frames go out "
-            "unchanged (alive counters and CRCs as recorded; with --loop the counters jump "
-            "once per pass, which a receiver counts). Error frames are skipped. At the end "
+            "unchanged (alive counters and CRCs as recorded), except that with --loop each "
+            "later pass continues every protected message's alive counter from the pass "
+            "before and recomputes its CRC, so a receiver sees no counter jump at the seam. "
+            "Error frames are skipped. At the end "
             "it reports the frames sent and how late they went out against the trace "
             "(median, 99th percentile, max).", width=88, break_on_hyphens=False),
         epilog="Examples:\n  hil replay runs/pvs9.blf --iface vcan0\n"
@@ -49,7 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    metavar="TIME", help="begin this far into the trace, e.g. 120s")
     p.add_argument("--duration", dest="duration_s", type=positive_seconds, default=None,
                    metavar="TIME", help="send this much of the trace (trace time), e.g. 30s")
-    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    p.add_argument("--loop", action="store_true",
+                   help="start again at the end, until Ctrl-C; alive counters and CRCs "
+                   "continue across passes")
     sel = p.add_argument_group("which frames")
     sel.add_argument("--only", metavar="IDS", default=None,
                      help="send only these: comma-separated ids (0x0A0) or DBC message names")
@@ -116,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.errors import HilError
     from hil.jsonsafe import json_safe
     from hil.trace.formats import read_trace, trace_format
-    from hil.trace.player import Player, ReplayWindow
+    from hil.trace.player import LoopCounters, Player, ReplayWindow
 
     fmt = trace_format(args.trace)
     frames = read_trace(args.trace)
@@ -160,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
                 print(f"hil replay: {line}", file=sys.stderr, flush=True)
         with node_session("hil.replay", "hil replay") as stop:
             player = Player(bus, lambda: read_trace(args.trace), clock, window,
-                            spin_s=max(args.spin_us, 0.0) * 1e-6, progress=progress)
+                            spin_s=max(args.spin_us, 0.0) * 1e-6, progress=progress,
+                            counters=LoopCounters(contract) if args.loop else None)
             report = player.run(stop)
     finally:
         bar.close()
@@ -176,6 +181,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {name:<18} {n:>9}")
     for reason, n in sorted(report.skipped.items()):
         print(f"skipped     {n} ({reason})")
+    if report.rewritten:
+        print(f"counters    {report.rewritten} frame(s) of later passes sent with their alive "
+              "counter continued and the CRC recomputed")
     if report.out_of_order:
         print(f"order       {report.out_of_order} frame(s) stamped earlier than the one before "
               "them, sent at once")

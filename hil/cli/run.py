@@ -69,6 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
     import sys
+    from pathlib import Path
 
     from service.config import load_config
     from service.daemon import Daemon, open_runner
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config).with_overrides(overrides)
     with node_session("hil.run", "hil run") as stop:
         runner = open_runner(config)
-        daemon = Daemon(config, runner)
+        daemon = Daemon(config, runner, model_dir=Path(config.api_model_dir))
         print(f"hil run: {config.interface} {config.channel}, model {runner.card_path} "
               f"({runner.backend}, {runner.threads} thread(s)), cycle {config.cycle_ms:g} ms",
               file=sys.stderr)
@@ -107,13 +108,8 @@ def start_api(daemon, config):  # type: ignore[no-untyped-def]
     """The HTTP API beside the daemon (None with api_port 0)."""
     if not config.api_port:
         return None
-    from pathlib import Path
-
     from service.api.server import ApiServer
 
-    daemon.models.store_dir = Path(config.api_model_dir)
-    daemon.models.max_upload_bytes = int(config.api_max_upload_mb * 1024 * 1024)
-    daemon.models.keep_uploads = config.api_keep_models
     api = ApiServer(daemon, config.api_host, config.api_port, config.api_token,
                     stream_hz=config.api_stream_hz, nice=config.api_nice)
     api.start()

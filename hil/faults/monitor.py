@@ -17,7 +17,15 @@ from dataclasses import dataclass
 
 import can
 
-from hil.canbus.bus_facts import DamperMode
+from hil.canbus.bus_facts import (
+    DAMPER_MODE_SIGNAL,
+    DAMPER_STATUS_MESSAGE,
+    PRED_STATUS_MESSAGE,
+    PRED_VALID_SIGNAL,
+    REASON_PREFIX,
+    DamperMode,
+    Reason,
+)
 from hil.canbus.codec import Codec, Decoded
 from hil.faults.injector import FaultState
 
@@ -66,8 +74,8 @@ class FaultMonitor(can.Listener):
         # Changes only: (run time, value).
         self.status: list[tuple[float, tuple[bool, tuple[str, ...]]]] = []
         self.modes: list[tuple[float, int]] = []
-        self._status_id = codec.contract.message("PredStatus").frame_id
-        self._damper_id = codec.contract.message("DamperStatus").frame_id
+        self._status_id = codec.contract.message(PRED_STATUS_MESSAGE).frame_id
+        self._damper_id = codec.contract.message(DAMPER_STATUS_MESSAGE).frame_id
 
     def on_message_received(self, msg: can.Message) -> None:
         self.observe(msg, self.run_time())
@@ -79,15 +87,15 @@ class FaultMonitor(can.Listener):
         if not isinstance(decoded, Decoded):
             return
         with self._lock:
-            if decoded.name == "PredStatus":
+            if decoded.name == PRED_STATUS_MESSAGE:
                 v = decoded.values
-                value = (v.get("PredValid") == 1,
-                         tuple(sorted(k.removeprefix("Reason") for k, x in v.items()
-                                      if k.startswith("Reason") and x == 1)))
+                value = (v.get(PRED_VALID_SIGNAL) == 1,
+                         tuple(sorted(r.value.removeprefix(REASON_PREFIX) for r in Reason
+                                      if v.get(r) == 1)))
                 if not self.status or self.status[-1][1] != value:
                     self.status.append((t_s, value))
             else:
-                mode = int(decoded.values.get("DamperMode", -1))
+                mode = int(decoded.values.get(DAMPER_MODE_SIGNAL, -1))
                 if not self.modes or self.modes[-1][1] != mode:
                     self.modes.append((t_s, mode))
 

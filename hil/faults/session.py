@@ -9,6 +9,7 @@ import os
 
 import can
 
+from hil.canbus.bus_facts import DAMPER_STATUS_MESSAGE, PRED_STATUS_MESSAGE
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract
 from hil.canbus.factory import kernel_filters, make_bus
@@ -28,7 +29,7 @@ class FaultSession:
         self.bus = FaultBus(send_bus, self.injector, clock)
         self.monitor = FaultMonitor(codec, self.bus.run_time_s)
         self._watch = make_bus(interface, channel, can_filters=kernel_filters(
-            contract, ("PredStatus", "DamperStatus")))
+            contract, (PRED_STATUS_MESSAGE, DAMPER_STATUS_MESSAGE)))
         self._notifier: can.Notifier | None = None
         self.server = None
         if api_port is not None:

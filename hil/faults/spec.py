@@ -26,6 +26,12 @@ import math
 import re
 from dataclasses import dataclass
 
+from hil.canbus.bus_facts import (
+    PRED_HEARTBEAT_MESSAGE,
+    PRED_STATUS_MESSAGE,
+    PRED_VALID_SIGNAL,
+    PREDICTION_MESSAGES,
+)
 from hil.canbus.contract import BusContract
 
 KINDS = ("drop", "delay", "repeat", "freeze-counter", "corrupt-crc", "stick", "slow", "burst")
@@ -81,10 +87,10 @@ def seconds(text: str, what: str, fault: str) -> float:
 
 #: The closed loop's first fault names (``--inject stale@10-10.5``), as injector faults on
 #: the daemon's transmissions.
-LEGACY = {"stale": ("drop:PredHeave", "drop:PredPitch", "drop:PredRoll", "drop:PredStatus",
-                    "drop:PredHeartbeat"),
-          "corrupt": ("corrupt-crc:PredHeave",),
-          "invalid": ("stick:PredStatus.PredValid=0",)}
+LEGACY = {"stale": tuple(f"drop:{m}" for m in (*PREDICTION_MESSAGES, PRED_STATUS_MESSAGE,
+                                               PRED_HEARTBEAT_MESSAGE)),
+          "corrupt": (f"corrupt-crc:{PREDICTION_MESSAGES[0]}",),
+          "invalid": (f"stick:{PRED_STATUS_MESSAGE}.{PRED_VALID_SIGNAL}=0",)}
 _LEGACY = re.compile(r"^(stale|corrupt|invalid)@([0-9.]+)s?-([0-9.]+)s?$")
 
 

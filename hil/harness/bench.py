@@ -24,10 +24,20 @@ import can
 import numpy as np
 
 from hil.canbus import make_bus
+from hil.canbus.bus_facts import (
+    CURRENT_SIGNALS,
+    DAMPER_CMD_MESSAGE,
+    DAMPER_MODE_SIGNAL,
+    DAMPER_STATUS_MESSAGE,
+    MODE_TRANSITIONS_SIGNAL,
+    DamperMode,
+    FaultBit,
+)
 from hil.canbus.codec import Codec, Packer
 from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import sensor_frames
 from hil.clock import MonotonicClock
+from hil.errors import HilError
 from hil.trace.player import play
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
@@ -61,6 +71,33 @@ def bench_jitter(duration_s: float, cpu: int | None = 0) -> dict[str, Any]:
             "p50_s": float(np.median(g)), "p99_s": float(np.percentile(g, 99)),
             "p999_s": float(np.percentile(g, 99.9)), "max_s": float(g.max()),
             "over_5ms": int((g > 0.005).sum()), "over_8ms": int((g > 0.008).sum())}
+
+
+def bench_ecu(duration_s: float, cpu: int | None = 0) -> dict[str, Any]:
+    """The damper ECU's cycle compute (take the inputs, step the controller) in a lockstep
+    closed loop: Track B, skyhook, ``duration_s`` of track (at most the track's length)."""
+    from hil.harness.loop.closed_loop import LoopCase, run_case
+    from hil.sim.mr_damper import MRDamperParams
+    from hil.sim.scenario import load_scenario
+
+    if duration_s < 2.0:
+        raise HilError(f"ecu: --duration {duration_s:g}s is too short (the ride "
+                       "metrics of the loop skip its first second; give 2s or more)")
+    cpus = pin_to_cpu(cpu)
+    scenario = load_scenario("track_b")
+    scenario = scenario.with_overrides(duration_s=min(duration_s, scenario.run_duration_s()))
+    result = run_case(LoopCase(scenario, "skyhook", MRDamperParams()))
+    return {"scenario": scenario.name, "track_s": scenario.run_duration_s(), "cpus": cpus,
+            "cycles": result.ecu["cycles"], "step": result.ecu["step"],
+            "loop_wall_s": result.wall_s}
+
+
+def format_ecu(r: dict[str, Any]) -> str:
+    st = r["step"]
+    return (f"ECU step (inputs + controller, skyhook) over {r['cycles']} cycles of "
+            f"{r['track_s']:g} s of {r['scenario']}: p50 {st['p50_ms']:.3f} ms, p90 "
+            f"{st['p90_ms']:.3f} ms, p99 {st['p99_ms']:.3f} ms, max {st['max_ms']:.3f} ms "
+            f"(lockstep loop {r['loop_wall_s']:.1f} s wall)")
 
 
 def format_jitter(r: dict[str, Any]) -> str:
@@ -160,21 +197,20 @@ def _traffic(codec: Codec, ingest_fps: float | None) -> list[can.Message]:
     frames = list(sensor_frames(drive, codec))
     packer = Packer(codec)
     contract = codec.contract
-    cmd = {f"DamperCurrent{w}_A": 1.0 for w in ("FL", "FR", "RL", "RR")}
-    status = {"DamperMode": 2.0, "ModeTransitions": 1.0, **{
-        s: 0.0 for s in ("FaultPredStale", "FaultPredE2E", "FaultPredInvalid", "FaultImuLost",
-                         "FaultImuE2E", "FaultWheelSpeedLost", "FaultActuator",
-                         "FaultInternal")}}
-    cmd_period = contract.message("DamperCmd").cycle_time_s
+    cmd = dict.fromkeys(CURRENT_SIGNALS, 1.0)
+    status = {DAMPER_MODE_SIGNAL: float(DamperMode.PREVIEW), MODE_TRANSITIONS_SIGNAL: 1.0,
+              **{bit.value: 0.0 for bit in FaultBit}}
+    cmd_period = contract.message(DAMPER_CMD_MESSAGE).cycle_time_s
     if ingest_fps:
-        nominal = len(frames) / CHUNK_S + 1 / contract.message("DamperStatus").cycle_time_s
+        nominal = len(frames) / CHUNK_S + 1 / contract.message(DAMPER_STATUS_MESSAGE).cycle_time_s
         cmd_period = 1.0 / max(ingest_fps - nominal, 1.0 / cmd_period)
     n_cmd = round(CHUNK_S / cmd_period / 16) * 16  # whole counter cycles
     for k in range(n_cmd):
-        frames.append(packer.pack("DamperCmd", cmd, timestamp=k * CHUNK_S / n_cmd).message)
-    period = contract.message("DamperStatus").cycle_time_s
+        frames.append(packer.pack(DAMPER_CMD_MESSAGE, cmd,
+                                  timestamp=k * CHUNK_S / n_cmd).message)
+    period = contract.message(DAMPER_STATUS_MESSAGE).cycle_time_s
     for k in range(int(CHUNK_S / period)):
-        frames.append(packer.pack("DamperStatus", status, timestamp=k * period).message)
+        frames.append(packer.pack(DAMPER_STATUS_MESSAGE, status, timestamp=k * period).message)
     frames.sort(key=lambda m: m.timestamp)
     return frames
 

@@ -1,4 +1,4 @@
-"""``hil demo`` as far as the project goes today: sensor nodes, a fault injector and an
+"""``hil demo --bus-only``: sensor nodes, a rogue node injecting faulty frames and an
 E2E-checking receiver as separate python-can nodes on one bus, in real time.
 
 The sensor signals are a synthetic drive (body bounce near 1.3 Hz, pitch and roll motion, a
@@ -20,6 +20,15 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import (
+    ACCEL_SIGNALS,
+    IMU_ACCEL_MESSAGE,
+    IMU_RATE_MESSAGE,
+    INPUT_MESSAGES,
+    RATE_SIGNALS,
+    WHEEL_MESSAGE,
+    WHEEL_SIGNALS,
+)
 from hil.canbus.busload import exact_frame_bits, nominal_load
 from hil.canbus.codec import Codec, Decoded, Packer, RejectKind
 from hil.canbus.contract import BusContract, load_contract
@@ -33,11 +42,11 @@ from hil.units import GRAVITY_MPS2
 
 IMU_PERIOD_S = 0.002
 WHEEL_EVERY_N_IMU = 5  # 100 Hz wheel speeds on the 500 Hz IMU grid
-SENSOR_STREAMS = ("ImuAccel", "ImuRate", "WheelSpeeds")
+SENSOR_STREAMS = INPUT_MESSAGES
 
 
 @dataclass(frozen=True)
-class DemoConfig:
+class BusDemoConfig:
     duration_s: float = 10.0
     interface: str = "virtual"
     channel: str = "hil-demo"
@@ -63,19 +72,19 @@ class SyntheticDrive:
     def imu(self, t_s: float) -> tuple[dict[str, float], dict[str, float]]:
         n = self._rng.normal(size=6)
         heave = 0.6 * math.sin(2 * math.pi * 1.3 * t_s) + 6.0 * self._bump(t_s)
-        accel = {"AccelX_mps2": 0.05 * n[0],
-                 "AccelY_mps2": 0.3 * math.sin(2 * math.pi * 0.7 * t_s) + 0.05 * n[1],
-                 "AccelZ_mps2": GRAVITY_MPS2 + heave + 0.05 * n[2]}
-        rate = {"RateX_dps": 2.0 * math.sin(2 * math.pi * 0.9 * t_s) + 0.1 * n[3],
-                "RateY_dps": 1.5 * math.sin(2 * math.pi * 1.1 * t_s) + 20.0 * self._bump(t_s - 0.36)
+        accel = (0.05 * n[0],
+                 0.3 * math.sin(2 * math.pi * 0.7 * t_s) + 0.05 * n[1],
+                 GRAVITY_MPS2 + heave + 0.05 * n[2])
+        rate = (2.0 * math.sin(2 * math.pi * 0.9 * t_s) + 0.1 * n[3],
+                1.5 * math.sin(2 * math.pi * 1.1 * t_s) + 20.0 * self._bump(t_s - 0.36)
                 + 0.1 * n[4],
-                "RateZ_dps": 0.1 * n[5]}
-        return accel, rate
+                0.1 * n[5])
+        return dict(zip(ACCEL_SIGNALS, accel, strict=True)), dict(zip(RATE_SIGNALS, rate,
+                                                                      strict=True))
 
     def wheels(self, t_s: float) -> dict[str, float]:
         v = self.speed_mps * (1 + 0.02 * math.sin(2 * math.pi * 0.05 * t_s))
-        return {"WheelSpeedFL_mps": v, "WheelSpeedFR_mps": v,
-                "WheelSpeedRL_mps": v, "WheelSpeedRR_mps": v}
+        return dict.fromkeys(WHEEL_SIGNALS, v)
 
 
 class SensorNode(threading.Thread):
@@ -98,11 +107,11 @@ class SensorNode(threading.Thread):
             while not self.stop.is_set():
                 t_s = self.keeper.deadline_s - t0
                 accel, rate = self.drive.imu(t_s)
-                self._send("ImuAccel", accel)
-                self._send("ImuRate", rate)
+                self._send(IMU_ACCEL_MESSAGE, accel)
+                self._send(IMU_RATE_MESSAGE, rate)
                 if tick // WHEEL_EVERY_N_IMU > wheel_slot:  # late rather than lost after a skip
                     wheel_slot = tick // WHEEL_EVERY_N_IMU
-                    self._send("WheelSpeeds", self.drive.wheels(t_s))
+                    self._send(WHEEL_MESSAGE, self.drive.wheels(t_s))
                 tick += 1 + self.keeper.wait()
             # Deadlines that passed while it slept through the stop (a stalled thread) are
             # missed ones too: every deadline up to now is either sent or counted.
@@ -116,16 +125,18 @@ class SensorNode(threading.Thread):
         self.sent[name] += 1
 
 
-class FaultInjector(threading.Thread):
-    """A rogue node: replays a captured IMU frame and sends corrupt or foreign frames."""
+class RogueNode(threading.Thread):
+    """A node that misbehaves on the bus: replays a captured IMU frame and sends corrupt or
+    foreign frames of its own (the library's :class:`~hil.faults.injector.FaultInjector`
+    changes a sender's frames instead)."""
 
     def __init__(self, bus: can.BusABC, contract: BusContract, duration_s: float,
                  stop: threading.Event, clock: Clock, allow_error_frames: bool) -> None:
-        super().__init__(name="fault-injector", daemon=True)
+        super().__init__(name="rogue-node", daemon=True)
         self.bus, self.contract, self.stop, self.clock = bus, contract, stop, clock
         self.captured: deque[can.Message] = deque(maxlen=8)
         self.injected: Counter[RejectKind] = Counter()
-        imu = contract.message("ImuAccel")
+        imu = contract.message(IMU_ACCEL_MESSAGE)
         self._imu_id = imu.frame_id
         plan: list[tuple[float, Callable[[], None]]] = [
             (0.20, self._bad_crc), (0.35, self._wrong_dlc), (0.50, self._unknown_id),
@@ -175,10 +186,10 @@ class FaultInjector(threading.Thread):
         self.injected[RejectKind.COUNTER_JUMP] += 2
 
     def _out_of_range(self) -> None:
-        msg = self.contract.cantools_message("ImuAccel")
-        spec = self.contract.message("ImuAccel")
-        raw = {"ImuAccel_CRC": 0, "ImuAccel_Counter": 0, "AccelX_mps2": 0,
-               "AccelY_mps2": 0, "AccelZ_mps2": 65000}  # 162.5 m/s^2: beyond +-16 g
+        msg = self.contract.cantools_message(IMU_ACCEL_MESSAGE)
+        spec = self.contract.message(IMU_ACCEL_MESSAGE)
+        raw = {spec.crc_signal: 0, spec.counter_signal: 0,
+               **dict(zip(ACCEL_SIGNALS, (0, 0, 65000), strict=True))}  # 162.5 m/s^2: > 16 g
         data = protect(msg.encode(raw, scaling=False, strict=False), 0, spec.data_ids)
         self._send(RejectKind.OUT_OF_RANGE, arbitration_id=self._imu_id, data=bytes(data))
 
@@ -217,7 +228,7 @@ class Monitor(can.Listener):
 
 
 @dataclass
-class DemoReport:
+class BusDemoReport:
     duration_s: float
     sent: Counter[str]
     received: Counter[str]
@@ -247,15 +258,18 @@ class DemoReport:
 MIN_FAULT_DURATION_S = 1.0  # the last fault needs time for the stream to recover before the end
 
 
-def run_demo(config: DemoConfig, clock: Clock | None = None,
-             status: Callable[[str], None] | None = None) -> DemoReport:
+def run_bus_demo(config: BusDemoConfig, clock: Clock | None = None,
+                 status: Callable[[str], None] | None = None,
+                 stop: threading.Event | None = None) -> BusDemoReport:
+    """Run the bus demo for ``config.duration_s``, or until ``stop`` is set or Ctrl-C
+    (either ends it with the report so far)."""
     if config.inject_faults and config.duration_s < MIN_FAULT_DURATION_S:
         raise HilError(f"a demo with fault injection needs at least {MIN_FAULT_DURATION_S:g} s "
                        f"(got {config.duration_s:g} s); add --no-faults for shorter runs")
     clock = clock or MonotonicClock()
     contract = load_contract(config.dbc_path)
     codec = Codec(contract)
-    stop = threading.Event()
+    nodes_stop = threading.Event()
     logger = _open_logger(config.record_path) if config.record_path else None
     buses: list[can.BusABC] = []
     try:
@@ -269,11 +283,11 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
         raise
     sensor_bus, rogue_bus, monitor_bus = buses
     drive = SyntheticDrive(config.speed_mps, config.seed)
-    sensor = SensorNode(sensor_bus, codec, drive, clock, stop)
-    injector = FaultInjector(rogue_bus, contract, config.duration_s, stop, clock,
-                             allow_error_frames=config.interface == "virtual")
+    sensor = SensorNode(sensor_bus, codec, drive, clock, nodes_stop)
+    rogue = RogueNode(rogue_bus, contract, config.duration_s, nodes_stop, clock,
+                      allow_error_frames=config.interface == "virtual")
     receiver = FrameReceiver(codec)
-    monitor = Monitor(receiver, clock, on_frame=injector.on_frame)
+    monitor = Monitor(receiver, clock, on_frame=rogue.on_frame)
     listeners: list[can.Listener] = [monitor]
     if logger is not None:
         listeners.append(logger)
@@ -283,10 +297,13 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
     try:
         sensor.start()
         if config.inject_faults:
-            injector.start()
+            rogue.start()
         next_status = t_start + 0.5
         try:
             while clock.now() - t_start < config.duration_s and sensor.is_alive():
+                if stop is not None and stop.is_set():
+                    interrupted = True
+                    break
                 clock.sleep_until(min(next_status, t_start + config.duration_s))
                 if status is not None and clock.now() >= next_status:
                     status(_status_line(clock.now() - t_start, monitor, receiver, contract))
@@ -295,10 +312,10 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
             interrupted = True  # Ctrl-C: stop the nodes and report what ran so far
     finally:
         t_stop = clock.now()
-        stop.set()
+        nodes_stop.set()
         sensor.join(timeout=2)
-        if injector.is_alive():
-            injector.join(timeout=2)
+        if rogue.is_alive():
+            rogue.join(timeout=2)
         time.sleep(0.1)  # let the Notifier drain what is already queued
         notifier.stop(timeout=1)
         for bus in buses:
@@ -308,12 +325,12 @@ def run_demo(config: DemoConfig, clock: Clock | None = None,
     lat = np.array(monitor.latency_s) * 1e3 if monitor.latency_s else np.zeros(1)
     nominal = nominal_load(contract)
     now_s = clock.now()
-    return DemoReport(
+    return BusDemoReport(
         duration_s=elapsed_s,
         sent=sensor.sent,
         received=monitor.frames,
         rejects=receiver.rejects,
-        injected=injector.injected,
+        injected=rogue.injected,
         stream_states={n: receiver.health(n, now_s).state.value for n in SENSOR_STREAMS},
         stream_transitions={n: receiver.state_transitions(n) for n in SENSOR_STREAMS},
         measured_load_pct=100.0 * monitor.bits / elapsed_s / contract.bitrate_bps,
@@ -340,14 +357,14 @@ def _status_line(t_s: float, monitor: Monitor, receiver: FrameReceiver,
         frames = sum(monitor.frames.values())
         load = 100.0 * monitor.bits / max(t_s, 1e-9) / contract.bitrate_bps
         rejects = sum(receiver.rejects.values())
-        imu = receiver.health("ImuAccel", monitor.clock.now()).state.value
-        accel = monitor.latest.get("ImuAccel")
-    az = f"{accel.values.get('AccelZ_mps2', float('nan')):6.2f}" if accel else "   n/a"
+        imu = receiver.health(IMU_ACCEL_MESSAGE, monitor.clock.now()).state.value
+        accel = monitor.latest.get(IMU_ACCEL_MESSAGE)
+    az = f"{accel.values.get(ACCEL_SIGNALS[2], float('nan')):6.2f}" if accel else "   n/a"
     return (f"t={t_s:5.1f}s  rx {frames:6d} frames  bus {load:4.1f}%  "
             f"IMU {imu:<7}  az {az} m/s^2  rejected {rejects}")
 
 
-def format_report(report: DemoReport, contract: BusContract) -> str:
+def format_report(report: BusDemoReport, contract: BusContract) -> str:
     lines = [f"demo: {report.duration_s:.1f} s of sensor traffic on the bus"
              + (" (interrupted)" if report.interrupted else ""), ""]
     lines.append(f"{'stream':<12} {'sent':>7} {'accepted':>9} {'rate Hz':>8} {'DBC Hz':>7} "

@@ -21,7 +21,6 @@ phase lead on the obstacles crossed, a JSON file and an HTML report with plots.
 from __future__ import annotations
 
 import base64
-import concurrent.futures as cf
 import contextlib
 import dataclasses
 import html
@@ -29,12 +28,11 @@ import io
 import json
 import multiprocessing
 import os
-import random
 import re
 import signal
-import subprocess
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from hil.child import hil_argv, hil_env
 from hil.errors import HilError
+from hil.harness.processes import Node, free_port, multicast_group, write_ecu_config
 from hil.jsonsafe import json_safe
 
 COMPARED = ("passive", "skyhook")
@@ -62,6 +60,7 @@ class DemoConfig:
     api_port: int | None = 8080  # None: no API; 0: any free port
     api_token: str | None = None
     compare: bool = True  # passive and skyhook in lockstep beside it
+    lead: bool = True  # the bundled model's phase lead on this drive, offline, at the end
     out_dir: Path = Path("runs/demo")
     status_every_s: float = 0.5
     start_timeout_s: float = 60.0  # for hil run and hil ecu to come up (imports, model load)
@@ -119,6 +118,69 @@ def _lockstep_metrics(config: DemoConfig, controller: str) -> dict[str, Any]:
             "time_s": result.record.time_s.astype(np.float32)}
 
 
+def _compare_worker(config: DemoConfig, conn: Any) -> None:
+    """The worker process: each comparison run in turn, its result (or the failure's
+    traceback) sent back as ``(controller, result, traceback)``.
+
+    It ignores SIGINT and SIGTERM: a Ctrl-C in the terminal, ``timeout`` or a service
+    manager signal the whole process group, and the demo, not the signal, decides whether
+    the comparison is still wanted (and ends this process when it is not)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _lower_priority()
+    for controller in COMPARED:
+        try:
+            conn.send((controller, _lockstep_metrics(config, controller), None))
+        except Exception:
+            conn.send((controller, None, traceback.format_exc()))
+            return
+
+
+class Comparison:
+    """The passive and skyhook runs of the demo's drive, in lockstep, in one low-priority
+    process started beside the real-time part."""
+
+    def __init__(self, config: DemoConfig) -> None:
+        # spawn, not fork: this process holds (or will hold) ONNX Runtime's and torch's
+        # threads. A pipe, not a queue: no semaphore, so no resource-tracker process either.
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child_conn = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_compare_worker, args=(config, child_conn),
+                                name="hil-demo-compare", daemon=True)
+        self.proc.start()
+        child_conn.close()  # the child's end: EOF here once the child is gone
+
+    def results(self, stop: threading.Event,
+                poll_s: float = 0.2) -> dict[str, dict[str, Any]] | None:
+        """Every run's result, or None as soon as ``stop`` is set."""
+        out: dict[str, dict[str, Any]] = {}
+        while len(out) < len(COMPARED):
+            if stop.is_set():
+                return None
+            if not self._conn.poll(poll_s):
+                continue
+            try:
+                controller, result, failure = self._conn.recv()
+            except EOFError:
+                self.proc.join(1.0)
+                raise RuntimeError(f"the comparison process ended (exit code "
+                                   f"{self.proc.exitcode}) before the "
+                                   f"{' and '.join(c for c in COMPARED if c not in out)} "
+                                   "run") from None
+            if failure is not None:
+                raise RuntimeError(f"the {controller} lockstep run failed:\n{failure}")
+            out[controller] = result
+        return out
+
+    def close(self) -> None:
+        """End the worker, whether or not it has finished (SIGKILL: it ignores SIGTERM, and
+        holds nothing but its computation)."""
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join()
+        self._conn.close()
+
+
 class StatusLine(threading.Thread):
     """The live one-liner, every ``every_s``: ``line()`` builds it (a failure skips one)."""
 
@@ -159,7 +221,7 @@ def _local_line(nodes: dict[str, Any]) -> str:
     return " | ".join(p for p in (*parts, _comfort_so_far(plant)) if p)
 
 
-def _remote_line(plant, api_url: str | None, ecu: _Node) -> str:  # type: ignore[no-untyped-def]
+def _remote_line(plant, api_url: str | None, ecu: Node) -> str:  # type: ignore[no-untyped-def]
     """The same with the daemon and ECU as processes: the daemon's numbers from its API,
     the ECU's mode from its last logged transition."""
     import urllib.request
@@ -187,33 +249,39 @@ def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
                        f"{config.interface!r}")
     case = demo_case(config)
     config.out_dir.mkdir(parents=True, exist_ok=True)
-    # spawn, not fork: this process holds (or will hold) ONNX Runtime's and torch's threads.
-    pool = cf.ProcessPoolExecutor(max_workers=1, initializer=_lower_priority,
-                                  mp_context=multiprocessing.get_context("spawn")
-                                  ) if config.compare else None
-    futures = {c: pool.submit(_lockstep_metrics, config, c) for c in COMPARED} if pool else {}
+    comparison = Comparison(config) if config.compare else None
+    # The nodes' own stop: run_realtime sets it when the track ends, and ``stop`` must still
+    # tell a later Ctrl-C or SIGTERM (while the comparison is awaited) from that.
+    nodes_stop = threading.Event()
+    threading.Thread(target=_forward, args=(stop, nodes_stop), name="demo-stop",
+                     daemon=True).start()
     t0 = time.perf_counter()
     try:
         run = _in_process if config.interface == "virtual" else _apart
-        result, daemon, ecu, api_url = run(config, case, say, status, stop)
-    except BaseException:
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    wall_s = time.perf_counter() - t0
-    interrupted = stop.is_set() and result.record.duration_s < config.duration_s - 0.1
-    comfort = {"preview (real time)": result.metrics.as_dict()}
-    traces = {"preview (real time)": (result.record.time_s, result.record.heave_accel_mps2)}
-    if pool is not None:
-        if not interrupted:
+        result, daemon, ecu, api_url = run(config, case, say, status, nodes_stop)
+        wall_s = time.perf_counter() - t0
+        interrupted = stop.is_set() and result.record.duration_s < config.duration_s - 0.1
+        comfort = {"preview (real time)": result.metrics.as_dict()}
+        traces = {"preview (real time)": (result.record.time_s, result.record.heave_accel_mps2)}
+        if comparison is not None and not interrupted:
             say("waiting for the passive and skyhook runs of the same drive (lockstep)")
-            for controller, fut in futures.items():
-                out = fut.result()
-                comfort[f"{controller} (lockstep)"] = out["metrics"]
-                traces[f"{controller} (lockstep)"] = (out["time_s"], out["heave_accel_mps2"])
-        pool.shutdown(wait=False, cancel_futures=True)
-    say("phase lead of the model on the obstacles crossed (offline, on this drive)")
-    lead, pred = phase_lead(result.record)
+            runs = comparison.results(stop)
+            if runs is None:  # stopped while waiting: the summary without them
+                interrupted = True
+            else:
+                for controller, out in runs.items():
+                    comfort[f"{controller} (lockstep)"] = out["metrics"]
+                    traces[f"{controller} (lockstep)"] = (out["time_s"],
+                                                          out["heave_accel_mps2"])
+    finally:
+        nodes_stop.set()  # ends the forwarding too
+        if comparison is not None:
+            comparison.close()
+    lead: dict[str, Any] = {}
+    pred = None
+    if config.lead:
+        say("phase lead of the model on the obstacles crossed (offline, on this drive)")
+        lead, pred = phase_lead(result.record)
     report = DemoReport(config, interrupted, wall_s, result.record.duration_s, api_url,
                         daemon, ecu, result.plant_cycles, result.plant_late_cycles, comfort,
                         lead)
@@ -223,6 +291,13 @@ def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
     html_path.write_text(html_report(report, traces, result.record, pred), encoding="utf-8")
     report.files = {"json": str(json_path), "html": str(html_path)}
     return report
+
+
+def _forward(source: threading.Event, target: threading.Event, poll_s: float = 0.05) -> None:
+    """Set ``target`` once ``source`` is set; return when ``target`` is set either way."""
+    while not target.wait(poll_s):
+        if source.is_set():
+            target.set()
 
 
 def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def]
@@ -258,80 +333,29 @@ def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def
     return result, result.daemon or {}, result.ecu or {}, api_url[0]
 
 
-class _Node:
-    """A ``hil`` subcommand in its own process, its output in a log file."""
-
-    def __init__(self, name: str, argv: list[str], log_path: Path, env: dict[str, str]) -> None:
-        self.name, self.log_path = name, log_path
-        self._log = log_path.open("w", encoding="utf-8")
-        self.proc = subprocess.Popen(hil_argv(*argv), stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=hil_env(env),
-                                     stdin=subprocess.DEVNULL)
-
-    def text(self) -> str:
-        return self.log_path.read_text(encoding="utf-8", errors="replace")
-
-    def wait_for(self, pattern: str, timeout_s: float) -> re.Match[str]:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            m = re.search(pattern, self.text())
-            if m:
-                return m
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.1)
-        tail = self.text().strip().splitlines()[-1:] or ["(no output)"]
-        if self.proc.poll() is None:
-            raise HilError(f"hil {self.name} did not start within {timeout_s:g} s "
-                           f"({self.log_path}; a slow machine: --start-timeout): {tail[0]}")
-        raise HilError(f"hil {self.name} did not start ({self.log_path}): {tail[0]}")
-
-    def stop(self, timeout_s: float = 30.0) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)  # it ends with its summary and JSON
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-
-
-def write_ecu_config(scenario, path: Path) -> Path:  # type: ignore[no-untyped-def]
-    """The ``hil ecu --config`` file for a drive: its vehicle, mass and IMU position, so the
-    ECU's estimator and laws match the plant."""
-    s = scenario
-    path.write_text(
-        f'[ecu]\nvehicle = "{s.vehicle}"\ntotal_mass_kg = {s.total_mass_kg}\n'
-        f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
-        encoding="utf-8")
-    return path
-
-
 def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
     """The daemon and the ECU as ``hil run`` and ``hil ecu`` processes, the plant here."""
     from hil.harness.loop.closed_loop import run_realtime
 
     out = config.out_dir
     channel = config.channel or (
-        f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
-        if config.interface == "udp_multicast" else "vcan0")
+        multicast_group() if config.interface == "udp_multicast" else "vcan0")
     bus = ["--interface", config.interface, "--iface", channel]
     ecu_toml = write_ecu_config(case.scenario, out / "ecu.toml")
     if config.api_port is None:
         api = ["--no-api"]
     else:  # 0: any free port (hil run's own 0 means no API)
-        port = config.api_port or _free_port(config.api_host)
+        port = config.api_port or free_port(config.api_host)
         api = ["--api-host", config.api_host, "--api-port", str(port)]
     env = dict(os.environ)
     if config.api_token:
         env["HIL_API_TOKEN"] = config.api_token
     for name in ("daemon.json", "ecu.json"):
         (out / name).unlink(missing_ok=True)
-    daemon = _Node("run", ["run", *bus, *api, "--json", str(out / "daemon.json")],
-                   out / "daemon.log", env)
-    ecu = _Node("ecu", ["ecu", *bus, "--config", str(ecu_toml), "--mode", "preview",
-                        "--json", str(out / "ecu.json")], out / "ecu.log", env)
+    daemon = Node("run", ["run", *bus, *api, "--json", str(out / "daemon.json")],
+                  out / "daemon.log", env)
+    ecu = Node("ecu", ["ecu", *bus, "--config", str(ecu_toml), "--mode", "preview",
+                       "--json", str(out / "ecu.json")], out / "ecu.log", env)
     nodes = [daemon, ecu]
     watch_stop = threading.Event()
     api_url = None
@@ -362,14 +386,6 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
         path = out / name
         summaries.append(json.loads(path.read_text()) if path.is_file() else {})
     return result, summaries[0], summaries[1], api_url
-
-
-def _free_port(host: str) -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
 
 
 def phase_lead(record) -> tuple[dict[str, Any], Any]:  # type: ignore[no-untyped-def]
@@ -423,6 +439,8 @@ def format_summary(r: DemoReport) -> str:
                      f"{m['peak_accel_mps2']:13.2f}")
     lines += ["", "phase lead on the obstacles, the bundled model offline on this drive "
               "(median; > 0: the prediction peaked first)"]
+    if not r.config.lead:
+        lines.append("  not computed (--no-lead)")
     for channel, axles in r.phase_lead.items():
         for axle, names in axles.items():
             model = names.get("PI-GCNN", {})
@@ -441,6 +459,25 @@ def _png(fig) -> str:  # type: ignore[no-untyped-def]
 
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _prediction_plot(pred, record) -> str:  # type: ignore[no-untyped-def]
+    import matplotlib.pyplot as plt
+
+    from hil.model.plots import channel_name
+
+    fig, ax = plt.subplots(figsize=(11, 3.6), constrained_layout=True)
+    ax.plot(pred.time_s, pred.target[:, 1], lw=0.8, label="realised next 0.5 s (target)")
+    ax.plot(pred.time_s, pred.predictions["PI-GCNN"][:, 1], lw=0.8, label="PI-GCNN")
+    ax.plot(pred.time_s, pred.predictions["persistence"][:, 1], lw=0.6, alpha=0.7,
+            label="persistence")
+    for ev in record.events:
+        ax.axvline(ev.time_s, color="0.85", lw=0.6, zorder=0)
+    ax.set_xlabel("time on track [s]")
+    ax.set_ylabel(f"log(1 + E), {channel_name(1)}")
+    ax.set_title("Predicted vibration energy of the next 0.5 s (the bundled model on this drive)")
+    ax.legend(fontsize=8)
+    return _png(fig)
 
 
 def html_report(r: DemoReport, traces: dict[str, tuple[np.ndarray, np.ndarray]], record,  # type: ignore[no-untyped-def]
@@ -462,20 +499,8 @@ def html_report(r: DemoReport, traces: dict[str, tuple[np.ndarray, np.ndarray]],
     ax.set_title("Body heave acceleration, the three controllers (grey: obstacles)")
     ax.legend(fontsize=8)
     images.append(_png(fig))
-    fig, ax = plt.subplots(figsize=(11, 3.6), constrained_layout=True)
-    ax.plot(pred.time_s, pred.target[:, 1], lw=0.8, label="realised next 0.5 s (target)")
-    ax.plot(pred.time_s, pred.predictions["PI-GCNN"][:, 1], lw=0.8, label="PI-GCNN")
-    ax.plot(pred.time_s, pred.predictions["persistence"][:, 1], lw=0.6, alpha=0.7,
-            label="persistence")
-    for ev in record.events:
-        ax.axvline(ev.time_s, color="0.85", lw=0.6, zorder=0)
-    ax.set_xlabel("time on track [s]")
-    from hil.model.plots import channel_name
-
-    ax.set_ylabel(f"log(1 + E), {channel_name(1)}")
-    ax.set_title("Predicted vibration energy of the next 0.5 s (the bundled model on this drive)")
-    ax.legend(fontsize=8)
-    images.append(_png(fig))
+    if pred is not None:
+        images.append(_prediction_plot(pred, record))
     names = list(r.comfort)
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.2), constrained_layout=True)
     axes[0].bar(names, [r.comfort[n]["wk_rms_mps2"] for n in names], color="tab:blue")

@@ -12,6 +12,7 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from hil.canbus.bus_facts import PRED_HEARTBEAT_MESSAGE, PRED_STATUS_MESSAGE, PREDICTION_MESSAGES
 from hil.canbus.contract import BusContract, load_contract
 from hil.faults.spec import parse_faults
 
@@ -40,7 +41,7 @@ CASES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("IMU CRC corrupt 10 ms", ("corrupt-crc:ImuAccel@{t}+0.01",)),
     ("bus-load burst 4000 frames/s, 1 s", ("burst:0x7E0=4000@{t}+1",)),
     ("predictions stop 200 ms", tuple(f"drop:{m}@{{t}}+0.2" for m in (
-        "PredHeave", "PredPitch", "PredRoll", "PredStatus", "PredHeartbeat"))),
+        *PREDICTION_MESSAGES, PRED_STATUS_MESSAGE, PRED_HEARTBEAT_MESSAGE))),
     ("prediction CRC corrupt 10 ms", ("corrupt-crc:PredHeave@{t}+0.01",)),
     ("prediction counter frozen 50 ms", ("freeze-counter:PredStatus@{t}+0.05",)),
     ("prediction frames replayed 50 ms", ("repeat:PredHeave@{t}+0.05",)),

@@ -15,9 +15,7 @@ little less than one input window; its start to it is never less.
 
 from __future__ import annotations
 
-import random
 import signal
-import subprocess
 import threading
 import time
 from dataclasses import dataclass, field
@@ -26,11 +24,18 @@ from typing import Any
 
 import can
 
+from hil.canbus.bus_facts import (
+    DAMPER_MODE_SIGNAL,
+    DAMPER_STATUS_MESSAGE,
+    PRED_STATUS_MESSAGE,
+    PRED_VALID_SIGNAL,
+)
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.contract import load_contract
 from hil.canbus.factory import kernel_filters, make_bus
 from hil.errors import HilError
 from hil.faults.monitor import PREVIEW, mode_name
+from hil.harness.processes import Node, multicast_group, write_ecu_config
 
 
 @dataclass
@@ -48,10 +53,10 @@ class Watch(can.Listener):
             return
         now = time.monotonic()
         with self.lock:
-            if d.name == "PredStatus":
-                self.status.append((now, d.values.get("PredValid") == 1))
-            elif d.name == "DamperStatus":
-                self.modes.append((now, int(d.values.get("DamperMode", -1))))
+            if d.name == PRED_STATUS_MESSAGE:
+                self.status.append((now, d.values.get(PRED_VALID_SIGNAL) == 1))
+            elif d.name == DAMPER_STATUS_MESSAGE:
+                self.modes.append((now, int(d.values.get(DAMPER_MODE_SIGNAL, -1))))
 
     def first(self, what: str, after: float, want) -> float | None:  # type: ignore[no-untyped-def]
         with self.lock:
@@ -84,17 +89,9 @@ def _steady_preview(watch: Watch, after: float, hold_s: float, timeout_s: float)
     raise HilError(f"the ECU was not steadily in preview within {timeout_s:g} s")
 
 
-def _hil(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
-    from hil.child import hil_argv, hil_env
-
-    return subprocess.Popen(hil_argv(*argv), stdout=log.open("wb"),
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=hil_env())
-
-
 def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
                 start_timeout_s: float = 120.0) -> dict[str, Any]:
     from hil.clock import MonotonicClock
-    from hil.harness.demo import write_ecu_config
     from hil.sim.run import simulate
     from hil.sim.scenario import load_scenario
     from hil.trace.convert import drive_frames
@@ -106,34 +103,34 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
     scenario = load_scenario("track_a").with_overrides(speed_kmh=60.0, total_mass_kg=5500.0,
                                                        duration_s=drive_s)
     frames = list(drive_frames(simulate(scenario), codec, travel=True))
-    channel = f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    channel = multicast_group()
     bus_args = ["--interface", "udp_multicast", "--iface", channel]
     ecu_toml = write_ecu_config(scenario, out_dir / "ecu.toml")
     watch = Watch(codec)
     rx = make_bus("udp_multicast", channel, can_filters=kernel_filters(
-        contract, ("PredStatus", "DamperStatus")))
+        contract, (PRED_STATUS_MESSAGE, DAMPER_STATUS_MESSAGE)))
     notifier = can.Notifier(rx, [watch], timeout=0.1)
     tx = make_bus("udp_multicast", channel, send_only=True)
     stop = threading.Event()
     run_args = ["run", *bus_args, "--no-api", "--status-every", "60"]
-    ecu = _hil(["ecu", *bus_args, "--config", str(ecu_toml), "--mode", "preview"],
+    ecu = Node("ecu", ["ecu", *bus_args, "--config", str(ecu_toml), "--mode", "preview"],
                out_dir / "ecu.log")
-    daemon = _hil(run_args, out_dir / "daemon-1.log")
+    daemon = Node("run", run_args, out_dir / "daemon-1.log")
     t_first_start = time.monotonic()
     player = threading.Thread(target=lambda: Player(tx, lambda: frames, MonotonicClock(),
                                                     spin_s=0.0).run(stop),
                               name="restart-traffic", daemon=True)
-    again: subprocess.Popen[bytes] | None = None
+    again: Node | None = None
     try:
         first_frame = watch.wait("status", 0.0, lambda v: True, start_timeout_s)
         player.start()
         t_valid = watch.wait("status", first_frame, lambda v: v, 30.0)
         _steady_preview(watch, t_valid, hold_s=1.0, timeout_s=30.0)
         t_kill = time.monotonic()
-        daemon.send_signal(signal.SIGKILL)
-        daemon.wait()
+        daemon.proc.send_signal(signal.SIGKILL)
+        daemon.proc.wait()
         t_restart = time.monotonic()
-        again = _hil(run_args, out_dir / "daemon-2.log")
+        again = Node("run", run_args, out_dir / "daemon-2.log")
         t_up = watch.wait("status", t_restart, lambda v: True, start_timeout_s)
         with watch.lock:
             up_valid = next(v for t, v in watch.status if t == t_up)
@@ -145,13 +142,9 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
             last_before = max((t for t, _ in watch.status if t <= t_kill), default=t_kill)
     finally:
         stop.set()
-        for proc in (again, daemon, ecu):
-            if proc is not None and proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        for node in (again, daemon, ecu):
+            if node is not None:
+                node.stop()
         notifier.stop()
         rx.shutdown()
         tx.shutdown()

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import random
 import threading
 import time
 import urllib.request
@@ -148,8 +147,9 @@ def _ms(summary: dict[str, Any], key: str) -> float | None:
 
 def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
              stop: threading.Event | None = None) -> SoakReport:
-    from hil.harness.demo import DemoConfig, _free_port, _Node, demo_case, write_ecu_config
+    from hil.harness.demo import DemoConfig, demo_case
     from hil.harness.loop.closed_loop import run_realtime
+    from hil.harness.processes import Node, free_port, multicast_group, write_ecu_config
 
     stop = stop or threading.Event()
     out = config.out_dir
@@ -157,18 +157,18 @@ def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
     demo = DemoConfig(duration_s=config.duration_s, speed_kmh=config.speed_kmh,
                       total_mass_kg=config.total_mass_kg, out_dir=out, compare=False)
     case = demo_case(demo)
-    channel = f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    channel = multicast_group()
     bus = ["--interface", "udp_multicast", "--iface", channel]
-    port = _free_port("127.0.0.1")
+    port = free_port("127.0.0.1")
     base = f"http://127.0.0.1:{port}"
     ecu_toml = write_ecu_config(case.scenario, out / "ecu.toml")
     for name in ("daemon.json", "ecu.json"):
         (out / name).unlink(missing_ok=True)
     env = dict(os.environ)
-    daemon = _Node("run", ["run", *bus, "--api-port", str(port), "--status-every", "60",
-                           "--json", str(out / "daemon.json")], out / "daemon.log", env)
-    ecu = _Node("ecu", ["ecu", *bus, "--config", str(ecu_toml), "--mode", "preview",
-                        "--json", str(out / "ecu.json")], out / "ecu.log", env)
+    daemon = Node("run", ["run", *bus, "--api-port", str(port), "--status-every", "60",
+                          "--json", str(out / "daemon.json")], out / "daemon.log", env)
+    ecu = Node("ecu", ["ecu", *bus, "--config", str(ecu_toml), "--mode", "preview",
+                       "--json", str(out / "ecu.json")], out / "ecu.log", env)
     report = SoakReport(dataclasses.asdict(config) | {"out_dir": str(out)}, 0.0, 0.0)
     polling = threading.Event()
     t_plant = [0.0]

@@ -9,15 +9,16 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.canbus.bus_facts import BANDS
 from hil.model.evaluate import DrivePredictions
 from hil.model.shock_timing import ORACLE, ShockTiming
-from hil.spectral.bands import BAND_NAMES
 
 MODE_NAMES = ("heave", "pitch", "roll")
 
 
 def channel_name(channel: int) -> str:
-    return f"{MODE_NAMES[channel // 4]} {BAND_NAMES[channel % 4].replace('_', '–', 1)}"
+    mode, band = divmod(channel, len(BANDS))
+    return f"{MODE_NAMES[mode]} {BANDS[band].replace('_', '–', 1)}"
 
 
 def _pyplot():  # type: ignore[no-untyped-def]

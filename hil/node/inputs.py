@@ -21,13 +21,22 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from hil.canbus.bus_facts import (
+    ACCEL_SIGNALS,
+    IMU_ACCEL_MESSAGE,
+    IMU_RATE_MESSAGE,
+    INPUT_MESSAGES,
+    RATE_SIGNALS,
+    WHEEL_MESSAGE,
+    WHEEL_SIGNALS,
+)
 from hil.canbus.codec import Decoded, Rejected
-from hil.canbus.drive_frames import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
+from hil.canbus.contract import load_contract
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
 
-INPUT_SIGNALS = {"ImuAccel": ACCEL_SIGNALS, "ImuRate": RATE_SIGNALS,
-                 "WheelSpeeds": WHEEL_SIGNALS}
+INPUT_SIGNALS = dict(zip(INPUT_MESSAGES, (ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS),
+                         strict=True))
 OUT_OF_ORDER = "out_of_order"
 RING_OVERFLOW = "ring_overflow"
 
@@ -109,7 +118,8 @@ class InputSnapshot:
 class InputStore:
     def __init__(self, capacity_s: float = 2.0, rates_hz: dict[str, float] | None = None
                  ) -> None:
-        rates = rates_hz or {"ImuAccel": 500.0, "ImuRate": 500.0, "WheelSpeeds": 100.0}
+        """``rates_hz``: each input message's rate, which sizes its ring (default: the DBC's)."""
+        rates = rates_hz or {n: load_contract().message(n).rate_hz for n in INPUT_MESSAGES}
         self.rings = {name: SignalRing(signals, max(16, int(capacity_s * rates[name])))
                       for name, signals in INPUT_SIGNALS.items()}
         self._cursors = dict.fromkeys(self.rings, 0)
@@ -156,8 +166,8 @@ class InputStore:
                                  "before the cycle read them"))
             got[name] = entries
         faults, self._faults = tuple(self._faults), []
-        return InputSnapshot(got["ImuAccel"], got["ImuRate"],
-                             self.rings["WheelSpeeds"].latest(), faults, got["WheelSpeeds"])
+        return InputSnapshot(got[IMU_ACCEL_MESSAGE], got[IMU_RATE_MESSAGE],
+                             self.rings[WHEEL_MESSAGE].latest(), faults, got[WHEEL_MESSAGE])
 
 
 def rejected_message(receiver: FrameReceiver, msg: can.Message, rejected: Rejected

@@ -1,18 +1,13 @@
 """CWT features and the band-energy targets they predict (see docs/energy.md)."""
 
 from hil.spectral.bands import (
-    BAND_NAMES,
     BANDS_HZ,
-    DBC_DB_MAX,
-    DBC_DB_MIN,
-    DBC_DB_STEP,
     ENERGY_FLOOR,
     MODE_ENERGY_UNITS,
     MODE_UNITS,
     MODES,
     band_index,
     db_to_energy,
-    dbc_signal_name,
     energy_to_db,
     saturates_dbc,
 )
@@ -29,10 +24,6 @@ from hil.spectral.targets import (
 
 __all__ = [
     "BANDS_HZ",
-    "BAND_NAMES",
-    "DBC_DB_MAX",
-    "DBC_DB_MIN",
-    "DBC_DB_STEP",
     "ENERGY_FLOOR",
     "MODES",
     "MODE_ENERGY_UNITS",
@@ -44,7 +35,6 @@ __all__ = [
     "current_band_power",
     "cwt",
     "db_to_energy",
-    "dbc_signal_name",
     "energy_to_db",
     "future_band_energy",
     "modes_band_power",

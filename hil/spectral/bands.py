@@ -1,57 +1,41 @@
 """The four frequency bands, the three modes, and the dB encoding used on the bus.
 
-Band and mode names match the DBC energy signals ``<Mode>_<band>_dB`` (e.g.
-``Heave_0_3Hz_dB``). Energies are SI units² (see ``MODE_ENERGY_UNITS``); the bus
-carries ``10·log10(E)`` in dB over ``DBC_DB_MIN … DBC_DB_MAX`` in ``DBC_DB_STEP`` steps.
+The bands are the DBC's: their edges come from the energy signals' names
+(``Heave_0_3Hz_dB``: 0-3 Hz) and the dB range from their scaling, both through
+:mod:`hil.canbus.bus_facts`. Energies are SI units² (see ``MODE_ENERGY_UNITS``); the bus
+carries ``10·log10(E)`` in dB over ``DB_MIN … DB_MAX``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from hil.canbus.bus_facts import BAND_EDGES_HZ, DB_MAX, DB_MIN
 from hil.drive import MODES
 
 __all__ = [
     "BANDS_HZ",
-    "BAND_NAMES",
-    "DBC_DB_MAX",
-    "DBC_DB_MIN",
-    "DBC_DB_STEP",
     "ENERGY_FLOOR",
     "MODES",
     "MODE_ENERGY_UNITS",
     "MODE_UNITS",
     "band_index",
     "db_to_energy",
-    "dbc_signal_name",
     "energy_to_db",
     "saturates_dbc",
 ]
 
-#: Band edges [lo, hi) in Hz; the last band is closed at 20 Hz. Band 0 starts at the
-#: CWT's ``f_min_hz`` in practice (nothing below it is analysed).
-BANDS_HZ: tuple[tuple[float, float], ...] = ((0.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 20.0))
-#: As in the DBC signal names, e.g. ``Heave_3_8Hz_dB``.
-BAND_NAMES: tuple[str, ...] = ("0_3Hz", "3_8Hz", "8_15Hz", "15_20Hz")
+#: Band edges [lo, hi) in Hz (the DBC's bands); the last band is closed at its top (20 Hz).
+#: Band 0 starts at the CWT's ``f_min_hz`` in practice (nothing below it is analysed).
+BANDS_HZ: tuple[tuple[float, float], ...] = BAND_EDGES_HZ
 
 #: Signal units of each mode channel of ``DriveRecord.modes()``.
 MODE_UNITS: dict[str, str] = {"heave": "m/s^2", "pitch": "rad/s", "roll": "rad/s"}
 #: Units of the band energy (a mean power) of each mode.
 MODE_ENERGY_UNITS: dict[str, str] = {"heave": "m^2/s^4", "pitch": "rad^2/s^2", "roll": "rad^2/s^2"}
 
-#: DBC scaling of the ``Pred*`` energy signals (raw 4095 is SNA, so the top is 104.7).
-DBC_DB_MIN = -100.0
-DBC_DB_MAX = 104.7
-DBC_DB_STEP = 0.05
-#: Energies at or below this map to ``DBC_DB_MIN`` (10·log10(1e-10) = -100 dB).
-ENERGY_FLOOR = 1e-10
-
-
-def dbc_signal_name(mode: str, band: int) -> str:
-    """``("heave", 0)`` -> ``"Heave_0_3Hz_dB"``."""
-    if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
-    return f"{mode.capitalize()}_{BAND_NAMES[band]}_dB"
+#: Energies at or below this map to the bus's ``DB_MIN`` (10·log10(1e-10) = -100 dB).
+ENERGY_FLOOR = 10.0 ** (DB_MIN / 10.0)
 
 
 def band_index(freq_hz: np.ndarray | float) -> np.ndarray:
@@ -85,7 +69,7 @@ def db_to_energy(db: np.ndarray | float) -> np.ndarray:
     """Inverse of :func:`energy_to_db`: ``10**(dB/10)``; -100 dB reads back as 1e-10."""
     d = np.asarray(db)
     dtype = d.dtype if np.issubdtype(d.dtype, np.floating) else np.float64
-    d = np.maximum(d.astype(dtype, copy=False), dtype.type(DBC_DB_MIN))
+    d = np.maximum(d.astype(dtype, copy=False), dtype.type(DB_MIN))
     return np.power(dtype.type(10.0), d / dtype.type(10.0))
 
 
@@ -97,4 +81,4 @@ def saturates_dbc(db: np.ndarray | float) -> np.ndarray:
     counts: it is what every energy ≤ 1e-10 becomes. NaN is not a saturation.
     """
     d = np.asarray(db, dtype=float)
-    return (d <= DBC_DB_MIN) | (d >= DBC_DB_MAX)
+    return (d <= DB_MIN) | (d >= DB_MAX)

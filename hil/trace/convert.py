@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 
+from hil.canbus.bus_facts import IMU_MESSAGES, WHEEL_MESSAGE
 from hil.canbus.codec import Codec, Decoded
 from hil.canbus.drive_frames import (
     TRAVEL_EXTRA,
@@ -56,8 +57,8 @@ class ConversionReport:
 def drive_frame_count(record: DriveRecord, codec: Codec, travel: bool) -> int:
     """How many frames :func:`drive_frames` yields (for a progress bar)."""
     n, fs = record.n_samples, record.sample_rate_hz
-    count = 2 * -(-n // samples_per_frame(codec, "ImuAccel", fs))
-    count += -(-n // samples_per_frame(codec, "WheelSpeeds", fs))
+    count = sum(-(-n // samples_per_frame(codec, m, fs)) for m in IMU_MESSAGES)
+    count += -(-n // samples_per_frame(codec, WHEEL_MESSAGE, fs))
     if travel:
         count += len(travel_samples(record, codec)[0])
     return count

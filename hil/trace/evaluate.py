@@ -31,18 +31,25 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 
-from hil.canbus.bus_facts import PRED_STATUS_MESSAGE, PREDICTION_MESSAGES
-from hil.canbus.codec import Codec, Decoded, Rejected
-from hil.canbus.contract import load_contract
-from hil.canbus.drive_frames import (
+from hil.canbus.bus_facts import (
     ACCEL_SIGNALS,
+    BANDS,
     IMU_MESSAGES,
+    INPUT_COUNTER_SIGNAL,
+    MODEL_VERSION_SIGNAL,
+    PRED_STATUS_MESSAGE,
+    PRED_VALID_SIGNAL,
+    PREDICTION_MESSAGES,
     RATE_SIGNALS,
     WHEEL_MESSAGE,
     WHEEL_SIGNALS,
+    Reason,
+    band_signal,
 )
+from hil.canbus.codec import Codec, Decoded, Rejected
+from hil.canbus.contract import load_contract
 from hil.canbus.e2e import COUNTER_MODULO
-from hil.drive import MODES, DriveRecord
+from hil.drive import DriveRecord
 from hil.trace.formats import TraceError, load_trace
 from hil.units import DEG_PER_RAD
 
@@ -69,10 +76,7 @@ BUNDLED_LABEL = "PI-GCNN (bundled)"
 
 def channel_signals() -> list[tuple[str, str]]:
     """(message, signal) of the 12 dB channels in the model's order (mode x band)."""
-    from hil.spectral.bands import BAND_NAMES, dbc_signal_name  # hil.spectral pulls in scipy
-
-    return [(f"Pred{m.capitalize()}", dbc_signal_name(m, b))
-            for m in MODES for b in range(len(BAND_NAMES))]
+    return [(m, band_signal(m, b)) for m in PREDICTION_MESSAGES for b in range(len(BANDS))]
 
 
 class RecordingError(TraceError):
@@ -320,14 +324,14 @@ def prediction_cycles(trace: DecodedTrace) -> PredictionCycles:
             incomplete += 1
             continue
         values = [mine[m].values.get(s, math.nan) for m, s in signals]
-        ok = d.values.get("PredValid") == 1 and not any(math.isnan(v) for v in values)
+        ok = d.values.get(PRED_VALID_SIGNAL) == 1 and not any(math.isnan(v) for v in values)
         times.append(d.timestamp)
         valid.append(ok)
         rows.append(values)
-        counters.append(int(d.values["InputCounter"]) if "InputCounter" in d.values else -1)
-        reasons.update(k for k, v in d.values.items() if k.startswith("Reason") and v == 1)
-        if ok and "ModelVersion" in d.values:
-            versions[int(d.values["ModelVersion"])] += 1
+        counters.append(int(d.values.get(INPUT_COUNTER_SIGNAL, -1)))
+        reasons.update(r.value for r in Reason if d.values.get(r) == 1)
+        if ok and MODEL_VERSION_SIGNAL in d.values:
+            versions[int(d.values[MODEL_VERSION_SIGNAL])] += 1
     return PredictionCycles(np.array(times, dtype=np.float64), np.array(valid, dtype=bool),
                             np.array(rows, dtype=np.float64).reshape(-1, 12), incomplete,
                             reasons, versions, np.array(counters, dtype=np.int64))

@@ -11,6 +11,7 @@ import time
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from hil.canbus.bus_facts import Reason
 from hil.canbus.busload import worst_case_frame_bits
 from service.latency import STAGES, StageLatencies
 
@@ -41,7 +42,7 @@ def health(daemon: Daemon) -> tuple[bool, dict[str, Any]]:
                      "detail": "up" if daemon.bus_health.up
                      else f"down: {daemon.bus_health.last_error}"},
         "inputs_fresh": {"ok": bool(last is not None and not any(
-            r.value in ("ReasonStaleInput", "ReasonWarmingUp") for r in last.reasons)),
+            r in (Reason.STALE_INPUT, Reason.WARMING_UP) for r in last.reasons)),
             "detail": "no cycle yet" if last is None else (
                 ", ".join(sorted(r.value for r in last.reasons)) or "fresh")},
         "model_loaded": {"ok": True, "detail": daemon.models.active.sha256[:12]},

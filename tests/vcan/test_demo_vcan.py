@@ -28,10 +28,12 @@ def test_demo_on_vcan0_runs_plant_daemon_and_ecu_as_socketcan_nodes(vcan_channel
         dump.wait_for("7FF#05", bus, sync_marker(5))
         # The emulated VM starts an interpreter with torch and ONNX Runtime in minutes, and
         # misses many of the plant's 1 ms cycles: late cycles are caught up (simulated time is
-        # exact), and counted; what must hold is the traffic and its accounting.
+        # exact), and counted; what must hold is the traffic and its accounting. The phase
+        # lead (an offline run of the model over the drive, minutes under the emulation)
+        # is the host tests' business.
         out = subprocess.run(
             [sys.executable, "-m", "hil", "demo", "--iface", vcan_channel, "--duration",
-             f"{TRACK_S:g}", "--no-compare", "--start-timeout", "600",
+             f"{TRACK_S:g}", "--no-compare", "--no-lead", "--start-timeout", "600",
              "--out", str(tmp_path)],
             capture_output=True, text=True, timeout=1500,
         )

@@ -26,7 +26,7 @@ import can
 import pytest
 
 from hil.canbus import Codec, Decoded, Packer
-from hil.canbus.drive_frames import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
+from hil.canbus.bus_facts import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
 from tests.vcan.peers import Candump, parse_candump_l
 
 pytestmark = pytest.mark.vcan

@@ -24,7 +24,7 @@ import can
 import pytest
 
 from hil.canbus import Codec, Packer
-from hil.canbus.drive_frames import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
+from hil.canbus.bus_facts import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
 from hil.trace.compare import compare_traces
 from hil.trace.formats import load_trace, write_trace
 from tests.vcan.peers import Candump, parse_candump_l, sync_marker

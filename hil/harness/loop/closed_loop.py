@@ -29,11 +29,13 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
+from hil.canbus.bus_facts import DAMPER_CMD_MESSAGE
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.link import BusLink
 from hil.clock import Clock, ManualClock
 from hil.drive import DriveRecord
+from hil.errors import HilError
 from hil.faults.bus import FaultBus
 from hil.faults.injector import FaultInjector
 from hil.faults.monitor import FaultMonitor, FaultOutcome
@@ -353,7 +355,7 @@ def run_realtime(case: LoopCase, *, nodes: Sequence[str] = NODES, interface: str
     stop = stop or threading.Event()
     plant = PlantNode(case.scenario, case.damper, clock=clock, contract=contract,
                       open_bus=lambda: make_bus(interface, channel, can_filters=kernel_filters(
-                          contract, ["DamperCmd"])))
+                          contract, [DAMPER_CMD_MESSAGE])))
     local: list[Any] = [plant]
     ecu = daemon = None
     if "ecu" in nodes:
@@ -392,7 +394,12 @@ def run_realtime(case: LoopCase, *, nodes: Sequence[str] = NODES, interface: str
 
     record = plant.record(meta={"closed_loop": {"controller": case.controller,
                                                 "realtime": True, "nodes": list(nodes)}})
-    return RealtimeResult(case, record, ride_metrics(record),
+    try:
+        metrics = ride_metrics(record)
+    except ValueError as exc:  # stopped too early for the metrics' settling skip
+        raise HilError(f"stopped after {record.duration_s:.1f} s of track, too little to "
+                       f"report: {exc}") from None
+    return RealtimeResult(case, record, metrics,
                           ecu.summary_dict() if ecu is not None else None,
                           summary_dict(daemon) if daemon is not None else None,
                           plant.late_cycles, plant.k // plant.substeps_per_cycle, wall_s)

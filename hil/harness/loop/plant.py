@@ -25,19 +25,25 @@ from collections.abc import Callable
 import can
 import numpy as np
 
-from hil.canbus.codec import Codec, Decoded, Packer
-from hil.canbus.contract import BusContract
-from hil.canbus.drive_frames import (
+from hil.canbus.bus_facts import (
     ACCEL_SIGNALS,
+    CURRENT_SIGNALS,
+    DAMPER_CMD_MESSAGE,
+    IMU_ACCEL_MESSAGE,
+    IMU_RATE_MESSAGE,
     RATE_SIGNALS,
     TRAVEL_MESSAGE,
     TRAVEL_SIGNALS,
+    WHEEL_MESSAGE,
     WHEEL_SIGNALS,
 )
+from hil.canbus.codec import Codec, Decoded, Packer
+from hil.canbus.contract import BusContract
 from hil.canbus.link import BusLink
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import Clock
 from hil.drive import DriveRecord
+from hil.errors import HilError
 from hil.ratekeeper import RateKeeper
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.run import OUTPUTS, drive_record, output_samples, prepare
@@ -45,7 +51,6 @@ from hil.sim.scenario import Scenario
 from hil.sim.semi_active import SemiActiveRide
 from hil.sim.sensors import StreamingLowpass, imu_readout, measure_wheel_speeds
 from hil.units import DEG_PER_RAD
-from sim_ecu.frames import COMMAND_MESSAGE, CURRENT_SIGNALS
 
 PLANT_PERIOD_S = 0.001
 #: Substeps of kinematics and road computed at once (the per-cycle numpy calls are small).
@@ -69,8 +74,8 @@ class PlantNode:
         self.keeper: RateKeeper | None = None
         self.substeps_per_cycle = self._substeps(PLANT_PERIOD_S)
         self.every = {name: self._substeps(contract.message(name).cycle_time_s)
-                      for name in ("ImuAccel", "WheelSpeeds", TRAVEL_MESSAGE)}
-        if self.every["ImuAccel"] != setup.n_sub:
+                      for name in (IMU_ACCEL_MESSAGE, WHEEL_MESSAGE, TRAVEL_MESSAGE)}
+        if self.every[IMU_ACCEL_MESSAGE] != setup.n_sub:
             raise ValueError(f"the scenario samples at {scenario.sample_rate_hz:g} Hz but the "
                              "DBC's IMU sends at another rate; they must be equal")
         self.bus_from_k = max(0, setup.n_lead - round(bus_lead_s / setup.h))
@@ -140,10 +145,10 @@ class PlantNode:
         result = self.receiver.receive(msg, self.clock.now())
         if not isinstance(result, Decoded):
             spec = self.contract.by_id(msg.arbitration_id)
-            if spec is not None and spec.name == COMMAND_MESSAGE:
+            if spec is not None and spec.name == DAMPER_CMD_MESSAGE:
                 self.command_rejects[result.kind.value] += 1
             return
-        if result.name != COMMAND_MESSAGE:
+        if result.name != DAMPER_CMD_MESSAGE:
             return
         currents = np.array([result.values.get(s, np.nan) for s in CURRENT_SIGNALS])
         held = self.ride.damper.commanded_current_a
@@ -187,9 +192,9 @@ class PlantNode:
                                          self._rng)
             if on_bus:
                 frames += self._imu_frames(t_s, imu[0][0], imu[1][0])
-                if rel % self.every["WheelSpeeds"] == 0:
+                if rel % self.every[WHEEL_MESSAGE] == 0:
                     frames.append(self.packer.pack(
-                        "WheelSpeeds", dict(zip(WHEEL_SIGNALS, wheel[0].tolist(), strict=True)),
+                        WHEEL_MESSAGE, dict(zip(WHEEL_SIGNALS, wheel[0].tolist(), strict=True)),
                         timestamp=t_s, saturate=True).message)
             if rel >= 0:
                 for name, arr in out.items():
@@ -212,9 +217,11 @@ class PlantNode:
                     ) -> list[can.Message]:
         rate_dps = rate_radps * DEG_PER_RAD
         return [
-            self.packer.pack("ImuAccel", dict(zip(ACCEL_SIGNALS, accel.tolist(), strict=True)),
+            self.packer.pack(IMU_ACCEL_MESSAGE,
+                             dict(zip(ACCEL_SIGNALS, accel.tolist(), strict=True)),
                              timestamp=t_s, saturate=True).message,
-            self.packer.pack("ImuRate", dict(zip(RATE_SIGNALS, rate_dps.tolist(), strict=True)),
+            self.packer.pack(IMU_RATE_MESSAGE,
+                             dict(zip(RATE_SIGNALS, rate_dps.tolist(), strict=True)),
                              timestamp=t_s, saturate=True).message,
         ]
 
@@ -242,6 +249,9 @@ class PlantNode:
 
     def record(self, meta: dict[str, object] | None = None) -> DriveRecord:
         """The track from time 0 as a :class:`DriveRecord` (as far as the plant got)."""
+        if not self._parts["imu_accel"]:
+            raise HilError("the plant stopped in its lead-in, before the track began: "
+                           "no drive to report")
         parts = {n: np.concatenate(p) if p else np.zeros((0,)) for n, p in self._parts.items()}
         out = {n: parts[n] for n in OUTPUTS}
         extras = {"damper_current_cmd_a": parts["cmd"], "damper_current_a": parts["eff"],
