@@ -40,17 +40,6 @@ T_SETUP=$(since "$t")
 STATUS=0
 WORKERS="${HIL_TEST_WORKERS:-2}"
 T_START=$(now)
-# Where the vcan suite runs in a VM, it starts first and runs beside the host tests at the
-# lowest CPU priority: software emulation is CPU-bound and its tests judge no timing, so it
-# takes what the host tests leave (they mostly wait on real time), and a nice-19 process
-# weighs on them about 1/70 of a nice-0 one.
-VM_PID=""
-if [[ "$MODE" == vm ]]; then
-  echo "== vcan tests inside a VM (this kernel has no SocketCAN), beside the host tests at nice 19"
-  nice -n 19 "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" >"$OUT/vm.log" 2>&1 &
-  VM_PID=$!
-fi
-
 t=$(now)
 echo "== lint: ruff check"
 "$VENV/bin/ruff" check . || STATUS=1
@@ -75,9 +64,10 @@ if [[ "$MODE" == host ]]; then
     --junitxml="$OUT/vcan-junit.xml" || STATUS=1
   T_VCAN=$(since "$t")
 elif [[ "$MODE" == vm ]]; then
-  echo "== waiting for the VM's vcan tests (started $(since "$T_START") s ago)"
-  wait "$VM_PID" || STATUS=1
-  cat "$OUT/vm.log"
+  # After the host tests, not beside them: at any priority the emulation either starves
+  # (nice 19: its tests time out) or loads the host's real-time tests.
+  echo "== vcan tests inside a VM (this kernel has no SocketCAN)"
+  "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" || STATUS=1
   [[ -f "$OUT/vm/vcan-junit.xml" ]] && cp "$OUT/vm/vcan-junit.xml" "$OUT/vcan-junit.xml"
   if [[ -f "$OUT/vm/vcan-timing.json" ]]; then
     read -r T_BOOT T_VCAN < <("$VENV/bin/python" -c 'import json,sys; d=json.load(open(sys.argv[1])); print(d["vm_boot_s"], d["vcan_tests_s"])' "$OUT/vm/vcan-timing.json")
@@ -118,7 +108,7 @@ host = counts(Path(out) / "host-junit.xml") or dict(tests=0, passed=0, failures=
 vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
 print()
 print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s "
-      f"(host and VM side by side: {t_tests} s from the first test to the last)")
+      f"({t_tests} s from the first test to the last)")
 print(f"host tests: {host['passed']} passed, {host['failures'] + host['errors']} failed, {host['skipped']} skipped")
 if mode == "off":
     print("vcan tests: not run (HIL_VCAN=off)")

@@ -12,6 +12,10 @@ from hil.canbus.codec import RejectKind
 from hil.cli import main
 from hil.harness.bus_demo import IMU_PERIOD_S, BusDemoConfig, run_bus_demo
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 _channels = itertools.count()
 
 

@@ -9,11 +9,16 @@ import signal
 import threading
 
 import can
+import pytest
 
 from hil.canbus import Codec, Decoded, FrameReceiver, RejectKind, load_contract
 from hil.trace.formats import write_trace
 from tests.cli_run import run_cli
 from tests.test_trace_player import FOREIGN_ID, sensor_trace
+
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
 
 
 def test_replay_loop_continues_counters_across_passes(capsys, tmp_path):

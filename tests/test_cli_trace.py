@@ -20,6 +20,10 @@ from hil.trace.formats import load_trace, write_trace
 from hil.trace.player import play
 from tests.cli_run import drain, run_cli
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 CODEC = Codec(load_contract())
 
 

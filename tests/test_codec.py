@@ -555,3 +555,54 @@ def test_decode_random_payload_with_valid_crc(codec: Codec, name: str, payload: 
     for sig_name, value in result.values.items():
         sig = message.get_signal_by_name(sig_name)
         assert sig.minimum - sig.scale / 2 - 1e-9 <= value <= sig.maximum + sig.scale / 2 + 1e-9
+
+
+# ---------------------------------------------------------- the bit-layout path vs cantools
+def _frames(contract: BusContract, seed: int, per_message: int) -> list[can.Message]:
+    """Random payloads for every message: three in four with a valid CRC (so they reach the
+    signal decoding: in range, out of range, SNA), the rest as they come."""
+    import random
+
+    rng = random.Random(seed)
+    frames = []
+    for spec in contract.messages.values():
+        for k in range(per_message):
+            data = bytearray(rng.getrandbits(8) for _ in range(spec.length_bytes))
+            if spec.protected and k % 4:
+                data = e2e.protect(data, data[1] & 0x0F, spec.data_ids)
+            frames.append(can.Message(arbitration_id=spec.frame_id, data=bytes(data),
+                                      is_extended_id=False, timestamp=float(k)))
+    return frames
+
+
+@pytest.mark.parametrize("dbc", ["bundled", "odd_scaling"])
+def test_bit_layout_decodes_and_encodes_as_cantools_does(tmp_path: Path, dbc: str) -> None:
+    """The shift-and-mask codec against cantools' general path (the oracle): the same
+    Decoded or Rejected for every frame, the same bytes for every re-encoding. The odd DBC
+    has a float signal (cantools' path for that message) and a factor that overflows."""
+    contract = load_contract(odd_scaling_dbc(tmp_path)) if dbc == "odd_scaling" \
+        else load_contract()
+    fast, oracle = Codec(contract), Codec(contract, bit_layout=False)
+    decoded = rejected = reencoded = 0
+    for msg in _frames(contract, seed=7, per_message=2000):
+        got, want = fast.decode(msg), oracle.decode(msg)
+        assert got == want, msg
+        if isinstance(got, Rejected):
+            rejected += 1
+            continue
+        decoded += 1
+        values = {**got.values, **dict.fromkeys(got.not_available, math.nan)}
+        try:
+            want_enc = oracle.encode(got.name, values, got.counter, saturate=True)
+        except EncodeError:
+            with pytest.raises(EncodeError):
+                fast.encode(got.name, values, got.counter, saturate=True)
+            continue
+        got_enc = fast.encode(got.name, values, got.counter, saturate=True)
+        assert bytes(got_enc.message.data) == bytes(want_enc.message.data), got.name
+        assert got_enc.saturated == want_enc.saturated
+        reencoded += 1
+    assert decoded > 10_000 and rejected > 5_000 and reencoded > 10_000
+    # Every message of the bundled DBC takes the fast path; the float one does not.
+    takes_bits = {n: c.fields is not None for n, c in fast._by_name.items()}
+    assert all(takes_bits.values()) if dbc == "bundled" else not takes_bits["SuspensionTravel"]

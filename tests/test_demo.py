@@ -19,6 +19,10 @@ import pytest
 from hil.cli import main
 from hil.harness.demo import COMPARED, Comparison, DemoConfig, format_summary, run_demo
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 
 @pytest.mark.slow
 def test_the_demo_runs_the_whole_loop_serves_the_dashboard_and_reports(tmp_path):

@@ -36,7 +36,7 @@ import pytest
 
 from tests.test_docs_commands import LINES
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 ROOT = Path(__file__).resolve().parents[1]
 PVS_DRIVE_S = 12.0  # the synthetic PVS 9 (the real one is 915 s)

@@ -8,7 +8,7 @@ import pytest
 
 from hil.harness.restart import format_restart, run_restart
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_killed_daemon_restarts_and_the_ecu_covers_the_gap(tmp_path):

@@ -11,6 +11,10 @@ import pytest
 from hil.clock import ManualClock, MonotonicClock
 from hil.ratekeeper import RateKeeper
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 # 2**-9 s: a binary-exact period, so ``start + k * period`` has no rounding at all and any
 # difference from the grid is the keeper's logic, not floating point.
 EXACT_PERIOD = 1 / 512

@@ -25,6 +25,10 @@ from service.daemon import Daemon, open_runner
 from tests.onnx_models import card_for, constant_model, pickle_payload
 from tests.waiting import wait_until
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 TOKEN = "s3cret-token"
 DRIVE_S = 6.0
 _channels = itertools.count()

@@ -36,6 +36,10 @@ from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from service.predictor import INVALIDATING
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 DRIVE_S = 4.0
 _channels = itertools.count()
 
@@ -134,7 +138,13 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     assert status[-1].values["PredValid"] == 0
     first = valid.index(True)
     window_s = runner.features.history_samples / 500
-    assert first * 0.010 >= window_s - 0.05
+    # Judged on the samples the first valid cycle had, not on the count of cycles before
+    # it (a loaded machine skips deadlines, so fewer cycles may span the window).
+    cycles = list(daemon.recent)
+    first_valid = next(o for o in cycles if o.valid)
+    assert first == cycles.index(first_valid)
+    assert first_valid.newest_sample + 1 >= runner.features.history_samples, first_valid
+    assert first_valid.now_s - cycles[0].now_s >= window_s - 0.05
     # A window per restart: in real time the in-process sensors can fall silent past the
     # 20 ms limit (StaleInput, then warming up again; seen in a CI run), nothing else.
     assert set(c.reasons) <= {"ReasonWarmingUp", "ReasonStaleInput", "ReasonSaturated"}, c

@@ -11,7 +11,7 @@ import pytest
 
 from hil.harness.soak import SoakConfig, format_report, run_soak
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_a_short_soak_reports_memory_latency_and_errors(tmp_path):

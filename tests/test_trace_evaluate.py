@@ -311,7 +311,9 @@ def test_hil_eval_trace_prints_and_writes_the_tables(bench, blf, run_cli_capture
     assert rc == 0, err
     assert "track_a" not in out and "track_b" not in out  # --trace alone: no simulated runs
     assert "bench.blf" in out and "Pearson R per channel" in out
-    assert f"{bench.daemon.predictor.counters.valid_cycles} valid" in out
+    # The report wraps its lines, and where depends on the path's length (a pytest-xdist
+    # worker's temporary folder is longer): judged on the words.
+    assert f"{bench.daemon.predictor.counters.valid_cycles} valid" in " ".join(out.split())
     data = json.loads(out_json.read_text())["bench.blf"]
     r = data["pearson_r"]
     assert list(r) == [DAEMON_LABEL, BUNDLED_LABEL, "real-time baseline", "persistence"]

@@ -16,6 +16,10 @@ from hil.canbus.replay import ReplayBus
 from hil.clock import ManualClock, MonotonicClock
 from hil.trace.player import LoopCounters, Player, ReplayReport, ReplayWindow, play
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 
 def _msg(t_s: float, frame_id: int = 0x0A0, **kw) -> can.Message:
     return can.Message(timestamp=t_s, arbitration_id=frame_id, is_extended_id=False,

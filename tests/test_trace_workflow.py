@@ -24,6 +24,10 @@ from service.daemon import Daemon, open_runner
 from tests.cli_run import run_cli
 from tests.waiting import wait_until
 
+#: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
+#: runs these beside a busy loop.
+pytestmark = pytest.mark.realtime
+
 DRIVE_S = 9.0  # the target needs 2.45 s at both ends, the model 1.35 s of history
 
 

@@ -12,6 +12,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any
 
 import can
 from cantools.database.can import Message
@@ -76,10 +77,36 @@ class _SignalInfo:
     sna_raw: int | None
 
 
+@dataclass(frozen=True, slots=True)
+class _Bits:
+    """A signal as a shift and mask of the frame read as one little-endian integer."""
+
+    name: str
+    start: int
+    mask: int
+    sign_bit: int  # 0: unsigned
+    conversion: Any  # cantools' own raw <-> physical conversion of the signal
+
+
+def _bit_layout(message: Message) -> dict[str, _Bits] | None:
+    """Every signal of ``message`` as shifts and masks, or None where only cantools' general
+    path can handle it (big-endian, floating-point or multiplexed signals)."""
+    if message.is_multiplexed():
+        return None
+    layout = {}
+    for sig in message.signals:
+        if sig.byte_order != "little_endian" or sig.is_float:
+            return None
+        layout[sig.name] = _Bits(sig.name, sig.start, (1 << sig.length) - 1,
+                                 1 << (sig.length - 1) if sig.is_signed else 0, sig.conversion)
+    return layout
+
+
 class _MessageCodec:
-    def __init__(self, spec: MessageSpec, message: Message) -> None:
+    def __init__(self, spec: MessageSpec, message: Message, bit_layout: bool = True) -> None:
         self.spec = spec
         self.message = message
+        self.bits = _bit_layout(message) if bit_layout else None
         self.signals: dict[str, _SignalInfo] = {}
         for name in spec.payload_signals:
             sig = message.get_signal_by_name(name)
@@ -89,6 +116,14 @@ class _MessageCodec:
             hi = sig.maximum if sig.maximum is not None else math.inf
             self.signals[name] = _SignalInfo(name, lo, hi, abs(sig.scale) / 2, sna)
         self.physical = [message.get_signal_by_name(n) for n in spec.payload_signals]
+        #: Per payload signal: name, shift, mask, sign bit, cantools' scale and offset (the
+        #: same int or float objects its conversion computes with), the range widened by
+        #: half a step, the SNA raw value (None: none).
+        self.fields = None if self.bits is None else tuple(
+            (n, self.bits[n].start, self.bits[n].mask, self.bits[n].sign_bit, sig.scale,
+             sig.offset, self.signals[n].minimum - self.signals[n].tolerance,
+             self.signals[n].maximum + self.signals[n].tolerance, self.signals[n].sna_raw)
+            for n, sig in zip(spec.payload_signals, self.physical, strict=True))
 
 
 def _as_float(value: float) -> float:
@@ -105,12 +140,17 @@ def _fmt_id(frame_id: int) -> str:
 
 
 class Codec:
-    """Stateless frame codec for one :class:`BusContract`; built once, used per frame."""
+    """Stateless frame codec for one :class:`BusContract`; built once, used per frame.
 
-    def __init__(self, contract: BusContract) -> None:
+    Frames of little-endian integer signals (all of the project's DBC) are packed and
+    unpacked as one integer with precomputed shifts and masks, through cantools' own
+    conversions of each signal: the same bytes and values as cantools' general path
+    (``bit_layout=False``, which the tests hold it to) at a tenth of the cost per frame."""
+
+    def __init__(self, contract: BusContract, *, bit_layout: bool = True) -> None:
         self.contract = contract
         self._by_name = {
-            name: _MessageCodec(spec, contract.cantools_message(name))
+            name: _MessageCodec(spec, contract.cantools_message(name), bit_layout)
             for name, spec in contract.messages.items()
         }
         self._by_id = {c.spec.frame_id: c for c in self._by_name.values()}
@@ -156,9 +196,12 @@ class Codec:
         if spec.protected:
             phys[spec.crc_signal] = 0
             phys[spec.counter_signal] = counter % e2e.COUNTER_MODULO
-        # strict=False: the ranges were checked (or saturated) above; cantools' own check
-        # would repeat it at a quarter of the encode time.
-        data = codec.message.encode(phys, scaling=True, padding=False, strict=False)
+        if codec.bits is not None:
+            data = _pack(codec, phys)
+        else:
+            # strict=False: the ranges were checked (or saturated) above; cantools' own
+            # check would repeat it at a quarter of the encode time.
+            data = codec.message.encode(phys, scaling=True, padding=False, strict=False)
         if spec.protected:
             data = bytes(e2e.protect(data, counter, spec.data_ids))
         msg = can.Message(
@@ -204,12 +247,14 @@ class Codec:
             return Rejected(RejectKind.BAD_CRC, fid, ts,
                             f"{spec.name} ({_fmt_id(fid)}): CRC 0x{data[0]:02X}, expected "
                             f"0x{e2e.profile2_crc(data, spec.data_ids):02X}")
+        if codec.fields is not None:
+            return _decode_fields(codec, data, fid, ts)
         raw = codec.message.decode(data, decode_choices=False, scaling=False)
         values: dict[str, float] = {}
         not_available: set[str] = set()
         for sig in codec.physical:
-            info = codec.signals[sig.name]
             raw_value = raw[sig.name]
+            info = codec.signals[sig.name]
             if info.sna_raw is not None and raw_value == info.sna_raw:
                 not_available.add(sig.name)
                 continue
@@ -224,6 +269,52 @@ class Codec:
             values[sig.name] = value
         counter = e2e.counter_of(data) if spec.protected else 0
         return Decoded(spec.name, fid, ts, counter, values, frozenset(not_available))
+
+
+def _decode_fields(codec: _MessageCodec, data: bytes, fid: int, ts: float
+                   ) -> Decoded | Rejected:
+    """The payload of a frame that passed its DLC and CRC checks, from its bits: what the
+    cantools path gives (``raw * scale + offset`` is its linear conversion), inline."""
+    assert codec.fields is not None
+    word = int.from_bytes(data, "little")
+    values: dict[str, float] = {}
+    not_available: list[str] = []
+    for name, start, mask, sign_bit, scale, offset, lo, hi, sna_raw in codec.fields:
+        raw = (word >> start) & mask
+        if raw & sign_bit:
+            raw -= sign_bit << 1  # two's complement
+        if raw == sna_raw:
+            not_available.append(name)
+            continue
+        value = _as_float(raw * scale + offset)
+        if not lo <= value <= hi:
+            info = codec.signals[name]
+            return Rejected(RejectKind.OUT_OF_RANGE, fid, ts,
+                            f"{codec.spec.name}.{name} = {value:g} outside "
+                            f"[{info.minimum:g}, {info.maximum:g}]")
+        values[name] = value
+    counter = e2e.counter_of(data) if codec.spec.protected else 0
+    return Decoded(codec.spec.name, fid, ts, counter, values,
+                   frozenset(not_available) if not_available else _NONE)
+
+
+_NONE: frozenset[str] = frozenset()
+
+
+def _pack(codec: _MessageCodec, phys: Mapping[str, float | str]) -> bytes:
+    """``phys`` (physical values, ``SNA`` by name) as the frame's bytes, unused bits 0."""
+    assert codec.bits is not None
+    word = 0
+    for name, value in phys.items():
+        bits = codec.bits[name]
+        if isinstance(value, str):
+            raw = bits.conversion.choice_to_number(value)
+        elif name in codec.signals:
+            raw = bits.conversion.numeric_scaled_to_raw(value)
+        else:  # the CRC and counter: raw already
+            raw = int(value)
+        word |= (int(raw) & bits.mask) << bits.start
+    return word.to_bytes(codec.spec.length_bytes, "little")
 
 
 class Packer:

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from hil.cli.options import node_session, positive_float, positive_seconds
+from hil.cli.options import (
+    add_scheduling_arguments,
+    node_session,
+    pin_from_args,
+    positive_float,
+    positive_seconds,
+    realtime_from_args,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,6 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      default=None, help="one status line on stderr this often (default: 5s)")
     out.add_argument("--quiet", action="store_true", help="no status or transition lines")
     out.add_argument("--json", metavar="FILE", help="also write the summary as JSON on exit")
+    add_scheduling_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -69,10 +77,12 @@ def run(args: argparse.Namespace) -> int:
     if args.quiet:
         overrides["status_every_s"] = 0.0
     config = load_config(args.config).with_overrides(overrides)
+    pin_from_args(args, "hil ecu")
     with node_session("hil.ecu", "hil ecu", log_lines=not args.quiet) as stop:
         node = EcuNode(config)
         print(f"hil ecu: {config.interface} {config.channel}, mode {config.mode}, cycle "
               f"{config.cycle_ms:g} ms, vehicle {config.vehicle}", file=sys.stderr)
+        realtime_from_args(args, "hil ecu")
         node.run(stop)
     print(node.summary())
     if args.json:

@@ -137,3 +137,59 @@ def fault_argument(times: str):  # type: ignore[no-untyped-def]
                 f"START in seconds {times}, e.g. drop:ImuAccel@10+0.2)") from None
 
     return parse
+
+
+def cpu_list(text: str) -> tuple[int, ...]:
+    from hil.scheduling import parse_cpus
+
+    try:
+        return parse_cpus(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def rt_priority(text: str) -> int:
+    from hil.scheduling import RT_PRIORITY_RANGE
+
+    lo, hi = RT_PRIORITY_RANGE
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a SCHED_FIFO priority ({lo}..{hi})")
+    return value
+
+
+def add_scheduling_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("scheduling (Linux)")
+    group.add_argument("--cpu", type=cpu_list, default=None, metavar="LIST",
+                       help="run the whole process on these CPUs, e.g. 1 or 0,1 or 0-3 "
+                       "(default: wherever the kernel likes)")
+    group.add_argument("--rt-priority", type=rt_priority, default=None, metavar="1-99",
+                       help="run the cycle's thread under SCHED_FIFO at this priority (the "
+                       "API and other threads stay normal); where the kernel refuses (no "
+                       "root, CAP_SYS_NICE or RLIMIT_RTPRIO) a one-line warning and normal "
+                       "priority. It helps a cycle that fits its period keep it on a busy "
+                       "machine; it does not make a cycle that does not fit any faster")
+
+
+def pin_from_args(args: argparse.Namespace, prefix: str) -> None:
+    """``--cpu``: the process pinned now (threads started later inherit it)."""
+    from hil.scheduling import pin_process
+
+    if getattr(args, "cpu", None) is not None:
+        warning = pin_process(args.cpu)
+        print(f"{prefix}: warning: {warning}" if warning else
+              f"{prefix}: pinned to CPU {','.join(map(str, args.cpu))}", file=sys.stderr)
+
+
+def realtime_from_args(args: argparse.Namespace, prefix: str) -> None:
+    """``--rt-priority``: the calling thread (the cycle's, once the API threads run) under
+    SCHED_FIFO."""
+    from hil.scheduling import make_this_thread_realtime
+
+    if getattr(args, "rt_priority", None) is not None:
+        warning = make_this_thread_realtime(args.rt_priority)
+        print(f"{prefix}: warning: {warning}" if warning else
+              f"{prefix}: the cycle runs under SCHED_FIFO {args.rt_priority}", file=sys.stderr)

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from hil.cli.options import node_session, positive_float, positive_int, positive_seconds
+from hil.cli.options import (
+    add_scheduling_arguments,
+    node_session,
+    pin_from_args,
+    positive_float,
+    positive_int,
+    positive_seconds,
+    realtime_from_args,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -63,6 +71,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      default=None, help="one status line on stderr this often (default: 5s)")
     out.add_argument("--quiet", action="store_true", help="no status lines")
     out.add_argument("--json", metavar="FILE", help="also write the summary as JSON on exit")
+    add_scheduling_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -84,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_api:
         overrides["api_port"] = 0
     config = load_config(args.config).with_overrides(overrides)
+    pin_from_args(args, "hil run")
     with node_session("hil.run", "hil run") as stop:
         runner = open_runner(config)
         daemon = Daemon(config, runner, model_dir=Path(config.api_model_dir))
@@ -91,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
               f"({runner.backend}, {runner.threads} thread(s)), cycle {config.cycle_ms:g} ms",
               file=sys.stderr)
         api = start_api(daemon, config)
+        realtime_from_args(args, "hil run")  # after the API's threads: they stay normal
         try:
             daemon.run(stop)
         finally:
