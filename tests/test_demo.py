@@ -150,6 +150,28 @@ def test_the_comparison_worker_outlives_group_signals_and_close_ends_it():
     assert not comparison.proc.is_alive() and comparison.proc.exitcode == -signal.SIGKILL
 
 
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling classes")
+def test_the_comparison_runs_idle_beside_the_real_time_part_and_normal_after_it():
+    """Beside the real-time nodes the lockstep runs take only idle time; once the demo only
+    waits for them they run at its own priority (on a busy machine an idle-class process
+    can wait minutes), where the kernel lets a process raise a priority."""
+    comparison = Comparison(DemoConfig(duration_s=30.0))
+    try:
+        pid = comparison.proc.pid
+        deadline = time.monotonic() + 30.0
+        while os.sched_getscheduler(pid) != os.SCHED_IDLE:
+            assert comparison.proc.is_alive() and time.monotonic() < deadline
+            time.sleep(0.05)
+        comparison.hurry()
+        if os.geteuid() == 0:  # allowed: back to the demo's class and nice value
+            assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+            assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
+        else:  # refused without CAP_SYS_NICE: still idle, and no error
+            assert os.sched_getscheduler(pid) in (os.SCHED_IDLE, os.SCHED_OTHER)
+    finally:
+        comparison.close()
+
+
 def _session_processes(sid: int) -> list[int]:
     """The live processes of session ``sid`` (a zombie has ended)."""
     pids = []

@@ -263,6 +263,8 @@ WORKFLOWS: dict[str, list[Step]] = {
     ],
     # README "Replay a recorded drive"; docs/traces.md; docs/docker.md
     "replay": [
+        # simulate's run, made here too: the two halves of the docs run share no folder.
+        ours("hil sim track_b --out runs/b.npz"),
         short('hil convert pvs "data/PVS 9" --out runs/pvs9.blf --verify',
               files=("runs/pvs9.blf",)),
         short("hil run --iface vcan0", background=True, ready=DAEMON_UP),
@@ -419,8 +421,19 @@ def _check(step: Step, work: Path, output: str) -> None:
             f"`{step.command}` did not show {step.expect!r}:\n{output[-3000:]}"
 
 
-@pytest.mark.parametrize("name", list(WORKFLOWS))
+#: The workflows in two halves that share no file (each in its own working folder), one per
+#: test file, so pytest-xdist's workers take one each (scripts/test.sh: --dist loadfile);
+#: tests/test_docs_run_second.py runs the second.
+FIRST_HALF = ("simulate", "train", "daemon")
+SECOND_HALF = ("contract", "ecu", "replay", "faults", "demo")
+
+
+@pytest.mark.parametrize("name", FIRST_HALF)
 def test_docs_workflow_runs(name: str, work: Path) -> None:
+    run_workflow(name, work)
+
+
+def run_workflow(name: str, work: Path) -> None:
     group = f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
     ports = {"fault_api": _free_port()}
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -473,6 +486,7 @@ def test_docs_workflow_runs(name: str, work: Path) -> None:
 
 
 def test_every_docs_command_line_has_a_step() -> None:
+    assert sorted(FIRST_HALF + SECOND_HALF) == sorted(WORKFLOWS)  # each workflow runs once
     shown = {command for _, command in LINES}
     steps = {step.doc for steps in WORKFLOWS.values() for step in steps if step.doc}
     missing = sorted(shown - steps)

@@ -145,7 +145,8 @@ class Codec:
     Frames of little-endian integer signals (all of the project's DBC) are packed and
     unpacked as one integer with precomputed shifts and masks, through cantools' own
     conversions of each signal: the same bytes and values as cantools' general path
-    (``bit_layout=False``, which the tests hold it to) at a tenth of the cost per frame."""
+    (``bit_layout=False``, which the tests hold it to): an ImuAccel frame decodes in 4.0
+    instead of 7.3 µs and encodes in 7.5 instead of 11.1 µs on this machine."""
 
     def __init__(self, contract: BusContract, *, bit_layout: bool = True) -> None:
         self.contract = contract

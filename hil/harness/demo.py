@@ -172,6 +172,23 @@ class Comparison:
             out[controller] = result
         return out
 
+    def hurry(self) -> None:
+        """Back to normal priority, once the real-time part is over and the demo only waits
+        for these runs: at SCHED_IDLE they would wait for an idle core, which a busy
+        machine may not have for minutes. Where the kernel refuses (raising a priority
+        needs CAP_SYS_NICE or an RLIMIT_NICE), they stay low."""
+        if not (hasattr(os, "sched_setscheduler") and self.proc.pid and self.proc.is_alive()):
+            return
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        try:
+            tasks = [int(t) for t in os.listdir(f"/proc/{self.proc.pid}/task")]
+        except OSError:
+            tasks = [self.proc.pid]
+        for tid in tasks:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.setpriority(os.PRIO_PROCESS, tid, base)
+
     def close(self) -> None:
         """End the worker, whether or not it has finished (SIGKILL: it ignores SIGTERM, and
         holds nothing but its computation)."""
@@ -265,6 +282,7 @@ def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
         traces = {"preview (real time)": (result.record.time_s, result.record.heave_accel_mps2)}
         if comparison is not None and not interrupted:
             say("waiting for the passive and skyhook runs of the same drive (lockstep)")
+            comparison.hurry()
             runs = comparison.results(stop)
             if runs is None:  # stopped while waiting: the summary without them
                 interrupted = True

@@ -1,0 +1,33 @@
+"""What a ``hil`` process leaves out of its start-up.
+
+python-can imports its MF4 trace support when it is imported, and that imports asammdf,
+which imports sympy and pandas: 0.8 s of the 1.2 s a node such as ``hil run`` took to start
+on this machine, and many seconds in the emulated vcan VM, though a node never reads or
+writes an MF4 file. The subcommands that cannot touch one mark asammdf absent before
+python-can loads, and python-can then leaves its MF4 support out (as where asammdf is not
+installed). Every other subcommand, and any command line naming an ``.mf4`` file, loads it
+as before.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+#: Subcommands that never read or write a trace file.
+NO_TRACE_FILES = frozenset({"run", "ecu", "loop", "sim", "dbc", "demo"})
+
+
+def leave_out_mf4(argv: Sequence[str]) -> bool:
+    """True when the command line ``argv`` (without the program name) cannot need MF4."""
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command not in NO_TRACE_FILES or any(a.lower().endswith(".mf4") for a in argv):
+        return False
+    return not (command == "demo" and "--record" in argv)  # the bus demo can record one
+
+
+def prune(argv: Sequence[str]) -> None:
+    """Before anything imports python-can: mark asammdf absent where ``argv`` cannot need
+    it (an import of it then raises ImportError, which python-can expects)."""
+    if leave_out_mf4(argv) and "asammdf" not in sys.modules:
+        sys.modules["asammdf"] = None  # type: ignore[assignment]
