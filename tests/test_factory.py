@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 
 import can
 import pytest
@@ -126,3 +127,35 @@ def test_udp_multicast_groups_do_not_hear_each_other():
     finally:
         for bus in (a_tx, a_rx, b_rx):
             bus.shutdown()
+
+
+def test_a_bus_opened_beside_another_groups_traffic_hears_none_of_it():
+    """python-can joins the group before the factory can turn IP_MULTICAST_ALL off: a frame
+    of another group sent in that moment used to stay queued (a DamperCmd of an ECU running
+    beside the test). Opened fifty times beside another process flooding a group this host
+    has joined, the bus hears none of it."""
+    import subprocess
+    import sys
+
+    flood = subprocess.Popen([sys.executable, "-c", (
+        "from hil.canbus.factory import make_bus\n"
+        "import can\n"
+        "tx = make_bus('udp_multicast', '239.74.250.31')\n"
+        "rx = make_bus('udp_multicast', '239.74.250.31')\n"
+        "m = can.Message(arbitration_id=0x90, is_extended_id=False)\n"
+        "while True:\n"
+        "    tx.send(m)\n")])
+    heard = []
+    try:
+        time.sleep(2.0)  # its imports, then the flood
+        assert flood.poll() is None
+        for _ in range(50):
+            quiet = make_bus("udp_multicast", "239.74.250.32")
+            try:
+                heard += cli_drain(quiet, quiet_s=0.01)
+            finally:
+                quiet.shutdown()
+    finally:
+        flood.kill()
+        flood.wait()
+    assert heard == []

@@ -22,7 +22,9 @@ def test_a_short_soak_reports_memory_latency_and_errors(tmp_path):
     # The API answered every poll (/health may say "not ready" while warming up: 503).
     assert report.api_polls >= 30 and not report.api_errors
     assert len(report.samples) >= 3
-    assert all(x.daemon_rss_mib > 50 and x.ecu_rss_mib > 50 for x in report.samples)
+    # Each is a live interpreter with numpy and cantools loaded (the ECU about 47 MiB since
+    # it starts without asammdf's sympy and pandas), not a zero or a stale reading.
+    assert all(x.daemon_rss_mib > 30 and x.ecu_rss_mib > 30 for x in report.samples)
     assert s["daemon_rss_mib"] and s["ecu_rss_mib"]
     assert [x.cycles for x in report.samples] == sorted(x.cycles for x in report.samples)
     assert s["e2e_ms_last_minute"]["p50"] is not None  # it predicted, and was timed

@@ -137,6 +137,19 @@ def _only_own_group(sock: socket.socket | None) -> None:
     elif sock.family == socket.AF_INET6:
         with contextlib.suppress(OSError):  # IPV6_MULTICAST_ALL: Linux 4.20 and later
             sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_MULTICAST_ALL, 0)
+    # Between python-can's bind and the option above, another group's datagram may already
+    # have been queued (seen with a daemon and an ECU running beside a test): drop what the
+    # socket holds, so the bus hears what is sent on its group from its opening on.
+    _drain(sock)
+
+
+def _drain(sock: socket.socket) -> int:
+    dropped = 0
+    with contextlib.suppress(BlockingIOError, InterruptedError):
+        while True:
+            sock.recv(65536, socket.MSG_DONTWAIT)
+            dropped += 1
+    return dropped
 
 
 def receive_buffer_bytes(bus: can.BusABC) -> int | None:
