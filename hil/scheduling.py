@@ -10,23 +10,9 @@ what it has and says so in one line.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 
 #: SCHED_FIFO priorities Linux offers (1 lowest .. 99 highest).
 RT_PRIORITY_RANGE = (1, 99)
-
-
-@dataclass(frozen=True)
-class Scheduling:
-    cpus: tuple[int, ...] | None = None  # None: wherever the kernel likes
-    rt_priority: int | None = None  # None: the normal time-sharing policy
-
-    def __post_init__(self) -> None:
-        if self.cpus is not None and (not self.cpus or min(self.cpus) < 0):
-            raise ValueError("cpus must be non-empty CPU numbers (0, 1, ...)")
-        lo, hi = RT_PRIORITY_RANGE
-        if self.rt_priority is not None and not lo <= self.rt_priority <= hi:
-            raise ValueError(f"the real-time priority must lie within {lo}..{hi}")
 
 
 def parse_cpus(text: str) -> tuple[int, ...]:

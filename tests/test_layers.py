@@ -115,8 +115,9 @@ def test_the_source_keeps_the_import_rule():
 
 def test_every_application_module_is_in_the_harness_or_the_cli():
     """A new application module at the library's root would escape the rule unseen."""
-    loose = {"demo", "bus_demo", "soak", "loop", "bench", "bench_suite", "restart"}
-    assert not [m for m in modules(ROOT) if m.split(".")[:2] in (["hil", n] for n in loose)]
+    loose = {f"hil.{n}" for n in ("demo", "bus_demo", "soak", "loop", "bench", "bench_suite",
+                                  "restart")}
+    assert not [m for m in modules(ROOT) if ".".join(m.split(".")[:2]) in loose]
     assert layer("hil.harness.loop.closed_loop") == "harness"
     assert layer("hil.node.inputs") == "library"
 

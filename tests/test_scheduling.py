@@ -11,7 +11,7 @@ import textwrap
 
 import pytest
 
-from hil.scheduling import Scheduling, parse_cpus
+from hil.scheduling import parse_cpus
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -26,12 +26,6 @@ def test_cpu_lists(text, cpus):
 def test_bad_cpu_lists_are_refused(text):
     with pytest.raises(ValueError, match=r"CPU list|upwards"):
         parse_cpus(text)
-
-
-def test_priorities_outside_linux_range_are_refused():
-    with pytest.raises(ValueError, match=r"1\.\.99"):
-        Scheduling(rt_priority=0)
-    assert Scheduling(cpus=(0,), rt_priority=99).rt_priority == 99
 
 
 def _child(code: str) -> list[str]:

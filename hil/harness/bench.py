@@ -301,14 +301,10 @@ class _Swapper:
     dashboard (/latest at 20 Hz, /stats every 2 s)."""
 
     def __init__(self, daemon: Daemon, every_s: float) -> None:
-        from pathlib import Path
-        from tempfile import mkdtemp
-
         from hil.model.bundled import default_model_card
         from service.api.server import ApiServer
 
-        self.daemon = daemon
-        daemon.models.store_dir = Path(mkdtemp(prefix="hil-bench-models-"))
+        self.daemon = daemon  # built without model_dir: uploads go to a temporary folder
         self.api = ApiServer(daemon, "127.0.0.1", 0, token="bench",
                              nice=daemon.config.api_nice)
         self.api.start()
