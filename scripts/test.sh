@@ -45,8 +45,11 @@ echo "== lint: ruff check"
 "$VENV/bin/ruff" check . || STATUS=1
 echo "== host tests ($WORKERS workers; a test file stays on one worker)"
 XDIST=()
-[[ "$WORKERS" -gt 1 ]] && XDIST=(-n "$WORKERS" --dist loadfile)
-HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan" "${XDIST[@]}" \
+THREADS=()
+# A worker per core, and one compute thread per worker: torch's and OpenMP's default of a
+# thread per core (spinning while they wait) starved the other worker's real-time tests.
+[[ "$WORKERS" -gt 1 ]] && XDIST=(-n "$WORKERS" --dist loadfile) && THREADS=(OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
+env "${THREADS[@]}" HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan" "${XDIST[@]}" \
   --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
 T_HOST=$(since "$t")
 

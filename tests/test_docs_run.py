@@ -124,13 +124,23 @@ def _train_out(config: str) -> str:
 
 def _post_fault(port_key: str) -> Callable[[Path, dict[str, int]], None]:
     """The README's curl line: one fault posted to the running replay's fault API, once the
-    daemon beside it predicts (its first window is about 1.3 s of input)."""
+    daemon beside it predicts: its first window is about 1.3 s of input, and on a loaded
+    machine a stalled replay may restart it (StaleInput): the endpoint's ``prediction``
+    says when it is valid."""
 
     def post(_: Path, ports: dict[str, int]) -> None:
-        time.sleep(4.0)
+        url = f"http://127.0.0.1:{ports[port_key]}/faults"
+        deadline = time.monotonic() + 8.0
+        while True:
+            with urllib.request.urlopen(url, timeout=10) as resp:
+                prediction = json.loads(resp.read())["prediction"]
+            if (prediction and prediction["valid"]) or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        assert prediction and prediction["valid"], f"no valid prediction in 8 s: {prediction}"
         body = json.dumps({"fault": "corrupt-crc:ImuRate@+0+0.05"}).encode()
         request = urllib.request.Request(
-            f"http://127.0.0.1:{ports[port_key]}/faults", data=body, method="POST",
+            url, data=body, method="POST",
             headers={"Authorization": "Bearer change-me", "Content-Type": "application/json"})
         with urllib.request.urlopen(request, timeout=10) as resp:
             assert resp.status in (200, 201), resp.status

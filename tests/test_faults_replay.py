@@ -130,3 +130,33 @@ def test_endpoint_needs_the_token_and_says_what_is_wrong(endpoint):
     closed = TestClient(create_fault_app(bus, None, CONTRACT, None))
     assert closed.post("/faults", json=body,
                        headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 403
+
+
+def test_endpoint_says_whether_the_prediction_is_valid_now():
+    """GET /faults carries the daemon's latest PredStatus (valid, reasons), so a fault can be
+    aimed at a valid prediction; None before the first one."""
+    clock = ManualClock(0.0)
+    inner = can.Bus(interface="virtual", channel="faults-api-prediction")
+    bus = FaultBus(inner, FaultInjector(CODEC), clock)
+    monitor = FaultMonitor(CODEC, bus.run_time_s)
+    client = TestClient(create_fault_app(bus, monitor, CONTRACT, TOKEN))
+    status = Packer(CODEC)
+    reasons = dict.fromkeys((s for s in CONTRACT.message("PredStatus").payload_signals
+                             if s.startswith("Reason")), 0)
+    base = {**reasons, "ModelVersion": 1, "GateLevel": 0.5, "Horizon_ms": 500,
+            "InputCounter": 0}
+    try:
+        assert client.get("/faults").json()["prediction"] is None
+        for t, valid, warming in ((0.01, 0, 1), (0.02, 1, 0), (0.03, 1, 0)):
+            clock.sleep_until(t)
+            monitor.observe(status.pack("PredStatus", {**base, "PredValid": valid,
+                                                       "ReasonWarmingUp": warming}).message,
+                            clock.now())
+        assert client.get("/faults").json()["prediction"] == {
+            "valid": True, "reasons": [], "since_s": pytest.approx(0.02)}
+        monitor.observe(status.pack("PredStatus", {**base, "PredValid": 0,
+                                                   "ReasonStaleInput": 1}).message, 0.04)
+        assert client.get("/faults").json()["prediction"] == {
+            "valid": False, "reasons": ["StaleInput"], "since_s": pytest.approx(0.04)}
+    finally:
+        bus.shutdown()

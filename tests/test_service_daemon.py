@@ -74,7 +74,10 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     codec = Codec(contract)
     messages = list(sensor_frames(drive, codec))
     channel = f"daemon-test-{next(_channels)}"
-    config = DaemonConfig(interface="virtual", channel=channel, status_every_s=0)
+    # Silence limits well above the in-process sender's stalls on a loaded machine: this
+    # test is not about staleness (tests/test_service_sensor_faults.py is).
+    config = DaemonConfig(interface="virtual", channel=channel, status_every_s=0,
+                          imu_gap_limit_ms=250.0, wheel_timeout_ms=250.0)
     daemon = Daemon(config, runner, history=10_000)
     out_ids = [contract.message(n).frame_id for n in (*PREDICTION_MESSAGES, "PredStatus")]
     ecu = make_bus("virtual", channel,
@@ -168,9 +171,14 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     # sample and speed (the incremental CWT equals the offline one to 1e-5).
     valid_cycles = [o for o in cycles if o.valid]
     rows = [o.newest_sample for o in valid_cycles]
-    # In order, to the last sample; a cycle that found no new sample (the sender stalled
-    # for a cycle on a busy machine, or the drive had ended before the stop) repeats one.
-    assert rows == sorted(rows) and rows[-1] == len(drive.time_s) - 1
+    # In order; a cycle that found no new sample (the sender stalled for a cycle on a busy
+    # machine, or the drive had ended before the stop) repeats one. To the last sample,
+    # unless a restart came after the last valid cycle (a stall near the end of the drive
+    # leaves a window too short to predict on: seen in a CI run).
+    assert rows == sorted(rows)
+    last_valid = max(k for k, o in enumerate(cycles) if o.valid)
+    restarted_after = any(Reason.STALE_INPUT in o.reasons for o in cycles[last_valid + 1:])
+    assert rows[-1] == len(drive.time_s) - 1 or restarted_after, (rows[-1], cycles[-3:])
     assert len(set(rows)) >= 0.95 * len(rows)
     reference = offline_db(messages, codec, runner, rows, [o.speed_mps for o in valid_cycles])
     online = np.stack([o.energy_db for o in valid_cycles])

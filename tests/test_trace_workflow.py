@@ -29,6 +29,9 @@ from tests.waiting import wait_until
 pytestmark = pytest.mark.realtime
 
 DRIVE_S = 9.0  # the target needs 2.45 s at both ends, the model 1.35 s of history
+#: The drive's span with a valid target: the 0.5 s ahead and the CWT's reach at both ends.
+TARGET_SPAN_S = 3.6
+TOLERANT_LIMITS = {"imu_gap_limit_ms": 250.0, "wheel_timeout_ms": 250.0}
 
 
 @pytest.mark.slow
@@ -40,8 +43,11 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
 
     channel = "trace-workflow"
     codec = Codec(load_contract())
-    daemon = Daemon(DaemonConfig(interface="virtual", channel=channel, status_every_s=0),
-                    open_runner(DaemonConfig()))
+    # Silence limits well above the in-process player's stalls on a loaded machine (a CI
+    # run saw several past 20 ms, each a StaleInput restart): this workflow is not about
+    # staleness (tests/test_service_sensor_faults.py is).
+    daemon = Daemon(DaemonConfig(interface="virtual", channel=channel, status_every_s=0,
+                                 **TOLERANT_LIMITS), open_runner(DaemonConfig()))
     stop_daemon, stop_recorder = threading.Event(), threading.Event()
     recording = tmp_path / "bench.blf"
     record_bus = make_bus("virtual", channel)
@@ -97,7 +103,13 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     extra = info["imu_samples"] - round(DRIVE_S * 500)
     assert extra >= 0 and extra % 16 == 0, info["imu_samples"]
     assert [g[1] for g in info["gaps"]] == [16] * (extra // 16), info["gaps"]
-    assert info["scored_rows"] > 150
+    # Every valid cycle scored or counted out; the scored span is the one with a valid
+    # target (359 rows in an undisturbed run), less a window per restart.
+    assert info["scored_rows"] + sum(info["dropped"].values()) == info["valid_cycles"], info
+    assert info["dropped"]["near_a_gap"] == 0 or info["gaps"], info
+    assert info["scored_rows"] >= max(20, (TARGET_SPAN_S - 1.35 * c.window_restarts - 0.1)
+                                      / 0.010 - daemon.keeper.missed_total
+                                      - c.reasons["ReasonStaleInput"]), (info["dropped"], c)
     agreement = next(iter(info["agreement"].values()))
     # Each cycle is scored at the sample its PredStatus.InputCounter names (in real time a
     # frame stamped before the status may have arrived while the cycle computed): the

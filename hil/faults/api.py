@@ -1,8 +1,10 @@
 """The fault endpoint of a running replay (``hil replay --fault-api PORT``).
 
 ``GET /faults``: every fault given so far, what it did and, with the monitor, when the daemon
-flagged it and the ECU fell back. ``POST /faults`` with ``{"fault": "drop:ImuAccel@+0.5+0.2"}``
-adds one (``@+`` counts from now; a bare ``@T`` is seconds from the replay's start); it needs
+flagged it and the ECU fell back; and the daemon's prediction now (valid, its reasons), so a
+fault can be aimed at a valid prediction. ``POST /faults`` with
+``{"fault": "drop:ImuAccel@+0.5+0.2"}`` adds one (``@+`` counts from now; a bare ``@T`` is
+seconds from the replay's start); it needs
 ``Authorization: Bearer <token>`` (HIL_API_TOKEN), compared in constant time, and is refused
 (403) when no token is configured, as the daemon's model endpoints are.
 """
@@ -63,6 +65,7 @@ def create_fault_app(bus: FaultBus, monitor: FaultMonitor | None, contract: BusC
     def faults() -> dict[str, Any]:
         now_s = bus.run_time_s()
         return {"run_time_s": now_s,
+                "prediction": monitor.prediction_now() if monitor is not None else None,
                 "faults": [describe(s, monitor, now_s) for s in list(bus.injector.states)]}
 
     @app.post("/faults", status_code=201, dependencies=[Depends(require_token)])

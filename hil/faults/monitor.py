@@ -99,6 +99,15 @@ class FaultMonitor(can.Listener):
                 if not self.modes or self.modes[-1][1] != mode:
                     self.modes.append((t_s, mode))
 
+    def prediction_now(self) -> dict[str, object] | None:
+        """The daemon's prediction as its latest PredStatus says (valid, reasons, since
+        when in run time); None before the first one."""
+        with self._lock:
+            if not self.status:
+                return None
+            since_s, (valid, reasons) = self.status[-1]
+        return {"valid": valid, "reasons": list(reasons), "since_s": since_s}
+
     def outcomes(self, states: list[FaultState]) -> list[FaultOutcome]:
         """One outcome per fault as given: the states of one text (a legacy name's several
         faults) taken together."""

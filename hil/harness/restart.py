@@ -124,6 +124,7 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
     try:
         first_frame = watch.wait("status", 0.0, lambda v: True, start_timeout_s)
         player.start()
+        t_drive_end = time.monotonic() + drive_s
         t_valid = watch.wait("status", first_frame, lambda v: v, 30.0)
         _steady_preview(watch, t_valid, hold_s=1.0, timeout_s=30.0)
         t_kill = time.monotonic()
@@ -137,7 +138,10 @@ def run_restart(*, drive_s: float = 40.0, out_dir: Path = Path("runs/restart"),
         t_back = watch.wait("status", t_up, lambda v: v, 30.0)
         t_left = watch.first("mode", t_kill, lambda m: m != PREVIEW)
         mode_left = next((m for t, m in watch.modes if t == t_left), None)
-        t_preview = watch.wait("mode", t_back, lambda m: m == PREVIEW, 10.0)
+        # Preview again after its healthy half second; on a loaded machine a stalled input
+        # may restart the new daemon's window first: give it the rest of the drive.
+        t_preview = watch.wait("mode", t_back, lambda m: m == PREVIEW,
+                               max(10.0, t_drive_end - time.monotonic()))
         with watch.lock:
             last_before = max((t for t, _ in watch.status if t <= t_kill), default=t_kill)
     finally:

@@ -263,11 +263,11 @@ def test_ecu_on_vcan0_replayed_by_canplayer_previews_then_falls_back(vcan_channe
 
     _check_ecu_run(capture.frames(), json.loads(json_path.read_text()),
                    ecu.out_path.read_text(), scale, f"{n_frames} frames replayed, "
-                   f"{time.monotonic() - t_start:.1f} s")
+                   f"{time.monotonic() - t_start:.1f} s", duration_s)
 
 
 def _check_ecu_run(frames: list[tuple[float, int, bytes]], report: dict, summary: str,
-                   scale: int, note: str) -> None:
+                   scale: int, note: str, run_s: float) -> None:
     """What candump recorded of the ECU's run, against the replay and the ECU's summary."""
     cycle_s, slack_s = CYCLE_S * scale, SLACK_S * scale
     events = _decoded(frames)
@@ -326,14 +326,20 @@ def _check_ecu_run(frames: list[tuple[float, int, bytes]], report: dict, summary
     assert len(imu) == round(TRACE_S / 0.002) and len(travel) == round(TRACE_S / 0.005)
     assert 2.45 * scale < t_last_pred - t_first_pred < 2.6 * scale
 
-    # DamperCmd every cycle while the predictions come: 200/s in real time. The ECU skips a
-    # missed deadline, so fewer where it is slow, never more: under the VM's emulation it
-    # misses some half of them even at the scaled rate (53 % sent at 11x, where the same
-    # work in-process takes a third of a CPU: the wake-ups and system calls cost there).
-    floor = 0.9 if scale == 1 else 0.4
-    assert floor / cycle_s <= cmd_rate <= 1.02 / cycle_s, cmd_rate
+    # DamperCmd every cycle it runs: 200/s in real time, never more than one per cycle. The
+    # ECU skips a missed deadline and counts it, so every slot of its run is a cycle or a
+    # counted miss. Under the VM's emulation it misses many, even at the scaled rate (53 %
+    # sent at 11x in one run, 19 % at 6x in a CI run on a slower host): how many is the
+    # emulator's speed, not the ECU's behaviour, and only a native run is held to a rate.
+    assert cmd_rate <= 1.02 / cycle_s, cmd_rate
+    slots = report["cycles"] + report["missed_deadlines"]
+    assert 0.95 * run_s <= slots * cycle_s <= run_s + 2 * cycle_s, (slots, run_s)
     if scale == 1:
+        assert cmd_rate >= 0.9 / cycle_s, cmd_rate
         assert np.median(gaps) == pytest.approx(cycle_s, rel=0.2), np.median(gaps)
+    # A decision shows on the first cycle the ECU runs after it is due: one of its longest
+    # gaps later at worst.
+    slack_s += gaps.max()
 
     # Preview (DamperMode 2) some 0.5 s after the predictions start: in the cycle that has
     # seen 0.5 s of healthy predictions (the one before the first may have been faulty).
@@ -349,7 +355,7 @@ def _check_ecu_run(frames: list[tuple[float, int, bytes]], report: dict, summary
     # Every command of the preview cycles -- from the one sent with the first preview status
     # to the last before the fallback's -- has the 1.0 A feed-forward on every corner.
     assert events[i_preview - 1][1] == CMD.frame_id and events[i_exit - 1][1] == CMD.frame_id
-    assert len(in_preview) >= 0.5 * (t_exit - t_preview) / cycle_s, len(in_preview)
+    assert len(in_preview) >= 0.8 * cmd_rate * (t_exit - t_preview), len(in_preview)
     assert min_preview_a >= 0.998, min_preview_a
     assert all(d["DamperMode"] == PREVIEW and d["FaultPredStale"] == 0
                for i, _, d in status if i_preview <= i < i_exit)
