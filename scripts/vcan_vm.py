@@ -80,8 +80,12 @@ def main() -> int:
     junit = out / "vcan-junit.xml"
     # Tests too slow for the emulation (the three-process loop) only on request.
     marks = "vcan" if os.environ.get("HIL_VCAN_LOOP") == "1" else "vcan and not vcan_slow"
-    pytest_cmd = [sys.executable, "-m", "pytest", "tests/vcan", "-m", marks, "-p",
-                  "no:cacheprovider", f"--junitxml={junit}", "-v", *args.pytest_args]
+    # Without python-can's MF4 support (asammdf, pandas, sympy: a minute of the emulated
+    # start-up; the vcan suite reads and writes no MF4), as the nodes' own start does.
+    pytest_cmd = [sys.executable, "-c", "import sys; sys.modules['asammdf'] = None; "
+                  "import pytest; sys.exit(pytest.main(sys.argv[1:]))", "tests/vcan", "-m",
+                  marks, "-p", "no:cacheprovider", f"--junitxml={junit}", "-v",
+                  "--durations=0", "-o", "junit_logging=system-out", *args.pytest_args]
     # The vcan suite's own switches (HIL_VCAN_LOOP, HIL_VCAN_TIME_SCALE) reach the guest.
     forwarded = " ".join(f"{k}={shlex.quote(v)}" for k, v in sorted(os.environ.items())
                          if k.startswith("HIL_VCAN_"))

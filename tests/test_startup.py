@@ -20,7 +20,10 @@ ROOT = Path(__file__).resolve().parents[1]
     (["--debug", "loop", "track_b"], True),
     (["demo", "--duration", "5"], True),
     (["demo", "--bus-only", "--record", "drive.log"], False),  # the bus demo records
-    (["replay", "drive.log"], False),  # a trace command: any format
+    (["replay", "drive.log", "--iface", "vcan0"], True),  # its one trace, named: not MF4
+    (["replay", "drive.mf4"], False),
+    (["record", "--out", "bench.blf"], True),
+    (["record", "--out=bench.MF4"], False),
     (["convert", "pvs", "PVS 9", "--out", "x.blf"], False),
     (["eval", "--trace", "bench.blf"], False),
     (["run", "--iface", "vcan0", "--json", "odd.MF4"], False),  # an .mf4 named anywhere

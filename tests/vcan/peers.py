@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import queue
 import subprocess
+import sys
 import threading
 import time
 
@@ -12,6 +13,20 @@ import can
 # Start-up of anything under the VM's software emulation takes seconds: generous timeouts.
 TIMEOUT_S = 60.0
 SYNC_ID = 0x7FF
+
+#: Optional imports a Python peer's command line never uses here: python-can's MF4 support
+#: (asammdf, which loads pandas and sympy) and cantools' plotting (matplotlib). Under the
+#: VM's emulation they are most of a peer's start-up (1.5 s of cantools' 1.6 s on the host).
+_LEAN_START = ("import runpy, sys; sys.modules.update(asammdf=None, matplotlib=None); "
+               "sys.argv[0] = {module!r}; runpy.run_module({module!r}, run_name='__main__', "
+               "alter_sys=True)")
+
+
+def python_tool(module: str, *args: str) -> list[str]:
+    """The command line of ``python -m module args`` (the cantools CLI, can.player,
+    can.logger) with the optional imports it does not need marked absent; the tool itself is
+    unchanged."""
+    return [sys.executable, "-c", _LEAN_START.format(module=module), *args]
 
 
 class Candump:

@@ -27,7 +27,7 @@ import pytest
 
 from hil.canbus import Codec, Decoded, Packer
 from hil.canbus.bus_facts import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
-from tests.vcan.peers import Candump, parse_candump_l
+from tests.vcan.peers import Candump, parse_candump_l, python_tool
 
 pytestmark = pytest.mark.vcan
 
@@ -161,8 +161,8 @@ def _check_cycles(lines: list[str], codec: Codec) -> list[int]:
 
 def _cantools_decode(lines: list[str], dbc: Path) -> list[dict[str, str]]:
     out = subprocess.run(
-        [sys.executable, "-m", "cantools", "decode", "--single-line", "--no-decode-choices",
-         str(dbc)],
+        python_tool("cantools", "decode", "--single-line", "--no-decode-choices",
+                    str(dbc)),
         # A Python process's start under TCG, like the daemon's: its imports take minutes
         # on a loaded host.
         input="\n".join(lines) + "\n", capture_output=True, text=True,

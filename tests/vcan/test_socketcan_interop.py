@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 import time
 
 import can
@@ -13,7 +12,7 @@ import pytest
 from hil.canbus import Codec, Decoded, FrameReceiver, Packer, Rejected, RejectKind, kernel_filters
 from hil.canbus.contract import BusContract
 from hil.canbus.vectors import e2e_vectors
-from tests.vcan.peers import TIMEOUT_S, Candump, parse_candump_l, sync_marker
+from tests.vcan.peers import TIMEOUT_S, Candump, parse_candump_l, python_tool, sync_marker
 
 pytestmark = pytest.mark.vcan
 
@@ -95,8 +94,8 @@ def test_candump_log_decodes_with_the_cantools_cli(bus, candump: Candump, contra
     lines = candump.wait_for("7FF#04", bus, sync_marker(4))
     log = "\n".join(line for line in lines if "7FF#" not in line) + "\n"
     out = subprocess.run(
-        [sys.executable, "-m", "cantools", "decode", "--single-line", "--no-decode-choices",
-         str(contract.path)],
+        python_tool("cantools", "decode", "--single-line", "--no-decode-choices",
+                    str(contract.path)),
         input=log, capture_output=True, text=True, timeout=10 * TIMEOUT_S, check=True,
     ).stdout.splitlines()
     assert len(out) == len(vectors)

@@ -27,7 +27,7 @@ from hil.canbus import Codec, Packer
 from hil.canbus.bus_facts import ACCEL_SIGNALS, RATE_SIGNALS, WHEEL_SIGNALS
 from hil.trace.compare import compare_traces
 from hil.trace.formats import load_trace, write_trace
-from tests.vcan.peers import Candump, parse_candump_l, sync_marker
+from tests.vcan.peers import Candump, parse_candump_l, python_tool, sync_marker
 
 pytestmark = pytest.mark.vcan
 
@@ -93,7 +93,7 @@ def test_our_traces_play_with_canplayer_and_can_player(bus, candump, codec, vcan
         ["canplayer", "-I", str(log)], check=True, capture_output=True, timeout=STEP_TIMEOUT_S))
     _same_frames(frames, got)
     got = _between_markers(candump, bus, lambda: subprocess.run(
-        [sys.executable, "-m", "can.player", "-i", "socketcan", "-c", vcan_channel, str(blf)],
+        python_tool("can.player", "-i", "socketcan", "-c", vcan_channel, str(blf)),
         check=True, capture_output=True, timeout=STEP_TIMEOUT_S))
     _same_frames(frames, got)
 
@@ -152,8 +152,8 @@ def test_candump_and_can_logger_recordings_play_with_hil_replay(bus, candump, co
           f"p99 {data['send_lateness_s']['p99_s'] * 1e6:.0f} µs")
     # Recorded by python-can's logger, as BLF.
     logged = tmp_path / "logger.blf"
-    _record_with([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan_channel,
-                  "-f", str(logged)], "Connected to", bus, frames)
+    _record_with(python_tool("can.logger", "-i", "socketcan", "-c", vcan_channel,
+                  "-f", str(logged)), "Connected to", bus, frames)
     recorded = load_trace(logged)
     _same_frames(frames, recorded)
     got = _between_markers(candump, bus, lambda: _check(_hil(
