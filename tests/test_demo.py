@@ -187,6 +187,24 @@ def _session_processes(sid: int) -> list[int]:
     return pids
 
 
+def _hold_the_comparison(session: int, held: threading.Event, timeout_s: float = 60.0) -> None:
+    """SIGSTOP the demo's comparison worker (multiprocessing's spawned child) once it
+    appears in ``session``; not multiprocessing's resource tracker, which the demo's exit
+    waits for."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for pid in _session_processes(session):
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"spawn_main" in cmdline:
+                os.kill(pid, signal.SIGSTOP)
+                held.set()
+                return
+        time.sleep(0.02)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("duration", "marker", "to_group"), [
     # kill PID in the real-time part: the plant, hil run and hil ecu are running
@@ -201,6 +219,13 @@ def test_sigterm_ends_the_demo_as_ctrl_c_does(tmp_path, duration, marker, to_gro
         start_new_session=True)  # its own session: every process it starts is counted
     assert proc.stderr is not None
     err_lines = []
+    held = threading.Event()
+    if to_group:
+        # The lockstep runs held (SIGSTOP) from their start: the demo must then still be
+        # waiting for them when the real-time part ends, as on a busy machine (on two idle
+        # cores they finish first, and nothing is awaited).
+        threading.Thread(target=_hold_the_comparison, args=(proc.pid, held),
+                         daemon=True).start()
     try:
         for line in proc.stderr:
             err_lines.append(line)
@@ -218,6 +243,7 @@ def test_sigterm_ends_the_demo_as_ctrl_c_does(tmp_path, duration, marker, to_gro
                 time.sleep(0.2)
             time.sleep(8.0)
         if to_group:
+            assert held.is_set(), "the comparison process was never seen"
             os.killpg(proc.pid, signal.SIGTERM)
         else:
             proc.send_signal(signal.SIGTERM)
