@@ -18,6 +18,10 @@ turn its output into dB per band. What makes a prediction invalid:
 * **warming up** (ReasonWarmingUp) until a full window of healthy IMU samples has arrived
   since start or since the last IMU fault or gap, which restart the window.
 
+An IMU silence is stale input while it lasts, but it restarts the window only if samples
+turn out to be missing when the data returns: a sender that stalled and then sent its
+backlog whole has lost nothing, and the prediction is valid again once the backlog is in.
+
 So every fault shows in the status frame of the first cycle after it arrives, and the
 prediction resumes by itself one healthy window later. ReasonDegraded (the PyTorch fallback)
 and ReasonSaturated (an energy clamped to the frame's range) do not invalidate it.
@@ -48,11 +52,15 @@ from hil.model.features import from_model_space
 from hil.model.incremental import IncrementalFeatures
 from hil.model.runner import ModelRunner
 from hil.node.align import ImuAligner, ImuSamples, vehicle_speed_mps
-from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, InputSnapshot
+from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, Entries, InputSnapshot
 from hil.units import DEG_PER_RAD
 from service.input_checks import StreamTiming, StuckDetector, TimingConfig, at_full_scale
 
 #: Reasons that make PredValid 0.
+#: After an IMU silence, samples missing from the time it spanned beyond this are a loss
+#: (half the alive counter's wrap: a loss it can see is judged by the counter).
+SILENCE_TOLERANCE_SAMPLES = 8
+
 INVALIDATING = frozenset({Reason.STALE_INPUT, Reason.INPUT_E2E, Reason.WARMING_UP,
                           Reason.INPUT_OUT_OF_RANGE, Reason.MODEL_SWAPPING,
                           Reason.INPUT_STUCK, Reason.INPUT_SATURATED, Reason.INPUT_TIMING,
@@ -114,6 +122,7 @@ class StepCounters:
     samples: int = 0
     samples_filled: int = 0
     window_restarts: int = 0
+    silences_bridged: int = 0  # IMU silences whose backlog then arrived whole
     reasons: Counter[str] = field(default_factory=Counter)  # cycles with each reason set
     faults: Counter[str] = field(default_factory=Counter)  # input faults by kind
     ignored: Counter[str] = field(default_factory=Counter)  # faults of no input stream
@@ -150,6 +159,9 @@ class Predictor:
         self._last_wheel_frame_s: float | None = None
         self._wheel_values: np.ndarray | None = None
         self._sample_index = -1
+        #: While the IMU is silent with a window under way: the newest sample's frame time
+        #: and index before the silence.
+        self._silence: tuple[float, int] | None = None
         self._has_gate = runner.has_gate
         self.last_accel_mps2: np.ndarray | None = None
         self.last_y: np.ndarray | None = None
@@ -172,7 +184,30 @@ class Predictor:
     def restart_window(self) -> None:
         self.features.reset()
         self.aligner.reset()
+        self._silence = None
         self.counters.window_restarts += 1
+
+    def _end_of_silence(self, now_s: float, samples: ImuSamples,
+                        accel: Entries | None) -> None:
+        """IMU samples again after a silence: the window goes on if they account for all
+        the time since the last sample before it (a sender that stalled, then sent its
+        backlog), and restarts before them if samples are missing. The alive counter alone
+        cannot tell: it wraps every 16 samples. While the backlog is still arriving (its
+        frames closer together than the IMU's period) the judgement waits."""
+        assert self._silence is not None and samples.newest_frame_s is not None
+        anchor_s, anchor_index = self._silence
+        fs = self.runner.features.sample_rate_hz
+        since = self._sample_index + len(samples.accel_mps2) - anchor_index
+        missing = (samples.newest_frame_s - anchor_s) * fs - since
+        if missing <= SILENCE_TOLERANCE_SAMPLES:
+            self._silence = None
+            self.counters.silences_bridged += 1
+            return
+        if accel is not None and len(accel) >= 2:
+            kernel_s = accel.rx_time_s[-2:] - accel.delay_s[-2:]
+            if kernel_s[1] - kernel_s[0] < 0.5 / fs and now_s - anchor_s <= self.window_s:
+                return  # a backlog still arriving
+        self.restart_window()
 
     def step(self, now_s: float, inputs: InputSnapshot) -> CycleOutput:
         t0 = self.timer()
@@ -221,6 +256,8 @@ class Predictor:
                 self.restart_window()
                 samples = ImuSamples(samples.accel_mps2[:0], samples.rate_radps[:0], 0, True,
                                      samples.newest_rx_s, samples.newest_delay_s)
+        if self._silence is not None and len(samples.accel_mps2):
+            self._end_of_silence(now_s, samples, inputs.imu_accel)
         if samples.newest_frame_s is not None:  # judged on the frame's own time: a
             self._last_imu_frame_s = samples.newest_frame_s  # backlog of old frames is stale
         if inputs.wheel_latest is not None:
@@ -229,8 +266,16 @@ class Predictor:
         reasons = {r for r, until in self._latched_until.items() if now_s < until}
         imu_stale = (self._last_imu_frame_s is None
                      or now_s - self._last_imu_frame_s > self.config.imu_gap_limit_s)
-        if imu_stale and self._last_imu_frame_s is not None and self.features.samples:
-            self.restart_window()  # the gap ends this window; a new one starts with the data
+        if (imu_stale and self._silence is None and self._last_imu_frame_s is not None
+                and self.features.samples):
+            # The window waits: a sender's stall whose backlog then arrives whole loses no
+            # sample, and the window goes on; a loss restarts it when the data returns.
+            self._silence = (self._last_imu_frame_s, self._sample_index)
+        if self._silence is not None:
+            if now_s - self._silence[0] > self.window_s:  # too long to bridge: a new window
+                self.restart_window()
+            else:
+                reasons.add(Reason.STALE_INPUT)  # until the backlog is reconciled
         speed = math.nan if self._wheel_values is None else vehicle_speed_mps(self._wheel_values)
         wheel_stale = (self._last_wheel_frame_s is None or math.isnan(speed)
                        or now_s - self._last_wheel_frame_s > self.config.wheel_timeout_s)

@@ -103,6 +103,48 @@ def test_imu_gap_is_stale_then_warming_up(runner, clean_frames, window_s, baseli
         Reason.STALE_INPUT.value in s.reasons for s in run.cycles)
 
 
+def _stalled(frames: list[can.Message], t0_s: float, t1_s: float) -> list[can.Message]:
+    """The sender stalls in [t0, t1) and then sends its backlog at once: every frame of the
+    stall, in order, stamped as it reached the kernel, in the half millisecond before t1."""
+    out, k = [], 0
+    for m in frames:
+        if t0_s - 1e-6 <= m.timestamp < t1_s - 1e-6:
+            out.append(clone(m, timestamp=t1_s - 0.0005 + k * 1e-6))
+            k += 1
+        else:
+            out.append(m)
+    assert k > 100  # 50 of each IMU stream and 10 wheel speeds
+    return out
+
+
+def test_a_sender_stall_that_loses_nothing_keeps_the_window(runner, clean_frames, baseline):
+    # 100 ms without a frame, then all of them: stale while it lasts (past the 20 ms limit),
+    # valid again within two cycles of the backlog, and the window intact: from then on the
+    # same predictions as without the stall.
+    stall_s = 0.100
+    resume_s = FAULT_S + stall_s
+    run = run_daemon(runner, _stalled(clean_frames, FAULT_S, resume_s))
+    assert_survived(run)
+    stale_s = FAULT_S - 0.002 + run.daemon.config.imu_gap_limit_ms * 1e-3
+    in_stall = [s for s in run.cycles if stale_s + CYCLE_S < s.t < resume_s - 0.001]
+    assert len(in_stall) >= 6
+    assert all(not s.valid and Reason.STALE_INPUT.value in s.reasons for s in in_stall)
+    assert not any(Reason.WARMING_UP.value in s.reasons for s in in_stall)  # no new window
+    recovered = next(s for s in run.cycles if s.t > resume_s and s.valid)
+    assert recovered.t - resume_s <= 2 * CYCLE_S + 1e-6, recovered.t - resume_s
+    c, c0 = run.daemon.predictor.counters, baseline.daemon.predictor.counters
+    assert c.window_restarts == c0.window_restarts and not c.faults
+    assert c.silences_bridged == c0.silences_bridged + 1
+    assert c.samples == c0.samples  # nothing lost, nothing filled
+    # After the backlog, what the daemon sends is what it sent without the stall.
+    later = [i for i, s in enumerate(run.cycles) if s.t >= recovered.t]
+    assert len(later) > 300
+    energies, energies0 = run.energies(), baseline.energies()
+    for i in later:
+        assert run.cycles[i].valid == baseline.cycles[i].valid
+        assert energies[i] == pytest.approx(energies0[i], abs=0.051, nan_ok=True)
+
+
 @pytest.mark.parametrize(("gap_samples", "jumps"), [(30, 0), (12, 2)])
 def test_imu_gap_and_the_counter(runner, clean_frames, window_s, gap_samples, jumps):
     # 30 samples (60 ms) lost: longer than the counter's wrap (16 periods), so the counter
