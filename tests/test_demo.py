@@ -65,6 +65,13 @@ def test_the_demo_runs_the_whole_loop_serves_the_dashboard_and_reports(tmp_path)
     d = report.daemon
     assert d["cycles"] > 300 and d["valid_cycles"] > 0
     assert report.ecu["mode_cycles"].get("PREVIEW", 0) > 0  # the ECU used the predictions
+    # CPU cores over the real-time part, from /proc: each node busy (the daemon cycles every
+    # 10 ms, the ECU every 5 ms, the plant every 1 ms), none over the machine, the total theirs.
+    cores = dict(report.cpu_cores)
+    total = cores.pop("total")
+    assert set(cores) == {"plant (this process)", "hil run", "hil ecu"}, cores
+    assert all(0.01 < v < os.cpu_count() for v in cores.values()), cores
+    assert total == pytest.approx(sum(cores.values()))
     assert set(report.comfort) == {"preview (real time)", *(f"{c} (lockstep)" for c in COMPARED)}
     for metrics in report.comfort.values():
         assert np.isfinite(metrics["wk_rms_mps2"]) and metrics["wk_rms_mps2"] > 0.1

@@ -43,13 +43,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "SIGKILL and is started again: its start-up time, the time to valid predictions, "
         "what the ECU did in the gap (--duration: the drive, default 60s). ecu: the damper "
         "ECU's cycle compute (its inputs taken, its controller stepped) in a lockstep closed "
-        "loop on Track B with skyhook, --duration of track (at most the whole track).",
+        "loop on Track B with skyhook, --duration of track (at most the whole track). loop: the "
+        "whole loop in real time as hil demo runs it (the plant in this process, hil run and "
+        "hil ecu as processes; no API, comparison or phase lead) for --duration of track: the "
+        "CPU cores each node used (CPU seconds per second, from /proc) and their total, the "
+        "daemon's valid cycles and the plant's late ones.",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
         "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0 | "
-        "hil bench suite | hil bench faults --only stuck | hil bench ecu --duration 20s",
+        "hil bench suite | hil bench faults --only stuck | hil bench ecu --duration 20s | "
+        "hil bench loop --duration 30s",
     )
     p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
-                                   "swap", "suite", "faults", "restart", "ecu"))
+                                   "swap", "suite", "faults", "restart", "ecu", "loop"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -119,6 +124,12 @@ def run(args: argparse.Namespace) -> int:
     elif args.case == "ecu":
         result = bench.bench_ecu(args.duration, cpu=args.cpu)
         print(bench.format_ecu(result))
+    elif args.case == "loop":
+        # The nodes as processes: on a fresh host-local group unless a bus is named.
+        interface, channel = ("udp_multicast", None) if args.channel is None \
+            and args.interface == "virtual" else resolve_bus(args, "unused")
+        result = bench.bench_loop(args.duration, interface, channel)
+        print(bench.format_loop(result))
     else:
         result = bench.bench_daemon(
             args.duration, cpu=args.cpu, backend=args.backend,

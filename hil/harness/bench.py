@@ -18,6 +18,7 @@ import resource
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
@@ -90,6 +91,38 @@ def bench_ecu(duration_s: float, cpu: int | None = 0) -> dict[str, Any]:
     return {"scenario": scenario.name, "track_s": scenario.run_duration_s(), "cpus": cpus,
             "cycles": result.ecu["cycles"], "step": result.ecu["step"],
             "loop_wall_s": result.wall_s}
+
+
+def bench_loop(duration_s: float, interface: str = "udp_multicast",
+               channel: str | None = None) -> dict[str, Any]:
+    """The whole loop in real time as ``hil demo`` runs it (the plant here, ``hil run`` and
+    ``hil ecu`` as processes; no API, no comparison runs, no phase lead), ``duration_s`` of
+    track: the CPU cores each node used over the real-time part and their total, beside the
+    share of valid cycles and of late plant cycles."""
+    import tempfile
+
+    from hil.harness.demo import DemoConfig, run_demo
+
+    with tempfile.TemporaryDirectory(prefix="hil-bench-loop-") as out:
+        config = DemoConfig(duration_s=duration_s, interface=interface, channel=channel,
+                            api_port=None, compare=False, lead=False, out_dir=Path(out))
+        r = run_demo(config)
+    d = r.daemon
+    cycles = d.get("cycles", 0)
+    return {"track_s": r.track_s, "wall_s": r.wall_s, "interface": interface,
+            "cpu_cores": r.cpu_cores, "daemon_cycles": cycles,
+            "valid_fraction": d.get("valid_cycles", 0) / cycles if cycles else 0.0,
+            "missed_deadlines": d.get("missed_deadlines", 0), "plant_cycles": r.plant_cycles,
+            "plant_late_fraction": r.plant_late_cycles / max(r.plant_cycles, 1),
+            "ecu_mode_cycles": r.ecu.get("mode_cycles", {})}
+
+
+def format_loop(r: dict[str, Any]) -> str:
+    cores = ", ".join(f"{name} {v:.2f}" for name, v in r["cpu_cores"].items())
+    return (f"loop in real time ({r['track_s']:g} s of track on {r['interface']}, "
+            f"{r['wall_s']:.1f} s wall): CPU cores {cores}; daemon {r['daemon_cycles']} cycles, "
+            f"{100 * r['valid_fraction']:.1f} % valid, {r['missed_deadlines']} missed; plant "
+            f"{100 * r['plant_late_fraction']:.1f} % of {r['plant_cycles']} cycles late")
 
 
 def format_ecu(r: dict[str, Any]) -> str:

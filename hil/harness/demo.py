@@ -80,6 +80,9 @@ class DemoReport:
     comfort: dict[str, dict[str, Any]]  # controller -> ride metrics
     phase_lead: dict[str, Any]
     files: dict[str, str] = field(default_factory=dict)
+    #: CPU cores each process used over the real-time part (CPU seconds per second), and
+    #: their total.
+    cpu_cores: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -275,7 +278,7 @@ def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
     t0 = time.perf_counter()
     try:
         run = _in_process if config.interface == "virtual" else _apart
-        result, daemon, ecu, api_url = run(config, case, say, status, nodes_stop)
+        result, daemon, ecu, api_url, cpu_cores = run(config, case, say, status, nodes_stop)
         wall_s = time.perf_counter() - t0
         interrupted = stop.is_set() and result.record.duration_s < config.duration_s - 0.1
         comfort = {"preview (real time)": result.metrics.as_dict()}
@@ -302,7 +305,7 @@ def run_demo(config: DemoConfig, *, status: Callable[[str], None] | None = None,
         lead, pred = phase_lead(result.record)
     report = DemoReport(config, interrupted, wall_s, result.record.duration_s, api_url,
                         daemon, ecu, result.plant_cycles, result.plant_late_cycles, comfort,
-                        lead)
+                        lead, cpu_cores=cpu_cores)
     json_path = config.out_dir / "demo.json"
     json_path.write_text(json.dumps(report.as_dict(), indent=1) + "\n", encoding="utf-8")
     html_path = config.out_dir / "demo.html"
@@ -342,13 +345,17 @@ def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def
                        watch_stop).start()
 
     try:
+        cpu0, t0 = time.process_time(), time.perf_counter()
         result = run_realtime(case, interface="virtual", channel=config.channel,
                               runner=_runner(), stop=stop, on_start=on_start)
+        cpu = {"all (one process)": (time.process_time() - cpu0)
+               / max(time.perf_counter() - t0, 1e-9)}
     finally:
         watch_stop.set()
         if api is not None:
             api.stop()
-    return result, result.daemon or {}, result.ecu or {}, api_url[0]
+    return result, result.daemon or {}, result.ecu or {}, api_url[0], {**cpu, "total": cpu[
+        "all (one process)"]}
 
 
 def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
@@ -393,8 +400,10 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
                 StatusLine(lambda: _remote_line(local["plant"], api_url, ecu), status,
                            config.status_every_s, watch_stop).start()
 
+        before = _cpu_now(nodes)
         result = run_realtime(case, nodes=("plant",), interface=config.interface,
                               channel=channel, stop=stop, on_start=on_start)
+        cpu_cores = _cores(before, _cpu_now(nodes))
     finally:
         watch_stop.set()
         for node in nodes:
@@ -403,7 +412,24 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
     for name in ("daemon.json", "ecu.json"):
         path = out / name
         summaries.append(json.loads(path.read_text()) if path.is_file() else {})
-    return result, summaries[0], summaries[1], api_url
+    return result, summaries[0], summaries[1], api_url, cpu_cores
+
+
+def _cpu_now(nodes: list[Node]) -> tuple[float, dict[str, float | None]]:
+    """The wall clock, and the CPU seconds so far of this process (the plant) and of
+    each node's."""
+    return time.perf_counter(), {"plant (this process)": time.process_time(),
+                                 **{f"hil {n.name}": n.cpu_s() for n in nodes}}
+
+
+def _cores(before: tuple[float, dict[str, float | None]],
+           after: tuple[float, dict[str, float | None]]) -> dict[str, float]:
+    """CPU seconds per second between two :func:`_cpu_now` readings, each process's and
+    their total (a process gone by the second reading is left out)."""
+    wall_s = max(after[0] - before[0], 1e-9)
+    cores = {name: (after[1][name] - t0) / wall_s for name, t0 in before[1].items()
+             if t0 is not None and after[1].get(name) is not None}
+    return {**cores, "total": sum(cores.values())}
 
 
 def phase_lead(record) -> tuple[dict[str, Any], Any]:  # type: ignore[no-untyped-def]
@@ -451,6 +477,9 @@ def format_summary(r: DemoReport) -> str:
         total = sum(modes.values())
         lines.append("  ECU modes: " + ", ".join(f"{k.lower()} {100 * v / total:.0f} %"
                                                   for k, v in sorted(modes.items())))
+    if r.cpu_cores:
+        lines.append("  CPU cores in real time: " + ", ".join(
+            f"{name} {v:.2f}" for name, v in r.cpu_cores.items()))
     lines += ["", "ride comfort (ISO 2631-1)      Wk RMS [m/s²]   VDV [m/s^1.75]   peak [m/s²]"]
     for name, m in r.comfort.items():
         lines.append(f"  {name:<28} {m['wk_rms_mps2']:13.3f} {m['vdv_mps175']:16.2f} "

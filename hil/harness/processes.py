@@ -7,6 +7,7 @@ node is up, and stops it with SIGINT so that it ends with its summary and JSON.
 
 from __future__ import annotations
 
+import os
 import random
 import re
 import signal
@@ -50,6 +51,10 @@ class Node:
                            f"({self.log_path}; a slow machine: --start-timeout): {tail[0]}")
         raise HilError(f"hil {self.name} did not start ({self.log_path}): {tail[0]}")
 
+    def cpu_s(self) -> float | None:
+        """CPU seconds the process has used so far (user + system), None once it is gone."""
+        return process_cpu_s(self.proc.pid) if self.proc.poll() is None else None
+
     def stop(self, timeout_s: float = 30.0) -> None:
         """SIGINT (the node ends with its summary and JSON), SIGKILL after ``timeout_s``."""
         if self.proc.poll() is None:
@@ -84,3 +89,15 @@ def write_ecu_config(scenario, path: Path) -> Path:  # type: ignore[no-untyped-d
         f"imu_position_m = [{', '.join(f'{v:g}' for v in s.sensors.imu_position_m)}]\n",
         encoding="utf-8")
     return path
+
+
+def process_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (all its threads) from /proc; None where
+    there is no such process or no /proc."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    # After the command: state is field 3; utime and stime are fields 14 and 15.
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
