@@ -56,11 +56,11 @@ from hil.node.inputs import OUT_OF_ORDER, RING_OVERFLOW, Entries, InputSnapshot
 from hil.units import DEG_PER_RAD
 from service.input_checks import StreamTiming, StuckDetector, TimingConfig, at_full_scale
 
-#: Reasons that make PredValid 0.
 #: After an IMU silence, samples missing from the time it spanned beyond this are a loss
 #: (half the alive counter's wrap: a loss it can see is judged by the counter).
 SILENCE_TOLERANCE_SAMPLES = 8
 
+#: Reasons that make PredValid 0.
 INVALIDATING = frozenset({Reason.STALE_INPUT, Reason.INPUT_E2E, Reason.WARMING_UP,
                           Reason.INPUT_OUT_OF_RANGE, Reason.MODEL_SWAPPING,
                           Reason.INPUT_STUCK, Reason.INPUT_SATURATED, Reason.INPUT_TIMING,
@@ -194,7 +194,8 @@ class Predictor:
         backlog), and restarts before them if samples are missing. The alive counter alone
         cannot tell: it wraps every 16 samples. While the backlog is still arriving (its
         frames closer together than the IMU's period) the judgement waits."""
-        assert self._silence is not None and samples.newest_frame_s is not None
+        if self._silence is None or samples.newest_frame_s is None:
+            return
         anchor_s, anchor_index = self._silence
         fs = self.runner.features.sample_rate_hz
         since = self._sample_index + len(samples.accel_mps2) - anchor_index
@@ -270,7 +271,9 @@ class Predictor:
                 and self.features.samples):
             # The window waits: a sender's stall whose backlog then arrives whole loses no
             # sample, and the window goes on; a loss restarts it when the data returns.
-            self._silence = (self._last_imu_frame_s, self._sample_index)
+            # (The newest sample's index once this cycle's samples, if any, are pushed.)
+            self._silence = (self._last_imu_frame_s,
+                             self._sample_index + len(samples.accel_mps2))
         if self._silence is not None:
             if now_s - self._silence[0] > self.window_s:  # too long to bridge: a new window
                 self.restart_window()
