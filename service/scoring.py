@@ -97,6 +97,10 @@ class OnlineScorer:
         self._pending.setdefault(label, deque()).append(
             (sample_index, t_s, np.array(y_model, dtype=np.float64)))
 
+    def waiting(self, label: str = "active") -> int:
+        """Predictions whose horizon has not yet arrived."""
+        return len(self._pending.get(label, ()))
+
     def mature(self) -> None:
         for label, pending in self._pending.items():
             pairs = self._pairs.setdefault(label, deque(maxlen=self._maxlen))

@@ -66,10 +66,12 @@ def test_the_daemons_scores_are_the_offline_causal_energy_of_the_horizon():
     scorer = daemon.scorer
     valid = [o for o in daemon.recent if o.valid]
     # Every valid prediction whose horizon lies inside the drive was scored; those of the
-    # last 0.54 s were dropped when the data ended (the window restarts on the gap).
+    # last 0.54 s still wait for theirs when the run ends 0.1 s after the data (a silence
+    # that short restarts no window, so none was dropped).
     inside = [o for o in valid if o.newest_sample + scorer.delay + scorer.horizon < 5000]
     assert scorer.scored["active"] == len(inside) > 600
-    assert scorer.dropped["active"] == len(valid) - len(inside)
+    assert scorer.dropped.get("active", 0) == 0
+    assert scorer.waiting() == len(valid) - len(inside) > 0
     # The realised energy is the offline causal CWT's band power over the horizon.
     accel, rate, _ = decoded_signals(frames, CODEC)
     band = band_sums(power_map(input_modes(accel, rate, runner.features), runner.features)
