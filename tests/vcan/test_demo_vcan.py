@@ -15,7 +15,7 @@ from tests.vcan.peers import Candump, parse_candump_l, sync_marker
 
 pytestmark = pytest.mark.vcan
 
-TRACK_S = 1.0  # of track after the lead-in: the plant under the emulation is most of the test
+TRACK_S = 4.0
 LEAD_IN_S = 3.0  # the simulator's settling lead-in before the track (plant cycles count it)
 WITNESSED = {0x0A0: "ImuAccel", 0x200: "PredHeave", 0x203: "PredStatus", 0x090: "DamperCmd"}
 
