@@ -75,7 +75,7 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     messages = list(sensor_frames(drive, codec))
     channel = f"daemon-test-{next(_channels)}"
     # Silence limits well above the in-process sender's stalls on a loaded machine: this
-    # test is not about staleness (tests/test_service_sensor_faults.py is).
+    # test is not about staleness (tests/test_service_faults.py is).
     config = DaemonConfig(interface="virtual", channel=channel, status_every_s=0,
                           imu_gap_limit_ms=250.0, wheel_timeout_ms=250.0)
     daemon = Daemon(config, runner, history=10_000)

@@ -45,7 +45,7 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     codec = Codec(load_contract())
     # Silence limits well above the in-process player's stalls on a loaded machine (a CI
     # run saw several past 20 ms, each a StaleInput restart): this workflow is not about
-    # staleness (tests/test_service_sensor_faults.py is).
+    # staleness (tests/test_service_faults.py is).
     daemon = Daemon(DaemonConfig(interface="virtual", channel=channel, status_every_s=0,
                                  **TOLERANT_LIMITS), open_runner(DaemonConfig()))
     stop_daemon, stop_recorder = threading.Event(), threading.Event()
