@@ -5,8 +5,6 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import pytest
-
 from hil.harness.processes import process_cpu_s
 
 _SPIN = ("import time, sys\n"
@@ -32,7 +30,4 @@ def test_process_cpu_seconds_count_what_a_child_used():
 def test_no_such_process_is_none():
     assert process_cpu_s(2**22 + 12345) is None
 
-
-@pytest.mark.parametrize("pid", [0])
-def test_a_pid_without_a_stat_file_is_none(pid):
-    assert process_cpu_s(pid) is None
+    assert process_cpu_s(0) is None  # no /proc/0/stat

@@ -348,14 +348,13 @@ def _in_process(config, case, say, status, stop):  # type: ignore[no-untyped-def
         cpu0, t0 = time.process_time(), time.perf_counter()
         result = run_realtime(case, interface="virtual", channel=config.channel,
                               runner=_runner(), stop=stop, on_start=on_start)
-        cpu = {"all (one process)": (time.process_time() - cpu0)
-               / max(time.perf_counter() - t0, 1e-9)}
+        cores = (time.process_time() - cpu0) / max(time.perf_counter() - t0, 1e-9)
     finally:
         watch_stop.set()
         if api is not None:
             api.stop()
-    return result, result.daemon or {}, result.ecu or {}, api_url[0], {**cpu, "total": cpu[
-        "all (one process)"]}
+    return (result, result.daemon or {}, result.ecu or {}, api_url[0],
+            {"all (one process)": cores, "total": cores})
 
 
 def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
