@@ -1,14 +1,20 @@
 """The ECU's control laws: a mode and its inputs in, four coil currents out. Pure functions.
 
 * **Passive**: one fixed current on every corner.
-* **Skyhook** (semi-active, on/off-quadrant): the force a damper to the sky would give,
+* **Skyhook** (semi-active, on/off-quadrant; a skyhook-groundhook hybrid with
+  ``groundhook_share`` > 0): the force a damper to the sky would give,
   ``F = -c_sky·v_body``, where the damper can give it. A damper only pushes against its own
   relative velocity ``v_rel`` (extension positive), so the demand is reachable when
   ``v_body·v_rel > 0``; the current is then the one whose steady-state force at ``v_rel`` is
   ``c_sky·|v_body|`` (the ECU's calibration of its dampers, ``MRDamperParams``, inverted),
   and ``current_min_a`` otherwise. ``v_body`` is the corner's vertical body velocity from
   the IMU (:mod:`sim_ecu.estimator`), ``v_rel`` the derivative of the corner's suspension
-  travel (``SuspensionTravel``).
+  travel (``SuspensionTravel``). The hybrid replaces ``v_body`` by
+  ``(1 − s)·v_body − s·v_wheel`` (``v_wheel = v_body − v_rel``): the wheel's motion damped
+  too, for road holding.
+* **Stop guard** (skyhook and preview): a damper moving toward its bump or rebound stop with
+  less than ``stop_guard_m`` of travel left is firmed in proportion, to the maximum current
+  at the stop (``stop_guard_currents``); the clearances are the loaded vehicle's.
 * **Preview**, one of two laws (``preview_law``). A predicted energy (dB) becomes a level
   from 0 at ``preview_on_db`` to 1 at ``preview_full_db``.
 
@@ -26,6 +32,12 @@
     ``body`` the level of the 0–3 Hz band and ``harsh`` that of the louder of 3–8 and
     8–15 Hz: firmer body control when body motion is coming, softer when harsh (Wk-weighted,
     4–8 Hz) input is, which a damper can only transmit.
+  - ``event``: skyhook (coefficient ``event_sky_ns_per_m``) with the stop guard, where an
+    *event* — a predicted band standing out of the road's own running level
+    (:mod:`sim_ecu.events`) — sets a level from 0 to 1 that raises a current floor
+    (``event_current_a``), softens the sky coefficient (``event_soften``) and widens the stop
+    guard (``event_guard_m``). A rough road reads as nothing new; pitch and roll count as
+    much as heave.
 * **FailSafe**: ``failsafe_current_a`` on every corner; **HardFault**: 0 A.
 """
 
@@ -42,7 +54,7 @@ from sim_ecu.modes import DamperMode
 N_CORNERS = 4
 HEAVE, PITCH, ROLL = 0, 1, 2
 BODY_BAND, MID_BAND, WHEEL_HOP_BAND = 0, 1, 2  # 0-3, 3-8 and 8-15 Hz
-PREVIEW_LAWS = ("floor", "schedule")
+PREVIEW_LAWS = ("floor", "schedule", "event")
 
 
 @dataclass(frozen=True)
@@ -67,6 +79,30 @@ class ControlConfig:
     #: schedule: c_sky · (1 + body_gain · body level) · (1 − harsh_soften · harsh level).
     preview_body_gain: float = 1.0
     preview_harsh_soften: float = 0.5
+    #: Skyhook's hybrid share: 0 is pure skyhook (the body's velocity), 1 pure groundhook
+    #: (the wheel's); between, ``c_sky·((1 − s)·v_body − s·v_wheel)``.
+    groundhook_share: float = 0.0
+    #: The stop guard: a damper whose travel moving toward a stop leaves less than this
+    #: margin (m) is firmed, linearly to ``current_max_a`` at the stop; 0 = off. Applies to
+    #: skyhook and preview alike.
+    stop_guard_m: float = 0.0
+    #: event: the excess (dB) of a predicted band over its running level where the event
+    #: level starts (0) and where it is full (1)...
+    event_on_db: float = 3.0
+    event_full_db: float = 12.0
+    #: ... the time constant of that running level (s) ...
+    event_baseline_s: float = 4.0
+    #: ... how long the level is held after the excess has gone (s): the rear axle meets
+    #: what the front one met a wheelbase later ...
+    event_hold_s: float = 0.3
+    #: ... the current floor at full level (A) ...
+    event_current_a: float = 1.0
+    #: ... skyhook's coefficient between events (N·s/m) ...
+    event_sky_ns_per_m: float = 5000.0
+    #: ... how much of it an event at full level takes away (0 ... 1) ...
+    event_soften: float = 0.0
+    #: ... and how much further from the stops (m) the stop guard starts at full level.
+    event_guard_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.preview_law not in PREVIEW_LAWS:
@@ -93,6 +129,18 @@ class ControlConfig:
             raise ValueError("preview_body_gain must not be negative")
         if not 0 <= self.preview_harsh_soften <= 1:
             raise ValueError("preview_harsh_soften must lie within 0 ... 1")
+        for name in ("groundhook_share", "event_soften"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must lie within 0 ... 1")
+        for name in ("stop_guard_m", "event_hold_s", "event_sky_ns_per_m", "event_guard_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must not be negative")
+        if self.event_baseline_s <= 0:
+            raise ValueError("event_baseline_s must be positive")
+        if self.event_full_db <= self.event_on_db:
+            raise ValueError("event_full_db must be above event_on_db")
+        if not self.current_min_a <= self.event_current_a <= self.current_max_a:
+            raise ValueError("event_current_a must lie within the current limits")
 
 
 def skyhook_currents(body_velocity_mps: np.ndarray, relative_velocity_mps: np.ndarray,
@@ -101,9 +149,39 @@ def skyhook_currents(body_velocity_mps: np.ndarray, relative_velocity_mps: np.nd
     """(4,) corner body velocities and (4,) suspension velocities (extension positive) ->
     (4,) currents; ``sky_ns_per_m`` overrides the configured coefficient."""
     c_sky = cfg.skyhook_ns_per_m if sky_ns_per_m is None else sky_ns_per_m
-    demand_n = -c_sky * np.asarray(body_velocity_mps, dtype=float)
-    i = damper.current_for_force_a(relative_velocity_mps, demand_n)
+    v_body = np.asarray(body_velocity_mps, dtype=float)
+    v_rel = np.asarray(relative_velocity_mps, dtype=float)
+    share = cfg.groundhook_share
+    if share:  # the wheel's velocity is the body's less the suspension's
+        v_body = (1.0 - share) * v_body - share * (v_body - v_rel)
+    i = damper.current_for_force_a(v_rel, -c_sky * v_body)
     return np.clip(i, cfg.current_min_a, cfg.current_max_a)
+
+
+@dataclass(frozen=True)
+class StopClearance:
+    """The loaded vehicle's travel to its stops from the static ride height, per corner (m,
+    positive): compression to the bump stop, extension to the rebound stop."""
+
+    bump_m: tuple[float, float, float, float]
+    rebound_m: tuple[float, float, float, float]
+
+
+def stop_guard_currents(travel_m: np.ndarray, relative_velocity_mps: np.ndarray,
+                        clearance: StopClearance, cfg: ControlConfig,
+                        guard_m: float | None = None) -> np.ndarray:
+    """(4,) travel from static (extension positive) and its rate -> (4,) the currents the
+    stop guard asks for: a damper moving toward a stop with less than ``guard_m`` (default
+    ``stop_guard_m``) left is firmed in proportion, to ``current_max_a`` at the stop."""
+    guard_m = cfg.stop_guard_m if guard_m is None else guard_m
+    if guard_m <= 0:
+        return np.full(N_CORNERS, cfg.current_min_a)
+    x = np.nan_to_num(np.asarray(travel_m, dtype=float))
+    v = np.asarray(relative_velocity_mps, dtype=float)
+    margin = np.where(v < 0, np.asarray(clearance.bump_m) + x,
+                      np.asarray(clearance.rebound_m) - x)
+    level = np.clip(1.0 - margin / guard_m, 0.0, 1.0) * (v != 0)
+    return cfg.current_min_a + level * (cfg.current_max_a - cfg.current_min_a)
 
 
 def preview_level(db: float, cfg: ControlConfig) -> float:
@@ -132,18 +210,37 @@ def preview_currents(energy_db: np.ndarray, cfg: ControlConfig) -> np.ndarray:
 
 def currents_for(mode: DamperMode, cfg: ControlConfig, damper: MRDamperParams,
                  body_velocity_mps: np.ndarray, relative_velocity_mps: np.ndarray,
-                 energy_db: np.ndarray | None) -> np.ndarray:
-    """The four coil currents of one control cycle."""
+                 energy_db: np.ndarray | None, *, event_level: float | None = None,
+                 travel_m: np.ndarray | None = None,
+                 clearance: StopClearance | None = None) -> np.ndarray:
+    """The four coil currents of one control cycle. ``event_level`` is the event law's
+    level (:class:`sim_ecu.events.EventLevel`); the stop guard needs ``travel_m`` and the
+    vehicle's ``clearance``."""
     if mode is DamperMode.HARD_FAULT:
         return np.zeros(N_CORNERS)
     if mode is DamperMode.FAILSAFE:
         return np.full(N_CORNERS, cfg.failsafe_current_a)
     if mode is DamperMode.PASSIVE:
         return np.full(N_CORNERS, cfg.passive_current_a)
+    v_body, v_rel = body_velocity_mps, relative_velocity_mps
     if mode is DamperMode.PREVIEW and energy_db is not None:
         if cfg.preview_law == "schedule":
-            return skyhook_currents(body_velocity_mps, relative_velocity_mps, cfg, damper,
-                                    scheduled_sky_ns_per_m(energy_db, cfg))
-        sky = skyhook_currents(body_velocity_mps, relative_velocity_mps, cfg, damper)
-        return np.maximum(sky, preview_currents(energy_db, cfg))  # both within the limits
-    return skyhook_currents(body_velocity_mps, relative_velocity_mps, cfg, damper)
+            out = skyhook_currents(v_body, v_rel, cfg, damper,
+                                   scheduled_sky_ns_per_m(energy_db, cfg))
+        elif cfg.preview_law == "event":
+            level = 0.0 if event_level is None else event_level
+            sky = skyhook_currents(v_body, v_rel, cfg, damper, cfg.event_sky_ns_per_m
+                                   * (1.0 - cfg.event_soften * level))
+            out = np.maximum(sky, cfg.current_min_a
+                             + level * (cfg.event_current_a - cfg.current_min_a))
+        else:
+            sky = skyhook_currents(v_body, v_rel, cfg, damper)
+            out = np.maximum(sky, preview_currents(energy_db, cfg))  # both within the limits
+    else:
+        out = skyhook_currents(v_body, v_rel, cfg, damper)
+    guard_m = cfg.stop_guard_m
+    if mode is DamperMode.PREVIEW and cfg.preview_law == "event" and event_level:
+        guard_m += event_level * cfg.event_guard_m
+    if travel_m is not None and clearance is not None and guard_m > 0:
+        out = np.maximum(out, stop_guard_currents(travel_m, v_rel, clearance, cfg, guard_m))
+    return out

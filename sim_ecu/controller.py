@@ -16,8 +16,9 @@ import numpy as np
 from hil.canbus.bus_facts import FaultBit
 from hil.node.align import ImuAligner
 from hil.sim.mr_damper import MRDamperParams
-from sim_ecu.control import N_CORNERS, ControlConfig, currents_for
+from sim_ecu.control import N_CORNERS, ControlConfig, StopClearance, currents_for
 from sim_ecu.estimator import BodyVelocityEstimator, EstimatorConfig
+from sim_ecu.events import EventLevel
 from sim_ecu.inputs import EcuInputs
 from sim_ecu.modes import DamperMode, ModeConfig, ModeManager
 
@@ -39,8 +40,11 @@ class EcuCycle:
 
 class EcuController:
     def __init__(self, control: ControlConfig, modes: ModeConfig, damper: MRDamperParams,
-                 estimator: EstimatorConfig) -> None:
+                 estimator: EstimatorConfig, clearance: StopClearance | None = None) -> None:
         self.control = control
+        self.clearance = clearance
+        self.events = EventLevel(control)
+        self.travel_m: np.ndarray | None = None
         self.damper = damper
         self.modes = ModeManager(modes)
         self.aligner = ImuAligner(MAX_IMU_FILL)
@@ -65,12 +69,19 @@ class EcuController:
             if dt_s > 0:
                 v = (new.travel_m - old.travel_m) / dt_s
                 self.relative_velocity_mps = np.where(np.isfinite(v), v, 0.0)
+        if inputs.travel:
+            self.travel_m = inputs.travel[-1].travel_m
         decision = self.modes.step(now_s, inputs.health)
         energy = None
+        level = None
         if decision.mode is DamperMode.PREVIEW and inputs.prediction is not None:
             energy = inputs.prediction.energy_db
+            if self.control.preview_law == "event":
+                level = self.events.update(now_s, energy)
         currents = currents_for(decision.mode, self.control, self.damper,
-                                self.body_velocity_mps, self.relative_velocity_mps, energy)
+                                self.body_velocity_mps, self.relative_velocity_mps, energy,
+                                event_level=level, travel_m=self.travel_m,
+                                clearance=self.clearance)
         return EcuCycle(now_s, decision.mode, decision.faults, decision.changed, currents,
                         self.body_velocity_mps.copy(), self.relative_velocity_mps.copy(),
                         energy)

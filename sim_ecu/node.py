@@ -42,6 +42,7 @@ from hil.ratekeeper import RateKeeper
 from hil.sim.params import load_vehicle
 from hil.sim.sensors import imu_offset_from_cg_m
 from sim_ecu.config import EcuConfig
+from sim_ecu.control import StopClearance
 from sim_ecu.controller import EcuController, EcuCycle
 from sim_ecu.estimator import EstimatorConfig
 from sim_ecu.frames import EcuEncoder
@@ -60,6 +61,13 @@ def estimator_config(config: EcuConfig, imu_rate_hz: float) -> EstimatorConfig:
                            sample_rate_hz=imu_rate_hz)
 
 
+def stop_clearance(config: EcuConfig) -> StopClearance:
+    """The loaded vehicle's travel to its stops (the stop guard's reference)."""
+    params = load_vehicle(config.vehicle, total_mass_kg=config.total_mass_kg)
+    return StopClearance(tuple(params.bump_stop_clearance_m),  # type: ignore[arg-type]
+                         tuple(params.rebound_clearance_m))  # type: ignore[arg-type]
+
+
 class EcuNode:
     def __init__(self, config: EcuConfig, *, open_bus: Callable[[], can.BusABC] | None = None,
                  clock: Clock | None = None, contract: BusContract | None = None,
@@ -75,7 +83,8 @@ class EcuNode:
                                     frame_timestamps=config.frame_timestamps)
         self.controller = EcuController(
             config.control, config.modes, config.damper,
-            estimator_config(config, self.contract.message(IMU_ACCEL_MESSAGE).rate_hz))
+            estimator_config(config, self.contract.message(IMU_ACCEL_MESSAGE).rate_hz),
+            stop_clearance(config))
         self.encoder = EcuEncoder(codec)
         if open_bus is None:
             filters = kernel_filters(self.contract, RECEIVED_MESSAGES) \

@@ -5,6 +5,8 @@ being seen, and the loop runs on to the end."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -115,3 +117,21 @@ def test_a_sensor_fault_is_flagged_and_the_ecu_follows(runner, faults, reason, d
         assert o.detected_after_s <= o.ecu_fallback_after_s <= o.detected_after_s + 0.0051
     else:
         assert o.ecu_fallback_after_s <= decidable_s + ECU_CYCLE_S + 0.0021
+
+
+def test_an_oracle_in_a_matrix_takes_its_skyhook_run_as_the_future_and_matches_one_alone():
+    from hil.harness.loop.compare import run_matrix
+
+    # Long enough for the oracle's future (its CWT's cone of influence at the record's ends).
+    scenario = load_scenario("track_a").with_overrides(duration_s=8.0)
+    case = LoopCase(scenario, "skyhook", MRDamperParams())
+    oracle = dataclasses.replace(case, controller="oracle")
+    alone = run_case(oracle)  # runs its own skyhook reference first
+    seen = []
+    both = run_matrix([oracle, case], on_result=lambda r: seen.append(r.case.controller))
+    assert seen == ["skyhook", "oracle"]  # the reference first, and not run twice
+    assert [r.case.controller for r in both] == ["oracle", "skyhook"]  # in case order
+    assert both[0].metrics == alone.metrics
+    np.testing.assert_array_equal(both[0].record.extras["damper_current_cmd_a"],
+                                  alone.record.extras["damper_current_cmd_a"])
+    assert both[0].preview_share > 0.2

@@ -10,10 +10,12 @@ from sim_ecu.control import (
     HEAVE,
     PITCH,
     ControlConfig,
+    StopClearance,
     currents_for,
     preview_currents,
     scheduled_sky_ns_per_m,
     skyhook_currents,
+    stop_guard_currents,
 )
 from sim_ecu.modes import DamperMode
 
@@ -100,3 +102,59 @@ def test_the_schedule_law_firms_for_body_motion_and_softens_for_harsh_input():
         ControlConfig(preview_law="groundhook")
     with pytest.raises(ValueError, match="preview_harsh_soften"):
         ControlConfig(preview_harsh_soften=1.5)
+
+
+def test_groundhook_share_follows_the_wheel_and_one_half_mixes_both():
+    v_body = np.array([0.0, 0.0, 0.2, 0.2])
+    v_rel = np.array([0.3, -0.3, 0.3, 0.1])  # wheel velocity = body - rel
+    pure_ground = ControlConfig(skyhook_ns_per_m=10000.0, groundhook_share=1.0)
+    i = skyhook_currents(v_body, v_rel, pure_ground, DAMPER)
+    # FL: wheel moving down (-0.3) while extending: a groundhook force pushes the wheel up,
+    # the body down: reachable, |F| = c·|v_wheel|.
+    force = DAMPER.force_at_n(v_rel, i)
+    assert force[0] == pytest.approx(-10000.0 * 0.3, rel=1e-3)
+    # FR: wheel moving up while compressing: the force would pull the wheel down: reachable.
+    assert force[1] == pytest.approx(10000.0 * 0.3, rel=1e-3)
+    # RR: half sky, half ground: demand c·(0.5·0.2 - 0.5·0.1) = c·0.05 against extension
+    # (firmer than 0 A gives at 0.1 m/s, so reachable).
+    half = ControlConfig(skyhook_ns_per_m=10000.0, groundhook_share=0.5)
+    f_half = DAMPER.force_at_n(v_rel, skyhook_currents(v_body, v_rel, half, DAMPER))
+    assert abs(DAMPER.force_at_n(v_rel[3], 0.0)) < 500.0
+    assert f_half[3] == pytest.approx(-500.0, rel=1e-3)
+
+
+def test_the_stop_guard_firms_a_damper_running_out_of_travel_and_only_that_one():
+    clearance = StopClearance(bump_m=(0.08,) * 4, rebound_m=(0.10,) * 4)
+    cfg = ControlConfig(stop_guard_m=0.04)
+    travel = np.array([-0.06, -0.06, 0.09, 0.0])  # FL, FR 2 cm from the bump stop
+    v_rel = np.array([-0.5, 0.5, 0.2, -0.2])  # FL toward it, FR away; RL 1 cm from rebound
+    i = stop_guard_currents(travel, v_rel, clearance, cfg)
+    np.testing.assert_allclose(i, [1.0, 0.0, 1.5, 0.0])  # half, none, three quarters, none
+    off = stop_guard_currents(travel, v_rel, clearance, ControlConfig())
+    np.testing.assert_array_equal(off, 0.0)
+    # In a cycle: skyhook's current, raised where the guard asks for more.
+    got = currents_for(DamperMode.SKYHOOK, cfg, DAMPER, STILL, v_rel, None, travel_m=travel,
+                       clearance=clearance)
+    np.testing.assert_allclose(got, [1.0, 0.0, 1.5, 0.0])
+    assert np.all(currents_for(DamperMode.FAILSAFE, cfg, DAMPER, STILL, v_rel, None,
+                               travel_m=travel, clearance=clearance) == 1.0)
+
+
+def test_event_law_floors_every_corner_by_the_level_over_skyhook():
+    cfg = ControlConfig(preview_law="event", event_current_a=1.2, event_sky_ns_per_m=0.0)
+    v = np.array([0.3, -0.2, 0.1, 0.0])
+    quiet = currents_for(DamperMode.PREVIEW, cfg, DAMPER, v, v, QUIET, event_level=0.0)
+    np.testing.assert_allclose(quiet, 0.0)  # no sky gain, no event: the softest
+    half = currents_for(DamperMode.PREVIEW, cfg, DAMPER, v, v, QUIET, event_level=0.5)
+    np.testing.assert_allclose(half, 0.6)
+    # A fallback to skyhook ignores the level.
+    sky = currents_for(DamperMode.SKYHOOK, cfg, DAMPER, v, v, QUIET, event_level=1.0)
+    np.testing.assert_allclose(sky, skyhook_currents(v, v, cfg, DAMPER))
+
+
+@pytest.mark.parametrize("key, value", [("groundhook_share", 1.5), ("stop_guard_m", -0.01),
+                                        ("event_baseline_s", 0.0), ("event_full_db", 3.0),
+                                        ("event_current_a", 3.0), ("event_hold_s", -1.0)])
+def test_bad_event_and_guard_parameters_are_refused(key, value):
+    with pytest.raises(ValueError, match=key):
+        ControlConfig(**{key: value})

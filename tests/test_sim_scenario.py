@@ -39,8 +39,8 @@ def _error(path) -> str:
     return str(info.value)
 
 
-def test_builtin_scenarios_are_the_two_tracks():
-    assert builtin_scenarios() == ["track_a", "track_b"]
+def test_builtin_scenarios_are_the_two_tracks_and_the_development_roads():
+    assert builtin_scenarios() == ["dev_proving", "dev_rough", "track_a", "track_b"]
     for name in builtin_scenarios():
         assert scenario_path(name).is_file()
 

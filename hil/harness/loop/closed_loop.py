@@ -124,7 +124,13 @@ class OracleNode:
 
         target = future_band_energy(reference.modes(), reference.sample_rate_hz)
         self.energy_db = target.db()
-        self.valid = target.valid & np.all(np.isfinite(self.energy_db), axis=(1, 2))
+        # Every full horizon inside the record counts: the training target also asks that
+        # the CWT's cone of influence at the record's ends be clear, which would leave the
+        # first ~2.5 s of track without an oracle. There the lowest band sees the record's
+        # start (a small error), a price worth paying for a future from the track's start.
+        n = len(self.energy_db)
+        inside = np.arange(n) + target.window_start + target.window_samples <= n
+        self.valid = inside & np.all(np.isfinite(self.energy_db), axis=(1, 2))
         self.rate_hz = reference.sample_rate_hz
         self.clock = clock
         self.encoder = OutputEncoder(Codec(contract), 0, 500.0)
@@ -213,9 +219,11 @@ def total_mass(scenario: Scenario) -> str:
 def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
              daemon_config: DaemonConfig | None = None, runner: ModelRunner | None = None,
              contract: BusContract | None = None,
-             progress: Callable[[float], None] | None = None) -> LoopResult:
+             progress: Callable[[float], None] | None = None,
+             reference: DriveRecord | None = None) -> LoopResult:
     """One closed-loop run in lockstep. The daemon runs only for ``preview`` (the other
-    controllers do not read it); ``runner`` is required then."""
+    controllers do not read it); ``runner`` is required then. ``oracle`` takes its future
+    from ``reference`` (the skyhook run of the same case) or runs that first."""
     from service.daemon import Daemon
 
     if case.controller not in CONTROLLERS:
@@ -251,8 +259,9 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     nodes: list[Any] = [plant]
     daemon = None
     if case.controller == "oracle":
-        reference = run_case(dataclasses.replace(case, controller="skyhook", faults=()),
-                             ecu_config=ecu_config, contract=contract).record
+        if reference is None:
+            reference = run_case(dataclasses.replace(case, controller="skyhook", faults=()),
+                                 ecu_config=ecu_config, contract=contract).record
         nodes.append(OracleNode(reference, open_bus=bus, clock=clock, contract=contract,
                                 start_s=plant_start))
     if case.controller == "preview":

@@ -66,27 +66,51 @@ class Matrix:
 def run_matrix(cases: Sequence[LoopCase], *, jobs: int = 1,
                on_result: Callable[[LoopResult], None] | None = None,
                **run_kwargs: Any) -> list[LoopResult]:
-    """Run every case (in ``jobs`` processes when more than one); results in case order."""
-    if jobs <= 1:
-        results = []
-        runner = _runner() if any(c.controller == "preview" for c in cases) else None
-        for case in cases:
-            result = run_case(case, runner=runner, **run_kwargs)
-            results.append(result)
-            if on_result is not None:
-                on_result(result)
-        return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    """Run every case (in ``jobs`` processes when more than one); results in case order.
 
+    An ``oracle`` case whose skyhook case (same scenario and dampers) is in the matrix runs
+    after it and takes that run as its future, instead of running it again."""
+    order = sorted(range(len(cases)), key=lambda i: cases[i].controller == "oracle")
+    sky = {_reference_key(c): i for i, c in enumerate(cases)
+           if c.controller == "skyhook" and not c.faults}
     out: dict[int, LoopResult] = {}
+
+    def reference(i: int) -> Any:
+        j = sky.get(_reference_key(cases[i]))
+        return out[j].record if cases[i].controller == "oracle" and j is not None else None
+
+    def finished(i: int, result: LoopResult) -> None:
+        out[i] = result
+        if on_result is not None:
+            on_result(result)
+
+    if jobs <= 1:
+        runner = _runner() if any(c.controller == "preview" for c in cases) else None
+        for i in order:
+            finished(i, run_case(cases[i], runner=runner, reference=reference(i),
+                                 **run_kwargs))
+        return [out[i] for i in range(len(cases))]
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
     with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
-        futures = {pool.submit(_worker_run, case, run_kwargs): i for i, case in enumerate(cases)}
-        for future in as_completed(futures):
-            result = future.result()
-            out[futures[future]] = result
-            if on_result is not None:
-                on_result(result)
+        waiting = list(order)
+        running: dict[Any, int] = {}
+        while waiting or running:
+            # An oracle waits for its skyhook run; everything else goes when a worker can.
+            for i in list(waiting):
+                j = sky.get(_reference_key(cases[i]))
+                if cases[i].controller == "oracle" and j is not None and j not in out:
+                    continue
+                waiting.remove(i)
+                running[pool.submit(_worker_run, cases[i], run_kwargs, reference(i))] = i
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                finished(running.pop(future), future.result())
     return [out[i] for i in range(len(cases))]
+
+
+def _reference_key(case: LoopCase) -> tuple[Any, ...]:
+    return case.scenario, case.damper
 
 
 _WORKER_RUNNER = None
@@ -105,8 +129,8 @@ def _worker_init() -> None:
     _WORKER_RUNNER = _runner()
 
 
-def _worker_run(case: LoopCase, kwargs: dict[str, Any]) -> LoopResult:
-    result = run_case(case, runner=_WORKER_RUNNER, **kwargs)
+def _worker_run(case: LoopCase, kwargs: dict[str, Any], reference: Any = None) -> LoopResult:
+    result = run_case(case, runner=_WORKER_RUNNER, reference=reference, **kwargs)
     result.history = []  # not needed across the process boundary, and large
     return result
 
