@@ -64,13 +64,13 @@ class ControlConfig:
     #: Passive: about the van's own passive dampers at 0.3 m/s (docs/ecu.md).
     passive_current_a: float = 0.25
     failsafe_current_a: float = 1.0
-    #: Skyhook: the sky damper's coefficient (the best of 2.5, 5, 10 and 20 kN·s/m on the
-    #: development runs of docs/ecu.md; about a quarter of the loaded van's critical body
-    #: damping per corner).
-    skyhook_ns_per_m: float = 5000.0
+    #: Skyhook: the sky damper's coefficient. This and every default below marked "(sweep)"
+    #: is the development-road sweep's choice (scripts/ecu_sweep.py, configs/ecu-sweep.json,
+    #: docs/ecu.md); none is read from a test track.
+    skyhook_ns_per_m: float = 10000.0
     #: Preview: "floor" (a feed-forward current floor) or "schedule" (skyhook's coefficient
     #: scheduled on the predicted spectrum); see the module docstring.
-    preview_law: str = "floor"
+    preview_law: str = "event"
     #: Predicted energy (dB) where the preview's level starts (0) and where it is full (1).
     preview_on_db: float = -10.0
     preview_full_db: float = 10.0
@@ -81,28 +81,28 @@ class ControlConfig:
     preview_harsh_soften: float = 0.5
     #: Skyhook's hybrid share: 0 is pure skyhook (the body's velocity), 1 pure groundhook
     #: (the wheel's); between, ``c_sky·((1 − s)·v_body − s·v_wheel)``.
-    groundhook_share: float = 0.0
+    groundhook_share: float = 0.3  # (sweep)
     #: The stop guard: a damper whose travel moving toward a stop leaves less than this
     #: margin (m) is firmed, linearly to ``current_max_a`` at the stop; 0 = off. Applies to
     #: skyhook and preview alike.
-    stop_guard_m: float = 0.0
+    stop_guard_m: float = 0.05  # (sweep)
     #: event: the excess (dB) of a predicted band over its running level where the event
     #: level starts (0) and where it is full (1)...
-    event_on_db: float = 3.0
-    event_full_db: float = 12.0
+    event_on_db: float = 3.0  # (sweep)
+    event_full_db: float = 15.0  # (sweep)
     #: ... the time constant of that running level (s) ...
     event_baseline_s: float = 4.0
     #: ... how long the level is held after the excess has gone (s): the rear axle meets
     #: what the front one met a wheelbase later ...
     event_hold_s: float = 0.3
     #: ... the current floor at full level (A) ...
-    event_current_a: float = 1.0
+    event_current_a: float = 0.0  # (sweep: 0.5 A made the ride worse)
     #: ... skyhook's coefficient between events (N·s/m) ...
-    event_sky_ns_per_m: float = 5000.0
+    event_sky_ns_per_m: float = 10000.0  # (sweep: the chosen skyhook's)
     #: ... how much of it an event at full level takes away (0 ... 1) ...
     event_soften: float = 0.0
     #: ... and how much further from the stops (m) the stop guard starts at full level.
-    event_guard_m: float = 0.0
+    event_guard_m: float = 0.04  # (sweep)
 
     def __post_init__(self) -> None:
         if self.preview_law not in PREVIEW_LAWS:

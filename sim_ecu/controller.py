@@ -2,9 +2,10 @@
 
 Per cycle: the IMU frames that arrived are placed on the IMU's sample grid by their alive
 counter (the daemon's :class:`~hil.node.align.ImuAligner`) and integrated to corner body
-velocities; the two newest SuspensionTravel frames give the dampers' relative velocity; the
-mode logic decides from the inputs' health what may run; the control law turns all that into
-four coil currents.
+velocities; the two newest SuspensionTravel frames give the dampers' relative velocity (the
+newest also the travel the stop guard needs); the mode logic decides from the inputs' health
+what may run; in preview the event law's level follows the predictions
+(:mod:`sim_ecu.events`); the control law turns all that into four coil currents.
 """
 
 from __future__ import annotations

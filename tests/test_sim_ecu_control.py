@@ -21,7 +21,8 @@ from sim_ecu.modes import DamperMode
 
 # The laws under test with round parameters (not the shipped defaults, which the development
 # runs of docs/ecu.md chose).
-CFG = ControlConfig(skyhook_ns_per_m=10000.0, preview_current_a=2.0)
+CFG = ControlConfig(skyhook_ns_per_m=10000.0, preview_current_a=2.0, preview_law="floor",
+                    groundhook_share=0.0, stop_guard_m=0.0)
 DAMPER = MRDamperParams()
 QUIET = np.full((3, 4), -60.0)
 STILL = np.zeros(4)
@@ -125,12 +126,12 @@ def test_groundhook_share_follows_the_wheel_and_one_half_mixes_both():
 
 def test_the_stop_guard_firms_a_damper_running_out_of_travel_and_only_that_one():
     clearance = StopClearance(bump_m=(0.08,) * 4, rebound_m=(0.10,) * 4)
-    cfg = ControlConfig(stop_guard_m=0.04)
+    cfg = ControlConfig(stop_guard_m=0.04, groundhook_share=0.0)
     travel = np.array([-0.06, -0.06, 0.09, 0.0])  # FL, FR 2 cm from the bump stop
     v_rel = np.array([-0.5, 0.5, 0.2, -0.2])  # FL toward it, FR away; RL 1 cm from rebound
     i = stop_guard_currents(travel, v_rel, clearance, cfg)
     np.testing.assert_allclose(i, [1.0, 0.0, 1.5, 0.0])  # half, none, three quarters, none
-    off = stop_guard_currents(travel, v_rel, clearance, ControlConfig())
+    off = stop_guard_currents(travel, v_rel, clearance, ControlConfig(stop_guard_m=0.0))
     np.testing.assert_array_equal(off, 0.0)
     # In a cycle: skyhook's current, raised where the guard asks for more.
     got = currents_for(DamperMode.SKYHOOK, cfg, DAMPER, STILL, v_rel, None, travel_m=travel,

@@ -25,9 +25,12 @@ LOUD = np.array([[0.0, -30.0, -40.0, -50.0], [-40.0] * 4, [-40.0] * 4])
 def run_node(frames, t_end_s: float, **config):
     clock = ManualClock(0.0)
     bus = ReplayBus(frames, clock)
-    # A 2 A preview floor at full level, so LOUD asks for 1.0 A.
+    # Pure skyhook and the floor law, whose 1.0 A for LOUD (a 2 A floor at full level)
+    # marks preview on the bus; the shipped event law and stop guard have their own tests.
     cfg = EcuConfig(interface="virtual", status_every_s=0.0).with_overrides(
-        {"duration_s": t_end_s, "control.preview_current_a": 2.0, **config})
+        {"duration_s": t_end_s, "control.preview_current_a": 2.0,
+         "control.preview_law": "floor", "control.skyhook_ns_per_m": 5000.0,
+         "control.groundhook_share": 0.0, "control.stop_guard_m": 0.0, **config})
     node = EcuNode(cfg, open_bus=lambda: bus, clock=clock, contract=CODEC.contract,
                    wall=clock.now, keep_history=True)
     node.run()
@@ -137,3 +140,19 @@ def test_a_spoofed_prediction_with_a_stale_counter_is_rejected_and_counted():
     change = next(t for t, d in status if t > 1.0 and d["DamperMode"] == 1)
     assert change - spoof.timestamp <= 0.005 + 1e-9
     assert dict(status)[change]["FaultPredE2E"] == 1
+
+
+def test_the_stop_guard_reads_the_travel_frames_and_the_loaded_vans_clearances():
+    # The traffic's travel swings +-TRAVEL_MM; a guard wider than the clearance left at the
+    # swing's ends firms the dampers there, in whichever direction they move.
+    node, _, _ = run_node(traffic(2.0, motion=True), 2.0, mode="skyhook",
+                          **{"control.stop_guard_m": 0.2, "control.skyhook_ns_per_m": 0.0})
+    clearance = node.controller.clearance
+    assert clearance is not None and 0.05 < clearance.bump_m[0] < 0.12
+    hist = node.history[200:]
+    i = np.array([h.currents_a for h in hist])
+    assert node.controller.travel_m is not None and node.controller.travel_m.shape == (4,)
+    assert i.max() > 0.3  # the guard alone (no sky gain) commands current
+    plain, _, _ = run_node(traffic(2.0, motion=True), 2.0, mode="skyhook",
+                           **{"control.skyhook_ns_per_m": 0.0})
+    assert max(h.currents_a.max() for h in plain.history[200:]) < 1e-3

@@ -55,7 +55,9 @@ SKYHOOK, PREVIEW, FAILSAFE = 1, 2, 3  # DamperStatus.DamperMode
 #: As in tests/test_sim_ecu_node.py: heave 0-3 Hz at 0 dB, the feed-forward's half-way point:
 #: with the floor law at 2 A full level, 1.0 A on every corner.
 LOUD = np.array([[0.0, -30.0, -40.0, -50.0], [-40.0] * 4, [-40.0] * 4])
-PREVIEW_CONTROL = {"preview_law": '"floor"', "preview_current_a": "2.0"}
+PREVIEW_CONTROL = {"preview_law": '"floor"', "preview_current_a": "2.0",
+                   "skyhook_ns_per_m": "5000.0", "groundhook_share": "0.0",
+                   "stop_guard_m": "0.0"}  # pure skyhook, as there
 
 START_TIMEOUT_S = 400.0  # interpreter, numpy, cantools (and onnxruntime) imports under TCG
 STEP_TIMEOUT_S = 180.0
