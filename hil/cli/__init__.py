@@ -16,6 +16,9 @@ from collections.abc import Sequence
 from hil import __version__
 from hil.errors import HilError
 
+#: Packages the runtime install leaves out, and the extra that brings each (pyproject.toml).
+OPTIONAL_PACKAGES = {"torch": "train", "matplotlib": "train", "asammdf": "mf4"}
+
 # Subcommands in the order ``hil --help`` lists them; later issues add theirs here.
 SUBCOMMANDS = ("run", "ecu", "loop", "replay", "record", "convert", "bench", "demo", "dbc",
                "sim", "dataset", "pvs", "train", "export", "eval")
@@ -57,6 +60,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except ModuleNotFoundError as exc:
+        extra = OPTIONAL_PACKAGES.get((exc.name or "").partition(".")[0])
+        if extra is None or args.debug:
+            raise
+        print(f"hil {args.command}: error: this needs {exc.name}, which the runtime install "
+              f"leaves out (pip install 'pigcnn-hil[{extra}]')", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130
