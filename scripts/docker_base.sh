@@ -1,0 +1,76 @@
+#!/usr/bin/env bash
+# What docker/Dockerfile needs where no image registry (and no PyPI from inside a container)
+# can be reached: a Debian bookworm base image made with debootstrap from Debian's package
+# archive, with Python 3.11 and can-utils in it, and the runtime's wheels made on the host.
+#   scripts/docker_base.sh [--base-only | --wheels-only] [--force]
+#   then: docker build --network host --build-arg BASE=pigcnn-hil-base:bookworm \
+#           -f docker/Dockerfile -t pigcnn-hil .
+#   HIL_DOCKER_BASE      the base image's name (default pigcnn-hil-base:bookworm)
+#   HIL_DEBIAN_MIRROR    Debian's archive (default http://deb.debian.org/debian)
+#   HIL_VENV             the host's Python 3.11 environment pip runs from (default .venv)
+# An existing base image is kept unless --force; the wheelhouse (docker/wheels) is made anew.
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="${HIL_VENV:-$ROOT/.venv}"
+BASE="${HIL_DOCKER_BASE:-pigcnn-hil-base:bookworm}"
+MIRROR="${HIL_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
+WHEELS="$ROOT/docker/wheels"
+DO_BASE=1
+DO_WHEELS=1
+FORCE=0
+for arg in "$@"; do
+  case "$arg" in
+    --base-only) DO_WHEELS=0 ;;
+    --wheels-only) DO_BASE=0 ;;
+    --force) FORCE=1 ;;
+    *) echo "docker_base.sh: unknown option $arg (use --base-only, --wheels-only, --force)" >&2; exit 2 ;;
+  esac
+done
+say() { echo "docker_base: $*" >&2; }
+fail() { say "$*"; exit 1; }
+now() { date +%s.%N; }
+since() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f", b - a }'; }
+
+if [[ $DO_WHEELS -eq 1 ]]; then
+  t=$(now)
+  PY="$VENV/bin/python"
+  [[ -x "$PY" ]] || fail "no Python environment at $VENV (scripts/setup.sh makes it)"
+  # The wheels are for the image's Python: bookworm's python3 is 3.11, and so must this be.
+  "$PY" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' ||
+    fail "$PY is not Python 3.11, the base image's: its wheels would not install there"
+  find "$WHEELS" -maxdepth 1 -name '*.whl' -delete
+  # The package and its runtime dependencies (no extras), and setuptools for building the
+  # package inside the image without an index.
+  "$PY" -m pip wheel -q --disable-pip-version-check --wheel-dir "$WHEELS" "$ROOT" \
+    'setuptools>=68' 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2) ||
+    fail "pip wheel failed"
+  say "wheelhouse: $(find "$WHEELS" -name '*.whl' | wc -l) wheels, $(du -sm "$WHEELS" | cut -f1) MB in $(since "$t") s"
+fi
+
+if [[ $DO_BASE -eq 1 ]]; then
+  command -v docker >/dev/null || fail "no docker command"
+  if [[ $FORCE -eq 0 ]] && docker image inspect "$BASE" >/dev/null 2>&1; then
+    say "base image $BASE is there (--force makes it anew)"
+    exit 0
+  fi
+  command -v debootstrap >/dev/null || fail "no debootstrap (apt-get install debootstrap)"
+  [[ $(id -u) -eq 0 ]] || fail "debootstrap needs root"
+  t=$(now)
+  ROOTFS="$(mktemp -d -t hil-rootfs.XXXXXX)"
+  trap 'rm -rf "$ROOTFS"' EXIT
+  LOG="$ROOTFS.log"
+  say "debootstrap bookworm from $MIRROR"
+  # python3-venv: the image's build makes a virtual environment (pip from ensurepip).
+  debootstrap --variant=minbase --include=python3,python3-venv,can-utils,iproute2 \
+    bookworm "$ROOTFS" "$MIRROR" >"$LOG" 2>&1 || { tail -n 20 "$LOG" >&2; fail "debootstrap failed ($LOG)"; }
+  rm -f "$LOG"
+  # What an image does not need: package lists and caches (apt-get update fetches them
+  # again), documentation, manual pages and translations.
+  rm -rf "$ROOTFS"/var/cache/apt/* "$ROOTFS"/var/lib/apt/lists/* "$ROOTFS"/var/log/* \
+    "$ROOTFS"/usr/share/doc/* "$ROOTFS"/usr/share/man/* "$ROOTFS"/usr/share/info/* \
+    "$ROOTFS"/usr/share/locale/*
+  tar -C "$ROOTFS" -c . | docker import --change 'CMD ["/bin/bash"]' - "$BASE" >/dev/null ||
+    fail "docker import failed"
+  say "base image $BASE: $(docker image inspect -f '{{.Size}}' "$BASE" | awk '{ printf "%.0f", $1 / 1e6 }') MB in $(since "$t") s"
+fi
