@@ -1,6 +1,6 @@
-"""docker/: Docker cannot run on our machines, so the image and the compose file are checked
-statically: the Dockerfile passes hadolint, what it copies exists, and every command the
-compose file runs is one ``hil`` accepts."""
+"""docker/, read: the Dockerfile passes hadolint, what it copies exists, it installs no torch,
+and every command the compose file runs (with its defaults) is one ``hil`` accepts.
+tests/test_docker_run.py builds the image and runs its containers."""
 
 from __future__ import annotations
 
@@ -43,14 +43,25 @@ def test_hadolint_does_flag_a_bad_dockerfile(tmp_path):
 
 def test_the_image_copies_what_exists_runs_as_a_user_and_checks_health():
     text = DOCKERFILE.read_text()
-    for src in re.findall(r"^COPY (.+) \S+$", text, flags=re.M):
+    ignored = (ROOT / ".dockerignore").read_text().splitlines()
+    for src in re.findall(r"^COPY (?!--from)(.+) \S+$", text, flags=re.M):
         for name in src.split():
             assert (ROOT / name).exists(), f"COPY {name}: not in the repository"
+            # the build context is an allow-list: what is copied must be let in
+            assert any(line.lstrip("!").rstrip("/") == name.rstrip("/") or
+                       name.startswith(line.lstrip("!").rstrip("/") + "/")
+                       for line in ignored if line.startswith("!")), f"{name}: .dockerignore"
     assert re.search(r"^USER 10001$", text, flags=re.M)  # numeric, not root
-    assert "HEALTHCHECK" in text and "127.0.0.1:8080/health" in text
-    pinned = re.search(r'"torch==([\d.]+)"', (ROOT / "pyproject.toml").read_text())
-    assert pinned and f"torch=={pinned.group(1)}" in text  # the CPU build of the same torch
-    assert re.search(r"^FROM python:3\.11-slim", text, flags=re.M)
+    assert "HEALTHCHECK" in text and "127.0.0.1:%s/health" in text and "HIL_API_PORT" in text
+    assert re.search(r"^ARG BASE=python:3\.11-slim-bookworm$", text, flags=re.M)
+    assert text.count("FROM ${BASE}") == 2  # the build stage and the runtime stage
+    assert not re.search(r"^[^#]*(torch|\[train|\[mf4)", text, flags=re.M)  # no extras
+    assert re.search(r"pip install .*/src$", text, flags=re.M)
+
+
+def _with_defaults(argv: list[str]) -> list[str]:
+    """A compose command with each ``${VAR:-default}`` as its default."""
+    return [re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", a) for a in argv]
 
 
 def test_the_compose_file_runs_commands_hil_accepts_on_the_host_network():
@@ -62,12 +73,14 @@ def test_the_compose_file_runs_commands_hil_accepts_on_the_host_network():
         assert svc["network_mode"] == "host", name  # SocketCAN is in the host's namespace
         assert svc["build"]["dockerfile"] == "docker/Dockerfile"
         assert (COMPOSE.parent / svc["build"]["context"] / "docker" / "Dockerfile").exists()
-        args = parser.parse_args(svc["command"])  # a stale flag exits here
-        assert args.command == svc["command"][0]
-        assert "vcan0" in svc["command"], name
+        command = _with_defaults(svc["command"])
+        args = parser.parse_args(command)  # a stale flag exits here
+        assert args.command == command[0]
+        assert "vcan0" in command and "socketcan" in command, name
     daemon = services["daemon"]
     port = daemon["command"][daemon["command"].index("--api-port") + 1]
-    assert port == "8080"  # the image's HEALTHCHECK asks this port
+    # the image's HEALTHCHECK asks HIL_API_PORT: the same as the daemon's port
+    assert port == daemon["environment"]["HIL_API_PORT"] == "${HIL_API_PORT:-8080}"
     assert "healthcheck" not in daemon  # the image's own
     for name in ("ecu", "replay"):
         assert services[name]["healthcheck"] == {"disable": True}  # no API there
