@@ -56,7 +56,7 @@ def test_the_image_copies_what_exists_runs_as_a_user_and_checks_health():
     assert re.search(r"^ARG BASE=python:3\.11-slim-bookworm$", text, flags=re.M)
     assert text.count("FROM ${BASE}") == 2  # the build stage and the runtime stage
     assert not re.search(r"^[^#]*(torch|\[train|\[mf4)", text, flags=re.M)  # no extras
-    assert re.search(r"pip install .*/src$", text, flags=re.M)
+    assert "--find-links /wheels /src;" in text  # the package alone: no [extras]
 
 
 def _with_defaults(argv: list[str]) -> list[str]:
