@@ -2,7 +2,7 @@
 # (hil run), the damper ECU (hil ecu), hil replay, hil record and hil dbc.
 #   docker build --network host -f docker/Dockerfile -t pigcnn-hil .
 #   where no image registry or no PyPI is reachable: scripts/docker_base.sh first (a Debian
-#   base made with debootstrap, and a wheelhouse in docker/wheels), then
+#   base made from Debian's archive, and a wheelhouse in docker/wheels), then
 #   docker build --network host --build-arg BASE=pigcnn-hil-base:bookworm -f docker/Dockerfile -t pigcnn-hil .
 #   one node:      docker run --rm --network host pigcnn-hil run --iface vcan0
 #   the whole loop on the host's vcan0:  docker compose -f docker/compose.yaml up

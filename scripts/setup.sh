@@ -2,8 +2,10 @@
 # Idempotent set-up on a Debian/Ubuntu machine with Python 3.11: the virtual environment in
 # .venv with the package and its dev tools, and with --vm the packages the vcan VM harness
 # needs (QEMU, a stock kernel with the vcan module, can-utils, virtme-ng), and with --browser
-# Debian's Chromium for the dashboard's browser test (driven by Playwright, from the dev extra).
-#   scripts/setup.sh [--vm] [--host-can] [--browser]
+# Debian's Chromium for the dashboard's browser test (driven by Playwright, from the dev extra),
+# and with --docker the Docker daemon, docker-compose and mmdebstrap of the container stage
+# (scripts/docker_stage.sh).
+#   scripts/setup.sh [--vm] [--host-can] [--browser] [--docker]
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -11,12 +13,14 @@ VENV="${HIL_VENV:-$ROOT/.venv}"
 WITH_VM=0
 HOST_CAN=0
 BROWSER=0
+DOCKER=0
 for arg in "$@"; do
   case "$arg" in
     --vm) WITH_VM=1 ;;
     --host-can) HOST_CAN=1 ;;
     --browser) BROWSER=1 ;;
-    *) echo "setup.sh: unknown option $arg (use --vm, --host-can, --browser)" >&2; exit 2 ;;
+    --docker) DOCKER=1 ;;
+    *) echo "setup.sh: unknown option $arg (use --vm, --host-can, --browser, --docker)" >&2; exit 2 ;;
   esac
 done
 LOG="$(mktemp -t hil-setup.XXXXXX.log)"
@@ -98,5 +102,11 @@ fi
 if [[ $BROWSER -eq 1 ]]; then
   # Playwright's own browser download cannot work offline: it drives this one instead.
   apt_install chromium
+fi
+if [[ $DOCKER -eq 1 ]]; then
+  # Debian's Docker engine (dockerd, containerd, runc, docker-init) and the docker CLI;
+  # compose v1 (no compose plugin is packaged for bookworm); mmdebstrap for the base image
+  # where no image registry is reachable. Installing starts no daemon: the stage does.
+  apt_install docker.io docker-compose mmdebstrap
 fi
 say "ready: $VENV"

@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
 # The whole test suite from a fresh clone: set-up, lint, the host tests, and the vcan suite on
 # a real SocketCAN, directly where this kernel has CAN, otherwise inside a VM
-# (scripts/vcan_vm.py). Prints the time split and a closing line with the totals.
+# (scripts/vcan_vm.py), then the container stage (scripts/docker_stage.sh: a Docker daemon
+# of its own, the image built, its containers run). Prints the time split and a closing line
+# with the totals.
 #   HIL_VCAN=auto|host|vm|off   where to run the vcan suite (default auto; off is refused in CI)
+#   HIL_DOCKER=auto|on|off      the container stage (default auto: on where apt-get can install
+#                               Docker or dockerd is there; off is refused in CI)
 #   HIL_TEST_WORKERS=N          pytest-xdist workers for the host tests (default 2; 1: serial)
 #   extra arguments go to the host pytest run, e.g. scripts/test.sh -k codec
 set -uo pipefail
@@ -33,6 +37,18 @@ case "$MODE" in
   *) echo "test.sh: HIL_VCAN must be auto, host, vm or off (got $MODE)" >&2; exit 2 ;;
 esac
 
+DOCKER="${HIL_DOCKER:-auto}"
+if [[ "$DOCKER" == auto ]]; then
+  if command -v dockerd >/dev/null || command -v apt-get >/dev/null; then DOCKER=on; else
+    DOCKER=off; echo "test.sh: no dockerd and no apt-get to install it: the container stage is skipped" >&2
+  fi
+fi
+case "$DOCKER" in
+  on) SETUP_ARGS+=(--docker) ;;
+  off) if [[ "${CI:-}" == true ]]; then echo "test.sh: the container stage cannot be skipped in CI (HIL_DOCKER=off or no Docker)" >&2; exit 2; fi ;;
+  *) echo "test.sh: HIL_DOCKER must be auto, on or off (got $DOCKER)" >&2; exit 2 ;;
+esac
+
 t=$(now)
 "$ROOT/scripts/setup.sh" "${SETUP_ARGS[@]}" || exit 1
 T_SETUP=$(since "$t")
@@ -49,7 +65,7 @@ THREADS=()
 # A worker per core, and one compute thread per worker: torch's and OpenMP's default of a
 # thread per core (spinning while they wait) starved the other worker's real-time tests.
 [[ "$WORKERS" -gt 1 ]] && XDIST=(-n "$WORKERS" --dist loadfile) && THREADS=(OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
-env "${THREADS[@]}" HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan" "${XDIST[@]}" \
+env "${THREADS[@]}" HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan and not docker" "${XDIST[@]}" \
   --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
 T_HOST=$(since "$t")
 
@@ -77,14 +93,25 @@ elif [[ "$MODE" == vm ]]; then
     VCAN_WHERE="VM ($("$VENV/bin/python" -c 'import json,sys; print(json.load(open(sys.argv[1]))["kernel"])' "$OUT/vm/vcan-timing.json"))"
   fi
 fi
+# After the host tests, not beside them (its containers run real-time nodes, and so do the
+# host tests); after the VM stage too, whose emulation takes both cores.
+T_DOCKER=0
+rm -f "$OUT/docker-junit.xml" "$OUT/docker-timing.json"
+if [[ "$DOCKER" == on ]]; then
+  echo "== container stage: dockerd, the image built, its containers run"
+  t=$(now)
+  "$ROOT/scripts/docker_stage.sh" --out "$OUT" || STATUS=1
+  T_DOCKER=$(since "$t")
+fi
 T_TESTS=$(since "$T_START")
 
-"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" "$T_TESTS" <<'PY'
+"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" "$T_TESTS" "$DOCKER" "$T_DOCKER" <<'PY'
+import json
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-out, mode, where, t_setup, t_host, t_boot, t_vcan, status, t_tests = sys.argv[1:]
+out, mode, where, t_setup, t_host, t_boot, t_vcan, status, t_tests, docker, t_docker = sys.argv[1:]
 
 def counts(path):
     if not path.exists():
@@ -109,9 +136,15 @@ def failed_cases(path):
 
 host = counts(Path(out) / "host-junit.xml") or dict(tests=0, passed=0, failures=0, errors=1, skipped=0)
 vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
+dock = counts(Path(out) / "docker-junit.xml") if docker == "on" else None
+timing_path = Path(out) / "docker-timing.json"
+timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+split = (f" (daemon {timing.get('daemon_start_s', 0)} s, base + wheelhouse "
+         f"{timing.get('base_and_wheels_s', 0)} s, build {timing.get('build_s', 0)} s, "
+         f"tests {timing.get('tests_s', 0)} s)") if timing else ""
 print()
-print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s "
-      f"({t_tests} s from the first test to the last)")
+print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s, "
+      f"containers {t_docker} s{split} ({t_tests} s from the first test to the last)")
 print(f"host tests: {host['passed']} passed, {host['failures'] + host['errors']} failed, {host['skipped']} skipped")
 if mode == "off":
     print("vcan tests: not run (HIL_VCAN=off)")
@@ -120,15 +153,25 @@ elif vcan is None:
 else:
     print(f"vcan tests ({where}): {vcan['tests']} ran, {vcan['passed']} passed, "
           f"{vcan['failures'] + vcan['errors']} failed, {vcan['skipped']} skipped")
-for name in ("host-junit.xml", "vcan-junit.xml"):
+if docker != "on":
+    print("container tests: not run (HIL_DOCKER=off)")
+elif dock is None:
+    print("container tests: no report (the stage failed before its tests)")
+else:
+    size = f", image {timing['image_mb']} MB" if timing.get("image_mb") else ""
+    print(f"container tests: {dock['tests']} ran, {dock['passed']} passed, "
+          f"{dock['failures'] + dock['errors']} failed, {dock['skipped']} skipped{size}")
+for name in ("host-junit.xml", "vcan-junit.xml", "docker-junit.xml"):
     for line in failed_cases(Path(out) / name):
         print(line)
-all_ = [c for c in (host, vcan) if c]
+all_ = [c for c in (host, vcan, dock) if c]
 passed = sum(c["passed"] for c in all_)
 failed = sum(c["failures"] + c["errors"] for c in all_)
 skipped = sum(c["skipped"] for c in all_)
 if mode != "off" and (vcan is None or vcan["tests"] == 0):
     failed += 1
+if docker == "on" and (dock is None or dock["tests"] == 0 or dock["skipped"]):
+    failed += 1  # a container stage that ran no test, or skipped one, has failed
 print(f"total: {passed} passed, {failed} failed, {skipped} skipped")
 sys.exit(1 if failed or status != "0" else 0)
 PY
