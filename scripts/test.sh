@@ -85,6 +85,15 @@ if [[ "$MODE" == host ]]; then
 elif [[ "$MODE" == vm ]]; then
   # After the host tests, not beside them: at any priority the emulation either starves
   # (nice 19: its tests time out) or loads the host's real-time tests.
+  # Beside it, at idle priority: the container stage's host-side preparation (the wheelhouse
+  # and the base's root file system: mostly downloads and unpacking, no daemon, no
+  # container), which the emulation's real-time-tolerant tests can bear.
+  PREP_PID=""
+  rm -f "$OUT/docker-base.tar" "$OUT/docker-prepare.json"
+  if [[ "$DOCKER" == on ]]; then
+    nice -n 19 "$ROOT/scripts/docker_stage.sh" --out "$OUT" --prepare >"$OUT/docker-prepare.log" 2>&1 &
+    PREP_PID=$!
+  fi
   echo "== vcan tests inside a VM (this kernel has no SocketCAN)"
   "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" || STATUS=1
   [[ -f "$OUT/vm/vcan-junit.xml" ]] && cp "$OUT/vm/vcan-junit.xml" "$OUT/vcan-junit.xml"
@@ -92,11 +101,17 @@ elif [[ "$MODE" == vm ]]; then
     read -r T_BOOT T_VCAN < <("$VENV/bin/python" -c 'import json,sys; d=json.load(open(sys.argv[1])); print(d["vm_boot_s"], d["vcan_tests_s"])' "$OUT/vm/vcan-timing.json")
     VCAN_WHERE="VM ($("$VENV/bin/python" -c 'import json,sys; print(json.load(open(sys.argv[1]))["kernel"])' "$OUT/vm/vcan-timing.json"))"
   fi
+  if [[ -n "$PREP_PID" ]]; then
+    t=$(now)
+    wait "$PREP_PID" || { echo "test.sh: the container stage's preparation failed (the stage makes its base itself):" >&2; tail -n 5 "$OUT/docker-prepare.log" >&2; }
+    echo "== container stage prepared beside the VM ($(since "$t") s waited for it after the VM)"
+  fi
 fi
 # After the host tests, not beside them (its containers run real-time nodes, and so do the
 # host tests); after the VM stage too, whose emulation takes both cores.
 T_DOCKER=0
 rm -f "$OUT/docker-junit.xml" "$OUT/docker-timing.json"
+[[ "$MODE" == vm ]] || rm -f "$OUT/docker-base.tar" "$OUT/docker-prepare.json"
 if [[ "$DOCKER" == on ]]; then
   echo "== container stage: dockerd, the image built, its containers run"
   t=$(now)
@@ -139,9 +154,13 @@ vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
 dock = counts(Path(out) / "docker-junit.xml") if docker == "on" else None
 timing_path = Path(out) / "docker-timing.json"
 timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+prepare_path = Path(out) / "docker-prepare.json"
+prepared = json.loads(prepare_path.read_text()) if prepare_path.exists() else {}
+beside = (f"; wheelhouse + base {prepared['prepare_s']} s beside the VM, not counted"
+          if prepared else "")
 split = (f" (daemon {timing.get('daemon_start_s', 0)} s, base + wheelhouse "
          f"{timing.get('base_and_wheels_s', 0)} s, build {timing.get('build_s', 0)} s, "
-         f"tests {timing.get('tests_s', 0)} s)") if timing else ""
+         f"tests {timing.get('tests_s', 0)} s{beside})") if timing else ""
 print()
 print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s, "
       f"containers {t_docker} s{split} ({t_tests} s from the first test to the last)")
