@@ -50,11 +50,14 @@ if [[ $DO_WHEELS -eq 1 ]]; then
   "$PY" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' ||
     fail "$PY is not Python 3.11, the base image's: its wheels would not install there"
   find "$WHEELS" -maxdepth 1 -name '*.whl' -delete
-  # The package and its runtime dependencies (no extras), and setuptools for building the
-  # package inside the image without an index.
-  "$PY" -m pip wheel -q --disable-pip-version-check --wheel-dir "$WHEELS" "$ROOT" \
-    'setuptools>=68' 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2) ||
-    fail "pip wheel failed"
+  # The package's runtime dependencies (pyproject's, no extras), and setuptools for
+  # building the package inside the image without an index. The package itself is built
+  # there, from the sources the build copies.
+  "$PY" -c 'import sys, tomllib; print("\n".join(tomllib.load(open(sys.argv[1], "rb"))["project"]["dependencies"]))' \
+    "$ROOT/pyproject.toml" >"$TMP/requirements.txt" || fail "cannot read $ROOT/pyproject.toml"
+  "$PY" -m pip wheel -q --disable-pip-version-check --wheel-dir "$WHEELS" \
+    -r "$TMP/requirements.txt" 'setuptools>=68' \
+    2> >(grep -v "is ignored: it is neither a file nor a directory" >&2) || fail "pip wheel failed"
   say "wheelhouse: $(find "$WHEELS" -name '*.whl' | wc -l) wheels, $(du -sm "$WHEELS" | cut -f1) MB in $(since "$t") s"
 fi
 
