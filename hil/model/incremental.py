@@ -3,14 +3,21 @@
 A column of :func:`hil.model.features.power_map` depends only on the samples inside
 its kernel's support, which ends at the column's own sample; once that sample has
 arrived the column never changes. So each sample's column is computed exactly once,
-when the sample arrives (:func:`hil.model.features.power_columns`), and kept in a
-preallocated ring as long as some window still uses it. Per new sample that costs one
-dot product per scale and channel (the kernels, not the window, set the cost), instead
-of a transform of the whole window every cycle.
+when the sample arrives, and kept in a preallocated ring as long as some window still
+uses it. Per new sample that costs one dot product per scale and channel (the kernels,
+not the window, set the cost), instead of a transform of the whole window every cycle.
 
-The heave channel's gravity removal (the causal mean of the past ``gravity_window_s``)
-keeps the last window of raw samples. The result equals the offline path to float
-rounding (``tests/test_model_incremental.py`` holds it to 1e-5).
+What a cycle does not repeat is stored with the column, too: its log power log(1 + P)
+(the map's values) and, per channel, the sum and the sum of squares of those values over
+the scales. The map's z-score statistics are then the sums of its 32 columns' sums, not a
+pass over its 1,920 values per channel; they are summed afresh from the stored columns
+every cycle, never kept as a running total that adds and subtracts, so they cannot drift.
+
+The product runs in float32 (the offline map is float32 too): half the float64 time, and
+the column's power stays within a few 1e-6 of the float64 product. The heave channel's
+gravity removal (the causal mean of the past ``gravity_window_s``) keeps the last window
+of raw samples. The result equals the offline path to float rounding
+(``tests/test_model_incremental.py`` holds it to 1e-5).
 """
 
 from __future__ import annotations
@@ -22,11 +29,13 @@ from hil.model.features import (
     band_sums,
     gravity_window_samples,
     heave_from_imu,
+    kernel_matrix,
     longest_kernel,
-    normalise_maps,
-    power_columns,
     stack_modes,
 )
+
+#: The map's z-score divides by at least this (as :func:`hil.model.features.normalise_maps`).
+MIN_STD = 1e-6
 
 
 class IncrementalFeatures:
@@ -36,13 +45,24 @@ class IncrementalFeatures:
         self.config = config
         self._longest = longest_kernel(config)
         self._span = (config.n_columns - 1) * config.column_step + 1
-        # Ring of power columns (C, S, span); column of sample i sits at i % span.
-        self._power = np.zeros((3, config.n_scales, self._span))
-        # Samples before the first count as zero, as in the offline transform.
-        self._modes = np.zeros((3, self._longest - 1))
-        self._past_z = np.zeros(0)  # the last gravity window of raw IMU z
+        self._operator, self._weights = _float32_operator(config)
+        # Rings over the span (column of sample i at i % span): power P and log(1 + P) per
+        # (channel, scale, column); Σ and Σ² of log(1 + P) over the scales per column.
+        self._power = np.zeros((3, config.n_scales, self._span), dtype=np.float32)
+        self._log_power = np.zeros_like(self._power)
+        self._column_sum = np.zeros((3, self._span))
+        self._column_sq = np.zeros((3, self._span))
+        # Newest window's columns, oldest first, as offsets back from the newest sample.
+        self._offsets = np.arange(config.n_columns)[::-1] * config.column_step
         self._history = config.history_samples
         self._gravity_n = gravity_window_samples(config)
+        self._window_buffers: dict[int, np.ndarray] = {}
+        self._clear()
+
+    def _clear(self) -> None:
+        # Samples before the first count as zero, as in the offline transform.
+        self._modes = np.zeros((3, self._longest - 1), dtype=np.float32)
+        self._past_z = np.zeros(0)  # the last gravity window of raw IMU z
         self.samples = 0
 
     @property
@@ -52,8 +72,8 @@ class IncrementalFeatures:
 
     def reset(self) -> None:
         """Forget everything (a gap in the input): the map is not ready again until a
-        full history has arrived."""
-        self.__init__(self.config)  # type: ignore[misc]
+        full history has arrived. (The rings are overwritten before they are read again.)"""
+        self._clear()
 
     def push(self, accel_mps2: np.ndarray, rate_radps: np.ndarray) -> None:
         """Append n samples: vehicle-axis specific force (n, 3) and angular rate (n, 3)."""
@@ -64,22 +84,60 @@ class IncrementalFeatures:
             return
         heave = heave_from_imu(accel[:, 2], self.config, past_z_mps2=self._past_z)
         self._past_z = np.concatenate([self._past_z, accel[:, 2]])[-self._gravity_n:]
-        buf = np.concatenate([self._modes, stack_modes(heave, rate)], axis=1)
-        self._modes = buf[:, -(self._longest - 1):]
+        buf = np.empty((3, self._longest - 1 + n), dtype=np.float32)
+        buf[:, :self._longest - 1] = self._modes
+        buf[:, self._longest - 1:] = stack_modes(heave, rate)
+        self._modes = buf[:, n:]
         keep = min(n, self._span)  # older columns of a long push are never read
-        slots = (self.samples + n - keep + np.arange(keep)) % self._span
-        self._power[:, :, slots] = power_columns(buf, keep, self.config)
+        power = self._newest_power(buf, keep)  # (C, keep, S)
+        log_power = np.log1p(power)
+        log64 = log_power.astype(np.float64)
+        first = (self.samples + n - keep) % self._span
+        slots = slice(first, first + keep) if first + keep <= self._span \
+            else (first + np.arange(keep)) % self._span
+        self._power[:, :, slots] = power.transpose(0, 2, 1)
+        self._log_power[:, :, slots] = log_power.transpose(0, 2, 1)
+        self._column_sum[:, slots] = log64.sum(axis=2)
+        self._column_sq[:, slots] = np.einsum("cns,cns->cn", log64, log64)
         self.samples += n
 
-    def power_window(self) -> np.ndarray:
-        """(C, S, n_columns) band-weighted power of the newest window's columns."""
+    def _newest_power(self, modes: np.ndarray, n: int) -> np.ndarray:
+        """(C, n, S) float32 power of the newest ``n`` columns of ``modes`` (C, >= n +
+        longest - 1): :func:`hil.model.features.power_columns` in float32."""
+        length, channels = self._longest, modes.shape[0]
+        seg = modes[:, modes.shape[1] - (n + length - 1):]
+        windows = self._windows(channels * n)
+        for j in range(n):  # n row copies: 3x faster than copying a sliding-window view
+            windows[j * channels:(j + 1) * channels] = seg[:, j:j + length]
+        w = windows @ self._operator  # (rows, 2S): real | imaginary
+        s = self._weights.shape[0]
+        power = w[:channels * n, :s] ** 2
+        power += w[:channels * n, s:] ** 2
+        power *= self._weights
+        # Rows are (column, channel): back to (channel, column, scale).
+        return power.reshape(n, channels, s).transpose(1, 0, 2)
+
+    def _windows(self, rows: int) -> np.ndarray:
+        """A reused (rows rounded up to 8, longest kernel) float32 buffer, pad rows zero:
+        OpenBLAS's sgemm takes 16 rows in 31 µs and 15 in 43 (measured), the 15 rows of a
+        5-sample cycle."""
+        padded = -(-rows // 8) * 8
+        buf = self._window_buffers.get(padded)
+        if buf is None:
+            buf = self._window_buffers[padded] = np.zeros((padded, self._longest),
+                                                          dtype=np.float32)
+        buf[rows:] = 0.0
+        return buf
+
+    def _window_slots(self) -> np.ndarray:
         if not self.ready:
             raise RuntimeError(f"need {self.config.history_samples} samples, have "
                                f"{self.samples}")
-        cfg = self.config
-        newest = self.samples - 1
-        cols = newest - np.arange(cfg.n_columns)[::-1] * cfg.column_step
-        return self._power[:, :, cols % self._span]
+        return (self.samples - 1 - self._offsets) % self._span
+
+    def power_window(self) -> np.ndarray:
+        """(C, S, n_columns) float32 band-weighted power of the newest window's columns."""
+        return self._power[:, :, self._window_slots()]
 
     def band_power_newest(self, n: int) -> np.ndarray:
         """(n, C, 4) band power of the newest ``n`` samples' columns (feature units², the
@@ -95,6 +153,32 @@ class IncrementalFeatures:
         return self._span
 
     def maps(self) -> tuple[np.ndarray, np.ndarray]:
-        """The model inputs for "now": (maps (1, C, S, T), energy (1, C)), as
-        :func:`hil.model.features.feature_maps` gives them."""
-        return normalise_maps(np.log1p(self.power_window())[None])
+        """The model inputs for "now": (maps (1, C, S, T), energy (1, C)) float32, as
+        :func:`hil.model.features.feature_maps` gives them: log(1 + P) z-scored per channel
+        over the map, and its per-channel mean."""
+        slots = self._window_slots()
+        log_power = self._log_power[:, :, slots]  # (C, S, T)
+        count = log_power.shape[1] * log_power.shape[2]
+        mean = self._column_sum[:, slots].sum(axis=1) / count
+        var = np.maximum(self._column_sq[:, slots].sum(axis=1) / count - mean * mean, 0.0)
+        scale = 1.0 / np.maximum(np.sqrt(var), MIN_STD)
+        mean32 = mean.astype(np.float32)
+        z = log_power - mean32[:, None, None]
+        z *= scale.astype(np.float32)[:, None, None]
+        return z[None], mean32[None]
+
+
+def _float32_operator(config: FeatureConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel matrix as real | imaginary halves, (longest kernel, 2S) float32, and the
+    scale weights (S,) float32; built once per config."""
+    cached = _OPERATORS.get(config)
+    if cached is None:
+        matrix = kernel_matrix(config)
+        cached = (np.ascontiguousarray(np.concatenate([matrix.real, matrix.imag], axis=1),
+                                       dtype=np.float32),
+                  config.cwt.scale_weights().astype(np.float32))
+        _OPERATORS[config] = cached
+    return cached
+
+
+_OPERATORS: dict[FeatureConfig, tuple[np.ndarray, np.ndarray]] = {}
