@@ -50,8 +50,7 @@ class IncrementalFeatures:
         # (channel, scale, column); Σ and Σ² of log(1 + P) over the scales per column.
         self._power = np.zeros((3, config.n_scales, self._span), dtype=np.float32)
         self._log_power = np.zeros_like(self._power)
-        self._column_sum = np.zeros((3, self._span))
-        self._column_sq = np.zeros((3, self._span))
+        self._column_sums = np.zeros((2, 3, self._span))  # Σ, Σ²
         # Newest window's columns, oldest first, as offsets back from the newest sample.
         self._offsets = np.arange(config.n_columns)[::-1] * config.column_step
         self._history = config.history_samples
@@ -97,8 +96,8 @@ class IncrementalFeatures:
             else (first + np.arange(keep)) % self._span
         self._power[:, :, slots] = power.transpose(0, 2, 1)
         self._log_power[:, :, slots] = log_power.transpose(0, 2, 1)
-        self._column_sum[:, slots] = log64.sum(axis=2)
-        self._column_sq[:, slots] = np.einsum("cns,cns->cn", log64, log64)
+        self._column_sums[0][:, slots] = log64.sum(axis=2)
+        self._column_sums[1][:, slots] = np.einsum("cns,cns->cn", log64, log64)
         self.samples += n
 
     def _newest_power(self, modes: np.ndarray, n: int) -> np.ndarray:
@@ -159,8 +158,8 @@ class IncrementalFeatures:
         slots = self._window_slots()
         log_power = self._log_power[:, :, slots]  # (C, S, T)
         count = log_power.shape[1] * log_power.shape[2]
-        mean = self._column_sum[:, slots].sum(axis=1) / count
-        var = np.maximum(self._column_sq[:, slots].sum(axis=1) / count - mean * mean, 0.0)
+        mean, mean_sq = self._column_sums[:, :, slots].sum(axis=2) / count
+        var = np.maximum(mean_sq - mean * mean, 0.0)
         scale = 1.0 / np.maximum(np.sqrt(var), MIN_STD)
         mean32 = mean.astype(np.float32)
         z = log_power - mean32[:, None, None]
