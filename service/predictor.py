@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hil.canbus.bus_facts import (
+    BANDS,
     DB_MAX,
     DB_MIN,
     IMU_ACCEL_MESSAGE,
@@ -48,7 +49,7 @@ from hil.canbus.bus_facts import (
     Reason,
 )
 from hil.canbus.codec import RejectKind
-from hil.model.features import from_model_space
+from hil.model.features import MODE_FEATURE_SCALE
 from hil.model.incremental import IncrementalFeatures
 from hil.model.runner import ModelRunner
 from hil.node.align import ImuAligner, ImuSamples, vehicle_speed_mps
@@ -327,12 +328,39 @@ class Predictor:
         self.last_inputs = (maps, speed, energy)  # for a shadow model, off the critical path
         if self._has_gate:
             y, g = self.runner.predict_with_gate(maps, speed, energy)
-            gate = float(np.clip(g[0], 0.0, 1.0))
+            gate = min(max(float(g[0]), 0.0), 1.0)
         else:
             y = self.runner.predict(maps, speed, energy)
         self.last_y = np.asarray(y[0], dtype=np.float64)  # model space, for online scoring
-        energy_si = from_model_space(self.last_y.reshape(3, 4))
-        with np.errstate(divide="ignore"):
-            db = 10.0 * np.log10(energy_si)
-        clamped = np.clip(np.nan_to_num(db, nan=DB_MIN, neginf=DB_MIN), DB_MIN, DB_MAX)
-        return clamped, gate, bool(np.any(clamped != db))
+        db, clamped = energy_db_of(self.last_y.tolist())
+        return np.array(db).reshape(3, 4), gate, clamped
+
+
+#: Each output's feature-unit scale², heave, pitch, roll × bands: model space to SI.
+_FEATURE_SCALE_SQ = tuple(float(s * s) for s in MODE_FEATURE_SCALE for _ in BANDS)
+
+
+def energy_db_of(y_model: list[float]) -> tuple[list[float], bool]:
+    """dB of the 12 model-space outputs (10·log10 of :func:`from_model_space`) clamped to
+    the frames' range, and whether any was clamped. Zero energy (-inf dB) and nan read
+    DB_MIN and count as clamped. Plain Python: on 12 values numpy's per-call overhead is
+    most of the cost."""
+    out, clamped = [], False
+    for y, scale_sq in zip(y_model, _FEATURE_SCALE_SQ, strict=True):
+        db = _db(y, scale_sq)
+        value = DB_MIN if db != db else min(max(db, DB_MIN), DB_MAX)
+        clamped |= value != db
+        out.append(value)
+    return out, clamped
+
+
+def _db(y_model: float, scale_sq: float) -> float:
+    if y_model != y_model:
+        return math.nan
+    if y_model <= 0.0:  # from_model_space clips the model's output at 0: zero energy
+        return -math.inf
+    try:
+        energy = math.expm1(y_model)
+    except OverflowError:
+        return math.inf
+    return 10.0 * math.log10(energy / scale_sq)

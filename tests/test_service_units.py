@@ -319,3 +319,31 @@ def test_recent_latencies_keep_the_last_minute_in_reused_buckets():
     assert merged.count == 60 and merged.min_s == pytest.approx(0.061)
     assert merged.max_s == pytest.approx(0.120)
     assert recent._buckets == buckets  # the same objects: emptied and reused, none new
+
+
+def test_the_output_tail_in_plain_python_equals_the_numpy_reference():
+    """``energy_db_of`` (12 values, no arrays) gives what from_model_space, log10, nan_to_num
+    and clip give, clamping flag included: ordinary outputs, zero and negative energy, nan,
+    one too loud for the frame and one beyond float range."""
+    from hil.canbus.bus_facts import DB_MAX, DB_MIN
+    from hil.model.features import from_model_space
+    from service.predictor import energy_db_of
+
+    def reference(y: np.ndarray) -> tuple[np.ndarray, bool]:
+        with np.errstate(divide="ignore", over="ignore"):
+            db = 10.0 * np.log10(from_model_space(y.reshape(3, 4)))
+        clamped = np.clip(np.nan_to_num(db, nan=DB_MIN, neginf=DB_MIN), DB_MIN, DB_MAX)
+        return clamped, bool(np.any(clamped != db))
+
+    rng = np.random.default_rng(0)
+    ordinary = rng.uniform(0.01, 9.0, (50, 12))
+    edges = np.array([[0.0, -0.5, math.nan, 30.0, 1000.0, 1e-30, -0.0, 1e-9, 5.0, 2.0,
+                       0.3, 7.0]])
+    for y in np.vstack([ordinary, edges]):
+        got, got_clamped = energy_db_of(y.tolist())
+        want, want_clamped = reference(y)
+        np.testing.assert_allclose(np.reshape(got, (3, 4)), want, rtol=1e-12, atol=0)
+        assert got_clamped == want_clamped
+    assert not energy_db_of(ordinary[0].tolist())[1] and energy_db_of(edges[0].tolist())[1]
+    got = energy_db_of(edges[0].tolist())[0]
+    assert got[0] == got[1] == got[2] == DB_MIN and got[3] == got[4] == DB_MAX
