@@ -174,8 +174,9 @@ def longest_kernel(config: FeatureConfig) -> int:
 def power_columns(recent: np.ndarray, n: int, config: FeatureConfig) -> np.ndarray:
     """P[c, s, j] (float64) of the newest ``n`` columns, from the most recent samples
     (C, >= n + longest kernel - 1), by direct dot products: no sample after the last one
-    is touched, by construction. The daemon's incremental path; equal to the last ``n``
-    columns of :func:`power_map`.
+    is touched, by construction. Equal to the last ``n`` columns of :func:`power_map`: the
+    float64 reference of the daemon's incremental path, which runs the same product in
+    float32 (:mod:`hil.model.incremental`).
 
     All scales go through one matrix product with :func:`kernel_matrix` (the kernels
     right-aligned and zero-padded to the longest), not one small product per scale."""

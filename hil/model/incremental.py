@@ -10,13 +10,15 @@ not the window, set the cost), instead of a transform of the whole window every 
 What a cycle does not repeat is stored with the column, too: its log power log(1 + P)
 (the map's values) and, per channel, the sum and the sum of squares of those values over
 the scales. The map's z-score statistics are then the sums of its 32 columns' sums, not a
-pass over its 1,920 values per channel; they are summed afresh from the stored columns
-every cycle, never kept as a running total that adds and subtracts, so they cannot drift.
+pass over its 1,920 values per channel. They are summed afresh from the stored columns
+every cycle, not kept as a running total that adds the new column and subtracts the one
+leaving: such a total, even in float64, drifts more than 1e-5 off a direct recomputation
+in the quiet after a loud stretch (measured, with the stream of the drift test).
 
-The product runs in float32 (the offline map is float32 too): half the float64 time, and
-the column's power stays within a few 1e-6 of the float64 product. The heave channel's
-gravity removal (the causal mean of the past ``gravity_window_s``) keeps the last window
-of raw samples. The result equals the offline path to float rounding
+The product runs in float32 (the offline map is float32 too): about a third of the float64
+time here (OpenBLAS), each power value within 3e-6 of the float64 product's. The heave
+channel's gravity removal (the causal mean of the past ``gravity_window_s``) keeps the last
+window of raw samples. The result equals the offline path to float rounding
 (``tests/test_model_incremental.py`` holds it to 1e-5).
 """
 
