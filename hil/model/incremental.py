@@ -12,8 +12,9 @@ What a cycle does not repeat is stored with the column, too: its log power log(1
 the scales. The map's z-score statistics are then the sums of its 32 columns' sums, not a
 pass over its 1,920 values per channel. They are summed afresh from the stored columns
 every cycle, not kept as a running total that adds the new column and subtracts the one
-leaving: such a total, even in float64, drifts more than 1e-5 off a direct recomputation
-in the quiet after a loud stretch (measured, with the stream of the drift test).
+leaving: such a total, even in float64, carries a loud stretch's rounding into the quiet
+after it (on the drift test's stream its z-scores missed a direct recomputation by 1.2e-5,
+its test's tolerance being 1e-5; measured).
 
 The product runs in float32 (the offline map is float32 too): about a third of the float64
 time here (OpenBLAS), each power value within 3e-6 of the float64 product's. The heave
