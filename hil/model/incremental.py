@@ -39,6 +39,8 @@ from hil.model.features import (
 
 #: The map's z-score divides by at least this (as :func:`hil.model.features.normalise_maps`).
 MIN_STD = 1e-6
+#: Window buffers of at most this many rows (3 channels × samples) are kept for reuse.
+MAX_REUSED_ROWS = 48
 
 
 class IncrementalFeatures:
@@ -120,10 +122,12 @@ class IncrementalFeatures:
         return power.reshape(n, channels, s).transpose(1, 0, 2)
 
     def _windows(self, rows: int) -> np.ndarray:
-        """A reused (rows rounded up to 8, longest kernel) float32 buffer, pad rows zero:
-        OpenBLAS's sgemm takes 16 rows in 31 µs and 15 in 43 (measured), the 15 rows of a
-        5-sample cycle."""
+        """A (rows rounded up to 8, longest kernel) float32 buffer, pad rows zero, reused for
+        a cycle's few samples: OpenBLAS's sgemm takes 16 rows in 31 µs and 15 in 43 here
+        (measured), the 15 rows of a 5-sample cycle."""
         padded = -(-rows // 8) * 8
+        if padded > MAX_REUSED_ROWS:  # a backlog or the first push: rare, not kept
+            return np.zeros((padded, self._longest), dtype=np.float32)
         buf = self._window_buffers.get(padded)
         if buf is None:
             buf = self._window_buffers[padded] = np.zeros((padded, self._longest),
