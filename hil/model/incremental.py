@@ -36,11 +36,14 @@ from hil.model.features import (
     longest_kernel,
     stack_modes,
 )
+from hil.units import GRAVITY_MPS2
 
 #: The map's z-score divides by at least this (as :func:`hil.model.features.normalise_maps`).
 MIN_STD = 1e-6
 #: Window buffers of at most this many rows (3 channels × samples) are kept for reuse.
 MAX_REUSED_ROWS = 48
+#: Pushes of at most this many samples remove gravity sample by sample.
+SHORT_PUSH_SAMPLES = 32
 
 
 class IncrementalFeatures:
@@ -86,7 +89,7 @@ class IncrementalFeatures:
         n = accel.shape[0]
         if n == 0:
             return
-        heave = heave_from_imu(accel[:, 2], self.config, past_z_mps2=self._past_z)
+        heave = self._heave(accel[:, 2])
         self._past_z = np.concatenate([self._past_z, accel[:, 2]])[-self._gravity_n:]
         buf = np.empty((3, self._longest - 1 + n), dtype=np.float32)
         buf[:, :self._longest - 1] = self._modes
@@ -104,6 +107,26 @@ class IncrementalFeatures:
         self._column_sums[0][:, slots] = log64.sum(axis=2)
         self._column_sums[1][:, slots] = np.einsum("cns,cns->cn", log64, log64)
         self.samples += n
+
+    def _heave(self, accel_z_mps2: np.ndarray) -> np.ndarray:
+        """:func:`heave_from_imu` of new samples after the kept gravity window. A cycle's
+        few samples take one sum over the window and a plain-Python step each (a third of
+        the time of the vectorised form on 5 samples, measured); a long push takes that."""
+        if len(accel_z_mps2) > SHORT_PUSH_SAMPLES:
+            return heave_from_imu(accel_z_mps2, self.config, past_z_mps2=self._past_z)
+        past = self._past_z - GRAVITY_MPS2
+        total, count = float(past.sum()), len(past)
+        leaving = past[:max(0, count + len(accel_z_mps2) - self._gravity_n)].tolist()
+        heave, k = [], 0
+        for x in (accel_z_mps2 - GRAVITY_MPS2).tolist():
+            total += x
+            count += 1
+            if count > self._gravity_n:  # the oldest sample leaves the window
+                total -= leaving[k]
+                k += 1
+                count -= 1
+            heave.append(x - total / count)
+        return np.array(heave)
 
     def _newest_power(self, modes: np.ndarray, n: int) -> np.ndarray:
         """(C, n, S) float32 power of the newest ``n`` columns of ``modes`` (C, >= n +
