@@ -15,8 +15,9 @@
 * **Stop guard** (skyhook and preview): a damper moving toward its bump or rebound stop with
   less than ``stop_guard_m`` of travel left is firmed in proportion, to the maximum current
   at the stop (``stop_guard_currents``); the clearances are the loaded vehicle's.
-* **Preview**, one of two laws (``preview_law``). A predicted energy (dB) becomes a level
-  from 0 at ``preview_on_db`` to 1 at ``preview_full_db``.
+* **Preview**, one of three laws (``preview_law``). In ``floor`` and ``schedule`` a
+  predicted energy (dB) becomes a level from 0 at ``preview_on_db`` to 1 at
+  ``preview_full_db``.
 
   - ``floor``: skyhook plus a feed-forward. Each mode's predicted energy of the next 0.5 s,
     the larger of its body band (0–3 Hz) and its wheel-hop band (8–15 Hz), sets a level;
