@@ -95,7 +95,6 @@ def best(scored: Iterable[Scored]) -> Scored:
     return min(feasible, key=lambda s: s.wk_change_pct)
 
 
-Runner = Callable[[list[tuple[LoopCase, EcuConfig, Any]]], list[LoopResult]]
 
 
 def run_all(work: list[tuple[LoopCase, EcuConfig, Any]], jobs: int = 1,
