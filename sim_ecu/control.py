@@ -75,7 +75,8 @@ class ControlConfig:
     #: Predicted energy (dB) where the preview's level starts (0) and where it is full (1).
     preview_on_db: float = -10.0
     preview_full_db: float = 10.0
-    #: floor: the current at full level (the best of 0.5, 1 and 2 A on the development runs).
+    #: floor: the current at full level (0.5 A: picked before the development roads existed,
+    #: on Track A/B runs of seed 2; the floor law is no longer the default).
     preview_current_a: float = 0.5
     #: schedule: c_sky · (1 + body_gain · body level) · (1 − harsh_soften · harsh level).
     preview_body_gain: float = 1.0

@@ -95,8 +95,6 @@ def best(scored: Iterable[Scored]) -> Scored:
     return min(feasible, key=lambda s: s.wk_change_pct)
 
 
-
-
 def run_all(work: list[tuple[LoopCase, EcuConfig, Any]], jobs: int = 1,
             progress: Callable[[int], None] | None = None) -> list[LoopResult]:
     """Each (case, ECU config, oracle reference or None) in the lockstep loop, in order."""
