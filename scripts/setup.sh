@@ -77,8 +77,8 @@ if [[ ! -x "$VENV/bin/python" ]]; then
 fi
 
 # --- the package ------------------------------------------------------------------------
-EXTRAS="train,mf4,dev"
-[[ $WITH_VM -eq 1 ]] && EXTRAS="train,mf4,dev,vm"
+EXTRAS="train,mf4,ray,dev"
+[[ $WITH_VM -eq 1 ]] && EXTRAS="train,mf4,ray,dev,vm"
 STAMP="$VENV/.hil-installed-$EXTRAS"
 if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
   say "pip install -e .[$EXTRAS] (torch==2.13.0 is pinned; the first run takes minutes)"

@@ -22,7 +22,7 @@ from hil.child import hil_env
 from hil.harness.processes import multicast_group
 
 ROOT = Path(__file__).resolve().parents[1]
-LEFT_OUT = ("torch", "matplotlib", "asammdf")
+LEFT_OUT = ("torch", "matplotlib", "asammdf", "ray")
 RUNNER = r'''
 import atexit, importlib, importlib.abc, json, sys
 
@@ -83,9 +83,10 @@ def test_the_runtime_dependencies_leave_the_training_stack_to_extras():
     assert any(d.startswith("torch==") for d in extras["train"])
     assert any(d.startswith("matplotlib") for d in extras["train"])
     assert any(d.startswith("asammdf") for d in extras["mf4"])
+    assert any(d.startswith("ray[tune]==") for d in extras["ray"])
     # the developer install (scripts/setup.sh) keeps everything
     setup = (ROOT / "scripts" / "setup.sh").read_text()
-    assert re.search(r'^EXTRAS="train,mf4,dev"$', setup, flags=re.M)
+    assert re.search(r'^EXTRAS="train,mf4,ray,dev"$', setup, flags=re.M)
 
 
 def test_a_node_process_imports_nothing_of_the_training_stack(tmp_path):

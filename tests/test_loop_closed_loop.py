@@ -128,7 +128,7 @@ def test_an_oracle_in_a_matrix_takes_its_skyhook_run_as_the_future_and_matches_o
     oracle = dataclasses.replace(case, controller="oracle")
     alone = run_case(oracle)  # runs its own skyhook reference first
     seen = []
-    both = run_matrix([oracle, case], on_result=lambda r: seen.append(r.case.controller))
+    both = run_matrix([oracle, case], on_result=lambda r: seen.append(r.case.controller)).values
     assert seen == ["skyhook", "oracle"]  # the reference first, and not run twice
     assert [r.case.controller for r in both] == ["oracle", "skyhook"]  # in case order
     assert both[0].metrics == alone.metrics

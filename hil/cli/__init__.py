@@ -17,7 +17,7 @@ from hil import __version__
 from hil.errors import HilError
 
 #: Packages the runtime install leaves out, and the extra that brings each (pyproject.toml).
-OPTIONAL_PACKAGES = {"torch": "train", "matplotlib": "train", "asammdf": "mf4"}
+OPTIONAL_PACKAGES = {"torch": "train", "matplotlib": "train", "asammdf": "mf4", "ray": "ray"}
 
 # Subcommands in the order ``hil --help`` lists them; later issues add theirs here.
 SUBCOMMANDS = ("run", "ecu", "loop", "replay", "record", "convert", "bench", "demo", "dbc",

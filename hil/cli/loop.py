@@ -9,9 +9,10 @@ import sys
 from pathlib import Path
 
 from hil.cli.options import (
+    add_fanout_arguments,
+    fanout_from_args,
     fault_argument,
     node_session,
-    positive_int,
     positive_seconds,
     resolve_bus,
 )
@@ -53,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the ISO 2631-1 Wk-weighted RMS, VDV, obstacle peaks, suspension travel and dynamic "
         "tyre load are printed and saved with plots, preview's change against skyhook per "
         "case. docs/ecu.md describes the laws and holds the measured table.",
-        epilog="Examples: hil loop (the full comparison, some 40 runs: use --jobs 2) | "
+        epilog="Examples: hil loop (the full comparison, 40 runs on every CPU) | "
         "hil loop track_b --speeds 60 --loads 5500 --lags 25 | "
         "hil loop track_a --controllers preview --speeds 60 --loads 5500 --lags 25 "
         "--duration 20s --inject stale@10-10.5",
@@ -97,11 +98,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="with --realtime, the python-can interface (default: virtual)")
     rt.add_argument("--iface", "--channel", dest="channel", default=None, metavar="CHANNEL",
                     help="with --realtime, the channel, e.g. vcan0 (implies socketcan)")
-    p.add_argument("--jobs", type=positive_int, default=1,
-                   help="runs in parallel processes (default: 1)")
     p.add_argument("--out", default="runs/loop", metavar="DIR",
                    help="where comparison.md, comparison.json and the plots go "
                    "(default: runs/loop)")
+    add_fanout_arguments(p, results_default="OUT/cases", what="run")
     p.set_defaults(func=run)
 
 
@@ -133,8 +133,9 @@ def run(args: argparse.Namespace) -> int:
         return _realtime(args, cases, ecu_config)
     command = "hil loop " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if sys.argv[1:2] == ["loop"] else "hil loop"
+    options = fanout_from_args(args, str(Path(args.out) / "cases"))
     print(f"hil loop: {len(cases)} runs ({', '.join(matrix.tracks)}; "
-          f"{', '.join(matrix.controllers)}), {args.jobs} process(es)", file=sys.stderr)
+          f"{', '.join(matrix.controllers)}) {options.describe()}", file=sys.stderr)
     with tqdm(total=len(cases), desc="loop", unit="run", disable=None) as bar:
         finished = [0]
 
@@ -146,7 +147,13 @@ def run(args: argparse.Namespace) -> int:
                 print(f"hil loop: {finished[0]}/{len(cases)} {result.case.label} "
                       f"({result.wall_s:.0f} s)", file=sys.stderr, flush=True)
 
-        results = run_matrix(cases, jobs=args.jobs, on_result=done, ecu_config=ecu_config)
+        outcome = run_matrix(cases, options, on_result=done, ecu_config=ecu_config)
+    if outcome.resumed:
+        print(f"hil loop: {outcome.resumed} runs taken from {options.store} (--fresh runs "
+              "them again)", file=sys.stderr)
+    results = [r for r in outcome.values if r is not None]
+    if not results:
+        outcome.raise_failures("hil loop")
     rows = rows_with_change(results)
     print(markdown_table(rows))
     paths = save(results, Path(args.out), command)
@@ -162,7 +169,9 @@ def run(args: argparse.Namespace) -> int:
                   + "; ".join(f"{t['to']}@{t['time_s']:.3f}s" for t in r.ecu["transitions"]))
             print(format_outcomes(r.fault_outcomes))
     print("wrote " + ", ".join(str(p) for p in paths.values()))
-    return 0
+    for failure in outcome.failures:
+        print(f"hil loop: FAILED {failure}", file=sys.stderr)
+    return 1 if outcome.failures else 0
 
 
 def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: ignore[no-untyped-def]

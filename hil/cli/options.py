@@ -193,3 +193,44 @@ def realtime_from_args(args: argparse.Namespace, prefix: str) -> None:
         warning = make_this_thread_realtime(args.rt_priority)
         print(f"{prefix}: warning: {warning}" if warning else
               f"{prefix}: the cycle runs under SCHED_FIFO {args.rt_priority}", file=sys.stderr)
+
+
+def add_fanout_arguments(parser: argparse.ArgumentParser, *, results_default: str,
+                         what: str = "case") -> None:
+    """--jobs, --ray-address, --results-dir and --fresh: where the independent cases run
+    and where each finished one is kept (hil.fanout)."""
+    g = parser.add_argument_group(
+        "fan-out (Ray)", f"Each {what} is an independent task. --jobs 1 runs them in this "
+        "process; more start a local Ray on this machine (no dashboard, quiet logs); "
+        "--ray-address joins a cluster (docs/scale.md). Every finished "
+        f"{what} is kept at once, so the same command, interrupted, resumes where it stopped; "
+        "a change to the code starts afresh. The numbers do not depend on where they ran.")
+    g.add_argument("--jobs", type=positive_int, default=None, metavar="N",
+                   help="workers on this machine (default: one per CPU where Ray is "
+                   "installed, else 1; 1 = in this process)")
+    g.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="join the Ray cluster whose head is at HOST:PORT (or ray://HOST:PORT, "
+                   "or auto); default: $RAY_ADDRESS, else no cluster")
+    g.add_argument("--results-dir", default=None, metavar="DIR",
+                   help=f"where each finished {what} is kept (default: {results_default})")
+    g.add_argument("--fresh", action="store_true",
+                   help=f"run every {what} again, ignoring the kept results")
+
+
+def fanout_from_args(args: argparse.Namespace, results_dir: str | None):  # type: ignore[no-untyped-def]
+    """The :class:`hil.fanout.FanoutOptions` the arguments ask for."""
+    import importlib.util
+    import os
+    from pathlib import Path
+
+    from hil.fanout import FanoutOptions, check_address
+
+    address = args.ray_address or os.environ.get("RAY_ADDRESS")
+    if address:
+        check_address(address)  # before any work: a wrong address is one line at once
+    jobs = args.jobs
+    if jobs is None:
+        jobs = (os.cpu_count() or 1) if importlib.util.find_spec("ray") else 1
+    folder = args.results_dir or results_dir
+    return FanoutOptions(jobs=jobs, ray_address=args.ray_address,
+                         store=Path(folder) if folder else None, fresh=args.fresh)

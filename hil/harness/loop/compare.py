@@ -12,12 +12,12 @@ import dataclasses
 import itertools
 import json
 import math
-import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.fanout import FanoutOptions, Outcome, Task, fan_out
 from hil.harness.loop.closed_loop import LoopCase, LoopResult, run_case
 from hil.jsonsafe import json_safe
 from hil.sim.mr_damper import MRDamperParams
@@ -63,50 +63,27 @@ class Matrix:
         return out
 
 
-def run_matrix(cases: Sequence[LoopCase], *, jobs: int = 1,
+def run_matrix(cases: Sequence[LoopCase], options: FanoutOptions | None = None, *,
                on_result: Callable[[LoopResult], None] | None = None,
-               **run_kwargs: Any) -> list[LoopResult]:
-    """Run every case (in ``jobs`` processes when more than one); results in case order.
+               **run_kwargs: Any) -> Outcome:
+    """Run every case where ``options`` say (this process, a local Ray, a cluster); the
+    results in case order (None where a case failed twice).
 
     An ``oracle`` case whose skyhook case (same scenario and dampers) is in the matrix runs
     after it and takes that run as its future, instead of running it again."""
-    order = sorted(range(len(cases)), key=lambda i: cases[i].controller == "oracle")
     sky = {_reference_key(c): i for i, c in enumerate(cases)
            if c.controller == "skyhook" and not c.faults}
-    out: dict[int, LoopResult] = {}
+    tasks = []
+    for case in cases:
+        j = sky.get(_reference_key(case)) if case.controller == "oracle" else None
+        tasks.append(Task(case.label, run_loop_case, (case, run_kwargs),
+                          identity=repr((case, sorted(run_kwargs.items()))), needs=j))
 
-    def reference(i: int) -> Any:
-        j = sky.get(_reference_key(cases[i]))
-        return out[j].record if cases[i].controller == "oracle" and j is not None else None
-
-    def finished(i: int, result: LoopResult) -> None:
-        out[i] = result
+    def finished(i: int, value: Any, resumed: bool) -> None:
         if on_result is not None:
-            on_result(result)
+            on_result(value)
 
-    if jobs <= 1:
-        runner = _runner() if any(c.controller == "preview" for c in cases) else None
-        for i in order:
-            finished(i, run_case(cases[i], runner=runner, reference=reference(i),
-                                 **run_kwargs))
-        return [out[i] for i in range(len(cases))]
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
-        waiting = list(order)
-        running: dict[Any, int] = {}
-        while waiting or running:
-            # An oracle waits for its skyhook run; everything else goes when a worker can.
-            for i in list(waiting):
-                j = sky.get(_reference_key(cases[i]))
-                if cases[i].controller == "oracle" and j is not None and j not in out:
-                    continue
-                waiting.remove(i)
-                running[pool.submit(_worker_run, cases[i], run_kwargs, reference(i))] = i
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                finished(running.pop(future), future.result())
-    return [out[i] for i in range(len(cases))]
+    return fan_out(tasks, options or FanoutOptions(), finished)
 
 
 def _reference_key(case: LoopCase) -> tuple[Any, ...]:
@@ -123,16 +100,23 @@ def _runner() -> Any:
     return open_runner(DaemonConfig())
 
 
-def _worker_init() -> None:
+def run_loop_case(case: LoopCase, kwargs: dict[str, Any],
+                  reference: LoopResult | None = None) -> LoopResult:
+    """One case, wherever it runs (the model runner is loaded once per process); the ECU's
+    cycle history is kept only where the mode changed (all the timeline plot draws)."""
     global _WORKER_RUNNER
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER_RUNNER = _runner()
-
-
-def _worker_run(case: LoopCase, kwargs: dict[str, Any], reference: Any = None) -> LoopResult:
-    result = run_case(case, runner=_WORKER_RUNNER, reference=reference, **kwargs)
-    result.history = []  # not needed across the process boundary, and large
+    if case.controller == "preview" and _WORKER_RUNNER is None:
+        _WORKER_RUNNER = _runner()
+    result = run_case(case, runner=_WORKER_RUNNER, reference=None if reference is None
+                      else reference.record, **kwargs)
+    result.history = mode_changes(result.history)
     return result
+
+
+def mode_changes(history: Sequence[Any]) -> list[Any]:
+    """The first and last cycle, and each cycle whose mode differs from the one before."""
+    return [h for k, h in enumerate(history)
+            if k in (0, len(history) - 1) or h.mode != history[k - 1].mode]
 
 
 # ------------------------------------------------------------------ report
