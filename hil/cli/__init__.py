@@ -20,8 +20,8 @@ from hil.errors import HilError
 OPTIONAL_PACKAGES = {"torch": "train", "matplotlib": "train", "asammdf": "mf4", "ray": "ray"}
 
 # Subcommands in the order ``hil --help`` lists them; later issues add theirs here.
-SUBCOMMANDS = ("run", "ecu", "loop", "replay", "record", "convert", "bench", "demo", "dbc",
-               "sim", "dataset", "pvs", "train", "export", "eval")
+SUBCOMMANDS = ("run", "ecu", "loop", "tune", "replay", "record", "convert", "bench", "demo",
+               "dbc", "sim", "dataset", "pvs", "train", "export", "eval")
 
 
 class OneLineErrorParser(argparse.ArgumentParser):

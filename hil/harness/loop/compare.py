@@ -100,14 +100,20 @@ def _runner() -> Any:
     return open_runner(DaemonConfig())
 
 
+def cached_runner() -> Any:
+    """The daemon's model runner, loaded once per process (each Ray worker keeps its own)."""
+    global _WORKER_RUNNER
+    if _WORKER_RUNNER is None:
+        _WORKER_RUNNER = _runner()
+    return _WORKER_RUNNER
+
+
 def run_loop_case(case: LoopCase, kwargs: dict[str, Any],
                   reference: LoopResult | None = None) -> LoopResult:
-    """One case, wherever it runs (the model runner is loaded once per process); the ECU's
-    cycle history is kept only where the mode changed (all the timeline plot draws)."""
-    global _WORKER_RUNNER
-    if case.controller == "preview" and _WORKER_RUNNER is None:
-        _WORKER_RUNNER = _runner()
-    result = run_case(case, runner=_WORKER_RUNNER, reference=None if reference is None
+    """One case, wherever it runs; the ECU's cycle history is kept only where the mode
+    changed (all the timeline plot draws)."""
+    runner = cached_runner() if case.controller == "preview" else None
+    result = run_case(case, runner=runner, reference=None if reference is None
                       else reference.record, **kwargs)
     result.history = mode_changes(result.history)
     return result

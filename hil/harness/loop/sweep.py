@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.errors import HilError
 from hil.harness.loop.closed_loop import LoopCase, LoopResult, run_case
 from hil.jsonsafe import json_safe
 from hil.sim.mr_damper import MRDamperParams
@@ -81,6 +82,11 @@ class Scored:
 
 def score(control: dict[str, Any], rows: list[dict[str, Any]],
           reference: list[dict[str, Any]]) -> Scored:
+    still = [i for i, b in enumerate(reference) if not b["wk_rms_mps2"] > 0]
+    if still:
+        raise HilError(f"development case {still[0]}: its reference ride has no Wk RMS "
+                       f"({reference[still[0]]['wk_rms_mps2']}); a cut this short leaves "
+                       "nothing to score: run more of the road")
     wk = [r["wk_rms_mps2"] / b["wk_rms_mps2"] - 1 for r, b in zip(rows, reference, strict=True)]
     tyre = (sum(r["tyre_load_rms_ratio"] for r in rows)
             / sum(b["tyre_load_rms_ratio"] for b in reference) - 1)
