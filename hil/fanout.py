@@ -317,7 +317,9 @@ def connect(options: FanoutOptions) -> bool:
     if options.jobs > cpus:
         print(f"hil: --jobs {options.jobs} on {cpus} CPUs: the local Ray gets {cpus}",
               file=sys.stderr)
-    ray.init(num_cpus=min(options.jobs, cpus), include_dashboard=False,
+    # address "local": a new Ray of our own, even where a cluster runs on this machine (Ray
+    # would join that one otherwise).
+    ray.init(address="local", num_cpus=min(options.jobs, cpus), include_dashboard=False,
              object_store_memory=_object_store_bytes(), **quiet)
     return True
 
