@@ -256,10 +256,20 @@ WORKFLOWS: dict[str, list[Step]] = {
               background=True, ready=ECU_UP, hold_s=2, files=("ecu.json",)),
         short("hil loop track_b --speeds 60 --loads 5500 --lags 25",
               ("--lags 25", "--lags 25 --duration 5s")),
-        # The whole comparison is some 40 runs of whole tracks: one short case, two jobs.
-        short("hil loop --jobs 2 --out runs/loop",
-              ("hil loop", "hil loop track_b --speeds 60 --loads 5500 --lags 25 --duration 3s"),
-              files=("runs/loop/comparison.md", "runs/loop/comparison.json")),
+        # The whole comparison is 40 runs of whole tracks: two short cases, on the local Ray.
+        short("hil loop --out runs/loop",
+              ("hil loop", "hil loop track_b --speeds 60 --loads 5500 --lags 25 --duration 3s "
+                           "--controllers skyhook,passive"),
+              files=("runs/loop/comparison.md", "runs/loop/comparison.json"),
+              expect=r"on a local Ray, \d workers"),
+        # Two trials of the first stage on cut roads: the search, its table and its ECU file.
+        short("hil tune --trials 12 --out runs/tune",
+              ("--trials 12", "--stages skyhook --trials 2 --duration 6s"),
+              files=("runs/tune/tune.md", "runs/tune/ecu.toml")),
+        short("hil loop --ecu-config runs/tune/ecu.toml --out runs/loop-tuned",
+              ("hil loop", "hil loop track_b --speeds 60 --loads 5500 --lags 25 --duration 3s "
+                           "--controllers skyhook --jobs 1"),
+              files=("runs/loop-tuned/comparison.md",)),
         short("hil loop", ("hil loop", "hil loop track_a --speeds 60 --loads 5500 --lags 20 "
                                        "--duration 2s --out runs/loop2")),  # docs/ecu.md
         short("hil loop track_a --controllers preview --speeds 60 --loads 5500 --lags 25 "

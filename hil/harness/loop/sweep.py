@@ -103,33 +103,21 @@ def best(scored: Iterable[Scored]) -> Scored:
 
 def run_all(work: list[tuple[LoopCase, EcuConfig, Any]], jobs: int = 1,
             progress: Callable[[int], None] | None = None) -> list[LoopResult]:
-    """Each (case, ECU config, oracle reference or None) in the lockstep loop, in order."""
-    if jobs <= 1:
-        out = []
-        for case, cfg, ref in work:
-            out.append(_run_one(case, cfg, ref))
-            if progress is not None:
-                progress(1)
-        return out
-    from concurrent.futures import ProcessPoolExecutor
+    """Each (case, ECU config, oracle reference or None) in the lockstep loop, in order
+    (``jobs`` above 1: on a local Ray, hil.fanout)."""
+    from hil.fanout import FanoutOptions, Task, fan_out
 
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        results = []
-        for r in pool.map(_run_one_packed, work):
-            results.append(r)
-            if progress is not None:
-                progress(1)
-        return results
+    tasks = [Task(case.label, _run_one, (case, cfg, ref)) for case, cfg, ref in work]
+    outcome = fan_out(tasks, FanoutOptions(jobs=jobs),
+                      None if progress is None else lambda i, v, resumed: progress(1))
+    outcome.raise_failures("the sweep")
+    return outcome.values
 
 
 def _run_one(case: LoopCase, cfg: EcuConfig, reference: Any) -> LoopResult:
     result = run_case(case, ecu_config=cfg, reference=reference)
     result.history = []
     return result
-
-
-def _run_one_packed(item: tuple[LoopCase, EcuConfig, Any]) -> LoopResult:
-    return _run_one(*item)
 
 
 def sweep(jobs: int = 1, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
