@@ -14,6 +14,7 @@ starts afresh. A task that raises is retried once, then reported by name; the ot
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -126,6 +127,33 @@ class ResultStore:
             Path(tmp).unlink(missing_ok=True)
             raise
 
+    def discard(self, keys: Sequence[str]) -> None:
+        """Remove these results (and any half-written file), and the folder once empty:
+        for a sweep whose results, once combined, are kept elsewhere (hil dataset)."""
+        for key in keys:
+            self._path(key).unlink(missing_ok=True)
+        if self.folder.is_dir():
+            for part in self.folder.glob("*.part"):
+                part.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):  # not empty: other files are not ours
+                self.folder.rmdir()
+
+
+def files_fingerprint(*paths: str | Path) -> str:
+    """Name, size and modification time of each file (a folder's files, recursively): a
+    task's input files in its identity, so that a changed input is run again."""
+    digest = hashlib.sha256()
+    for path in map(Path, paths):
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for f in files:
+            try:
+                st = f.stat()
+            except OSError:
+                digest.update(f"{f}\0missing\n".encode())
+                continue
+            digest.update(f"{f}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return digest.hexdigest()[:16]
+
 
 @cache
 def code_fingerprint() -> str:
@@ -149,8 +177,10 @@ OnResult = Callable[[int, Any, bool], None]  # task index, value, resumed from t
 
 
 def fan_out(tasks: Sequence[Task], options: FanoutOptions | None = None,
-            on_result: OnResult | None = None) -> Outcome:
-    """Run every task (its ``needs`` first); results in task order."""
+            on_result: OnResult | None = None, *, keep: bool = True) -> Outcome:
+    """Run every task (its ``needs`` first); results in task order. ``keep`` False: each
+    result only goes to ``on_result`` (and the store), and ``values`` holds None for it,
+    for results too big to hold all at once (a task another needs is kept until the end)."""
     options = options or FanoutOptions()
     for i, t in enumerate(tasks):
         if t.needs is not None and not (0 <= t.needs < len(tasks) and t.needs != i
@@ -161,6 +191,7 @@ def fan_out(tasks: Sequence[Task], options: FanoutOptions | None = None,
     keys = [t.key() for t in tasks] if store is not None else [""] * len(tasks)
     outcome = Outcome([None] * len(tasks))
     done: set[int] = set()
+    needed = {t.needs for t in tasks if t.needs is not None}
 
     def finished(i: int, value: Any, resumed: bool = False) -> None:
         outcome.values[i] = value
@@ -169,6 +200,8 @@ def fan_out(tasks: Sequence[Task], options: FanoutOptions | None = None,
             store.save(keys[i], value)
         if on_result is not None:
             on_result(i, value, resumed)
+        if not keep and i not in needed:
+            outcome.values[i] = None
 
     if store is not None and not options.fresh:
         for i, key in enumerate(keys):
@@ -232,7 +265,8 @@ def _run_on_ray(tasks: Sequence[Task], todo: list[int], outcome: Outcome,
     ray = _import_ray()
     started = connect(options)
     remote = ray.remote(num_cpus=1, max_retries=RETRIES, retry_exceptions=True)(_call)
-    refs: dict[int, Any] = {}  # finished tasks' results, left in the object store
+    needed = {t.needs for t in tasks if t.needs is not None}
+    refs: dict[int, Any] = {}  # finished results another task needs, left in the store
     pending: dict[Any, int] = {}
     waiting = list(todo)
     failed: set[int] = set()
@@ -270,7 +304,8 @@ def _run_on_ray(tasks: Sequence[Task], todo: list[int], outcome: Outcome,
                     outcome.failures.append(Failure(tasks[i].label, _last_line(
                         cause if isinstance(cause, BaseException) else exc)))
                 else:
-                    refs[i] = ref
+                    if i in needed:
+                        refs[i] = ref
                     finished(i, value)
     except BaseException:
         for ref in pending:
