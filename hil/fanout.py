@@ -352,7 +352,9 @@ def connect(options: FanoutOptions) -> bool:
     if options.jobs > cpus:
         print(f"hil: --jobs {options.jobs} on {cpus} CPUs: the local Ray gets {cpus}",
               file=sys.stderr)
-    ray.init(num_cpus=min(options.jobs, cpus), include_dashboard=False,
+    # "local": a Ray of our own, even where this machine runs a cluster (``ray start``
+    # leaves its address in /tmp/ray, and a plain ray.init() would join it).
+    ray.init(address="local", num_cpus=min(options.jobs, cpus), include_dashboard=False,
              object_store_memory=_object_store_bytes(), **quiet)
     return True
 
