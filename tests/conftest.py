@@ -26,7 +26,7 @@ def small_dataset_path(tmp_path_factory):
     from hil.dataset.build import build_dataset
 
     out = tmp_path_factory.mktemp("ds") / "small"
-    build_dataset(out, DatasetPlan(runs=6, run_duration_s=12.0, seed=5), workers=1)
+    build_dataset(out, DatasetPlan(runs=6, run_duration_s=12.0, seed=5))
     return out
 
 

@@ -134,7 +134,7 @@ def test_refuses_to_overwrite_and_leaves_nothing_half_built(tmp_path) -> None:
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     with pytest.raises(HilError, match="exists"):
-        build_dataset(out, SMALL, workers=1)
+        build_dataset(out, SMALL)
     assert (out / "keep.txt").read_text() == "mine"
     assert not (tmp_path / "ds.building").exists()
 

@@ -4,10 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-from hil.cli.options import positive_float, positive_int
+from hil.cli.options import add_fanout_arguments, fanout_from_args, positive_float, positive_int
 from hil.dataset.plan import DatasetPlan
+
+
+class _Workers(argparse.Action):
+    """--workers N: the old name of --jobs N (hidden from --help)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):  # type: ignore[no-untyped-def]
+        print("hil dataset: --workers is now --jobs (the runs fan out through hil.fanout)",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,10 +39,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="plan seed (default: %(default)s)")
     p.add_argument("--steady-keep", type=positive_float, default=0.10, metavar="SHARE",
                    help="share of steady-state samples kept (default: %(default)s)")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="parallel simulation processes (default: one per CPU)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
     p.add_argument("--json", action="store_true", help="print the manifest summary as JSON")
+    add_fanout_arguments(p, results_default="OUT.cases beside OUT; its files are removed "
+                         "once the dataset is built", what="run")
+    p.add_argument("--workers", dest="jobs", type=positive_int, action=_Workers,
+                   help=argparse.SUPPRESS)
     p.set_defaults(func=run)
 
 
@@ -54,11 +66,32 @@ def run(args: argparse.Namespace) -> int:
         raise HilError(str(exc)) from None
     from tqdm import tqdm
 
-    from hil.dataset.build import build_dataset
+    from hil.dataset.build import BuildFailed, build_dataset, check_out_dir
 
+    out = Path(args.out)
+    check_out_dir(out, args.force)
+    options = fanout_from_args(args, str(out.with_name(out.name + ".cases")))
+    print(f"hil dataset: {plan.runs} runs {options.describe()}", file=sys.stderr)
+    resumed = [0]
     with tqdm(total=plan.runs, desc="dataset", unit="run", disable=None) as bar:
-        manifest = build_dataset(Path(args.out), plan, workers=args.workers, force=args.force,
-                                 progress=lambda summary: bar.update(1))
+        def done(summary: dict, from_store: bool) -> None:
+            resumed[0] += from_store
+            bar.update(1)
+
+        try:
+            manifest = build_dataset(out, plan, options=options, force=args.force,
+                                     progress=done)
+        except BuildFailed as exc:
+            bar.close()
+            for failure in exc.failures:
+                print(f"hil dataset: FAILED {failure}", file=sys.stderr)
+            print(f"hil dataset: no dataset written; the finished runs are kept in "
+                  f"{exc.store} for the next try" if exc.store else
+                  "hil dataset: no dataset written", file=sys.stderr)
+            return 1
+    if resumed[0]:
+        print(f"hil dataset: {resumed[0]} runs taken from {options.store} (--fresh runs them "
+              "again)", file=sys.stderr)
     _print(manifest, args.json)
     return 0
 

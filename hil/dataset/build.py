@@ -16,11 +16,9 @@ Layout of a dataset directory (all ``.npy``, memory-mappable; T = all samples of
 from __future__ import annotations
 
 import json
-import multiprocessing
-import os
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +26,7 @@ import numpy as np
 
 from hil.dataset.plan import DatasetPlan, RunSpec, plan_runs
 from hil.errors import HilError
+from hil.fanout import Failure, FanoutOptions, ResultStore, Task, fan_out
 from hil.spectral.bands import energy_to_db
 from hil.spectral.targets import future_band_energy
 
@@ -74,11 +73,20 @@ def transient_mask(
     return mask
 
 
-def simulate_run(args: tuple[RunSpec, DatasetPlan]) -> RunResult:
-    """One run, start to finish (runs in a worker process)."""
+class BuildFailed(HilError):
+    """Some planned runs failed (twice): no dataset; the finished runs stay in the store."""
+
+    def __init__(self, failures: Sequence[Failure], runs: int, store: Path | None) -> None:
+        self.failures = list(failures)
+        self.store = store
+        super().__init__(f"{len(self.failures)} of {runs} runs failed, no dataset written: "
+                         + "; ".join(str(f) for f in self.failures))
+
+
+def simulate_run(spec: RunSpec, plan: DatasetPlan) -> RunResult:
+    """One run, start to finish (a :mod:`hil.fanout` task: here or on a Ray worker)."""
     from hil.sim.run import simulate
 
-    spec, plan = args
     record = simulate(spec.scenario)
     target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
     valid = target.valid
@@ -118,15 +126,20 @@ def build_dataset(
     out_dir: str | Path,
     plan: DatasetPlan,
     *,
-    workers: int | None = None,
+    options: FanoutOptions | None = None,
     force: bool = False,
-    progress: Callable[[dict], None] | None = None,
+    progress: Callable[[dict, bool], None] | None = None,
 ) -> dict:
     """Build the dataset into ``out_dir``; returns the manifest. Atomic: a failed or
-    interrupted build leaves no half-written dataset at ``out_dir``."""
+    interrupted build leaves no half-written dataset at ``out_dir``.
+
+    The runs fan out where ``options`` say (default: one after another in this process);
+    each finished run is written into the arrays as it arrives, and ``progress`` gets its
+    summary and whether it came from ``options.store``. With a store, a build that
+    stopped resumes from the runs it kept, and the store's files go once the dataset is
+    built. The dataset is the same byte for byte whichever way the runs ran."""
     out = Path(out_dir)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise HilError(f"{out}: exists and is not empty (use --force to replace it)")
+    check_out_dir(out, force)
     specs = plan_runs(plan)
     n_per_run = [round(s.scenario.run_duration_s() * s.scenario.sample_rate_hz) for s in specs]
     offsets = np.concatenate([[0], np.cumsum(n_per_run)]).astype(np.int64)
@@ -146,7 +159,8 @@ def build_dataset(
         }
         kept_rows: dict[str, list[np.ndarray]] = {"train": [], "val": []}
         summaries: list[dict] = []
-        for result in _results(specs, plan, workers):
+
+        def arrived(_: int, result: RunResult, resumed: bool) -> None:
             a, b = offsets[result.spec_index], offsets[result.spec_index + 1]
             if b - a != len(result.valid):
                 raise RuntimeError(f"run {result.spec_index}: {len(result.valid)} samples, "
@@ -160,7 +174,14 @@ def build_dataset(
             kept_rows[split].append(np.nonzero(result.kept)[0].astype(np.int64) + a)
             summaries.append(result.summary)
             if progress is not None:
-                progress(result.summary)
+                progress(result.summary, resumed)
+
+        tasks = run_tasks(specs, plan)
+        options = options or FanoutOptions()
+        # The runs go into the arrays as they come: none is held after that.
+        outcome = fan_out(tasks, options, arrived, keep=False)
+        if outcome.failures:
+            raise BuildFailed(outcome.failures, len(tasks), options.store)
         for arr in arrays.values():
             arr.flush()
         for split, rows in kept_rows.items():
@@ -168,7 +189,7 @@ def build_dataset(
         np.save(tmp / "run_offsets.npy", offsets)
         manifest = _manifest(plan, summaries, offsets, kept_rows, arrays,
                              time.perf_counter() - start, tmp, specs[0].scenario.sample_rate_hz)
-        del arrays
+        arrays.clear()  # the memory maps closed before the rename
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
         if out.exists():
             shutil.rmtree(out)
@@ -176,30 +197,25 @@ def build_dataset(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if options.store is not None:
+        ResultStore(options.store).discard([t.key() for t in tasks])
     return manifest
+
+
+def check_out_dir(out: Path, force: bool) -> None:
+    """The one-line refusal to build over a dataset (or anything) already at ``out``."""
+    if out.exists() and any(out.iterdir()) and not force:
+        raise HilError(f"{out}: exists and is not empty (use --force to replace it)")
+
+
+def run_tasks(specs: Sequence[RunSpec], plan: DatasetPlan) -> list[Task]:
+    """One :class:`hil.fanout.Task` per planned run."""
+    return [Task(f"run {spec.index} ({spec.category}, {spec.scenario.name})", simulate_run,
+                 (spec, plan), identity=repr((spec, plan))) for spec in specs]
 
 
 def _open(path: Path, dtype: type, shape: tuple[int, ...]) -> np.memmap:
     return np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
-
-
-def _results(specs: list[RunSpec], plan: DatasetPlan, workers: int | None
-             ) -> Iterator[RunResult]:
-    jobs = [(spec, plan) for spec in specs]
-    workers = workers or min(os.cpu_count() or 1, len(jobs))
-    if workers <= 1:
-        yield from map(simulate_run, jobs)
-        return
-    # Each run is single-threaded numpy; keep BLAS from oversubscribing the cores.
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(workers, initializer=_single_thread) as pool:
-        yield from pool.imap_unordered(simulate_run, jobs)
-
-
-def _single_thread() -> None:
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
 
 
 def _manifest(plan, summaries, offsets, kept_rows, arrays, build_s, folder,  # type: ignore[no-untyped-def]
