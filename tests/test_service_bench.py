@@ -44,3 +44,35 @@ def test_ecu_bench_times_every_cycle_of_the_loop():
     assert r["cycles"] == step["count"] > 400
     assert 0.0 < step["min_ms"] <= step["p50_ms"] <= step["p99_ms"] <= step["max_ms"] < 1000
     assert "p50" in format_ecu(r) and f"{r['cycles']} cycles" in format_ecu(r)
+
+
+def test_the_fault_table_is_the_same_here_and_on_a_local_ray_and_a_rerun_runs_no_case(
+        capsys, tmp_path):
+    """``hil bench faults``: each case a task; two cases in this process and on a local Ray
+    give the same rows to the bit, and the same command again takes both from the kept
+    results without rewriting them."""
+    import json
+
+    from tests.cli_run import run_cli
+
+    def table(jobs: str, kept: str) -> tuple[str, list, str]:
+        out = tmp_path / f"faults-{jobs}-{kept}.json"
+        rc, stdout, err = run_cli(capsys, "bench", "faults", "--only", "CRC corrupt",
+                                  "--jobs", jobs, "--results-dir", str(tmp_path / kept),
+                                  "--json", str(out))
+        assert rc == 0, err
+        return stdout, json.loads(out.read_text()), err
+
+    here, rows, _ = table("1", "here")
+    ray_table, ray_rows, err = table("2", "ray")
+    assert "2 cases on a local Ray, 2 workers" in err
+    assert [r["name"] for r in rows] == ["IMU CRC corrupt 10 ms", "prediction CRC corrupt 10 ms"]
+    assert rows[0]["detected_ms"] is not None and rows[1]["ecu_fallback_ms"] is not None
+    assert ray_rows == rows and ray_table == here
+    kept = sorted((tmp_path / "here").glob("*.pkl"))
+    stamps = [(p.stat().st_ino, p.stat().st_mtime_ns) for p in kept]
+    assert len(kept) == 2
+    again, again_rows, err = table("1", "here")
+    assert "2 cases taken from" in err
+    assert again_rows == rows and again == here
+    assert [(p.stat().st_ino, p.stat().st_mtime_ns) for p in kept] == stamps

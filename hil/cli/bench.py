@@ -6,11 +6,16 @@ import argparse
 
 from hil.cli.options import (
     add_bus_arguments,
+    add_fanout_arguments,
+    fanout_from_args,
     non_negative_int,
     positive_float,
     positive_seconds,
     resolve_bus,
 )
+
+#: Where ``hil bench faults`` keeps each finished case.
+FAULTS_RESULTS = "runs/bench-faults/cases"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -37,7 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "counters, corrupt CRCs, a bus-load burst, the predictions' own faults) injected at "
         "1 s into a 4 s closed-loop run in lockstep (Track A, 60 km/h, 5500 kg, preview): when "
         "the daemon flagged it, when the ECU fell back and to what, when both came back "
-        "(--only NAME for the cases whose name has it; about 2 minutes; docs/faults.md). "
+        "(--only NAME for the cases whose name has it; each case a task of --jobs, kept in "
+        "--results-dir so that a rerun resumes; about 2 minutes in one process; "
+        "docs/faults.md). "
         "restart: a drive's sensor traffic in real time on a host-local udp_multicast bus, "
         "hil ecu and hil run as processes; once the ECU is in preview the daemon gets "
         "SIGKILL and is started again: its start-up time, the time to valid predictions, "
@@ -82,6 +89,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="'faults': only the cases whose name contains NAME (e.g. stuck)")
     p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
     add_bus_arguments(p, default_interface="virtual")
+    add_fanout_arguments(p, results_default=FAULTS_RESULTS, what="fault case",
+                         only_for="faults")
     p.set_defaults(func=run)
 
 
@@ -180,21 +189,31 @@ def _faults(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from hil.errors import HilError
-    from hil.harness.fault_table import CASES, markdown, run_table
+    from hil.harness.fault_table import CASES, markdown, run_table, selected
 
-    total = sum(1 for name, _ in CASES if args.only is None or args.only.lower() in name.lower())
+    total = len(selected(args.only))
     if not total:
         raise HilError(f"no fault case has {args.only!r} in its name (cases: "
                        + "; ".join(name for name, _ in CASES) + ")")
+    options = fanout_from_args(args, FAULTS_RESULTS)
+    print(f"hil bench faults: {total} cases {options.describe()}", file=sys.stderr)
     with tqdm(total=total, desc="faults", unit="case", disable=None, file=sys.stderr) as bar:
-        def step(name: str) -> None:
-            bar.set_postfix_str(name, refresh=False)
+        def step(row) -> None:  # type: ignore[no-untyped-def]
+            bar.set_postfix_str(row.name, refresh=False)
             bar.update(1)
 
-        rows = run_table(only=args.only, progress=step)
+        outcome = run_table(only=args.only, options=options, progress=step)
+    if outcome.resumed:
+        print(f"hil bench faults: {outcome.resumed} cases taken from {options.store} (--fresh "
+              "runs them again)", file=sys.stderr)
+    rows = [r for r in outcome.values if r is not None]
+    if not rows:
+        outcome.raise_failures("hil bench faults")
     print(markdown(rows))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump([r.as_dict() for r in rows], fh, indent=1)
             fh.write("\n")
-    return 0
+    for failure in outcome.failures:
+        print(f"hil bench faults: FAILED {failure}", file=sys.stderr)
+    return 1 if outcome.failures else 0

@@ -196,11 +196,14 @@ def realtime_from_args(args: argparse.Namespace, prefix: str) -> None:
 
 
 def add_fanout_arguments(parser: argparse.ArgumentParser, *, results_default: str,
-                         what: str = "case") -> None:
+                         what: str = "case", only_for: str | None = None) -> None:
     """--jobs, --ray-address, --results-dir and --fresh: where the independent cases run
-    and where each finished one is kept (hil.fanout)."""
+    and where each finished one is kept (hil.fanout); ``only_for``: the one positional
+    choice of a shared parser they apply to (hil bench faults)."""
     g = parser.add_argument_group(
-        "fan-out (Ray)", f"Each {what} is an independent task. --jobs 1 runs them in this "
+        "fan-out (Ray)" + (f", '{only_for}' only" if only_for else ""),
+        (f"For '{only_for}' (the other cases ignore these). " if only_for else "")
+        + f"Each {what} is an independent task. --jobs 1 runs them in this "
         "process; more start a local Ray on this machine (no dashboard, quiet logs); "
         "--ray-address joins a cluster (docs/scale.md). Every finished "
         f"{what} is kept at once, so the same command, interrupted, resumes where it stopped; "

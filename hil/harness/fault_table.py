@@ -11,10 +11,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from hil.canbus.bus_facts import PRED_HEARTBEAT_MESSAGE, PRED_STATUS_MESSAGE, PREDICTION_MESSAGES
 from hil.canbus.contract import BusContract, load_contract
+from hil.fanout import FanoutOptions, Outcome, Task, fan_out
 from hil.faults.spec import parse_faults
+
+if TYPE_CHECKING:
+    from hil.sim.scenario import Scenario
 
 #: (name, faults; ``{t}`` is the fault's start in track seconds)
 CASES: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -73,42 +78,65 @@ def case_faults(faults: tuple[str, ...], at_s: float, contract: BusContract):  #
     return tuple(s for text in texts for s in parse_faults(text, contract))
 
 
+def selected(only: str | None) -> list[tuple[str, tuple[str, ...]]]:
+    """The cases whose name contains ``only`` (any case), or all."""
+    return [(name, faults) for name, faults in CASES
+            if only is None or only.lower() in name.lower()]
+
+
 def run_table(*, at_s: float = 1.0, duration_s: float = 4.0, only: str | None = None,
-              progress: Callable[[str], None] | None = None) -> list[FaultRow]:
+              options: FanoutOptions | None = None,
+              progress: Callable[[FaultRow], None] | None = None) -> Outcome:
+    """Every selected case, each a :mod:`hil.fanout` task run where ``options`` say (this
+    process, a local Ray, a cluster); the rows in case order (None where a case failed
+    twice), ``progress`` called with each as it arrives."""
+    from hil.sim.scenario import load_scenario
+
+    scenario = load_scenario("track_a").with_overrides(speed_kmh=60, total_mass_kg=5500,
+                                                       duration_s=duration_s)
+    tasks = [Task(name, run_fault_case, (name, faults, at_s, scenario),
+                  identity=repr((name, faults, at_s, scenario)))
+             for name, faults in selected(only)]
+
+    def arrived(i: int, row: FaultRow, resumed: bool) -> None:
+        if progress is not None:
+            progress(row)
+
+    return fan_out(tasks, options or FanoutOptions(), arrived)
+
+
+_WORKER: dict[str, Any] = {}  # this process's model runner and contract, loaded once
+
+
+def run_fault_case(name: str, faults: tuple[str, ...], at_s: float, scenario: Scenario
+                   ) -> FaultRow:
+    """One case: its faults at ``at_s`` into a lockstep run of ``scenario`` with preview
+    (the bundled model), wherever it runs."""
     from hil.harness.loop.closed_loop import LoopCase, run_case
     from hil.model.bundled import default_model_card
     from hil.model.runner import ModelRunner
     from hil.sim.mr_damper import MRDamperParams
-    from hil.sim.scenario import load_scenario
 
-    contract = load_contract()
-    runner = ModelRunner(default_model_card())
-    scenario = load_scenario("track_a").with_overrides(speed_kmh=60, total_mass_kg=5500,
-                                                       duration_s=duration_s)
-    rows = []
-    for name, faults in CASES:
-        if only is not None and only.lower() not in name.lower():
-            continue
-        if progress is not None:
-            progress(name)
-        specs = case_faults(faults, at_s, contract)
-        run = run_case(LoopCase(scenario, "preview", MRDamperParams(), specs), runner=runner,
-                       contract=contract)
-        merged = _merge(run.fault_outcomes)
-        # Frames faulted: per message, the fault that touched most (several sticks of one
-        # message change the same frames).
-        by_id: dict[int, int] = {}
-        for spec in specs:
-            by_id[spec.frame_id] = max(by_id.get(spec.frame_id, 0),
-                                       run.injected.get(spec.text, 0))
-        d = run.daemon or {}
-        rows.append(FaultRow(
-            name, tuple(f.format(t=at_s) for f in faults), sum(by_id.values()),
-            _ms(merged["detected"]), merged["reasons"], _ms(merged["fallback"]),
-            merged["mode"], _ms(merged["recovered"]), _ms(merged["ecu_recovered"]),
-            int(d.get("missed_deadlines", 0)), dict(d.get("input_faults", {})),
-            dict(run.ecu.get("input_faults", {}))))
-    return rows
+    if not _WORKER:
+        _WORKER.update(contract=load_contract(), runner=ModelRunner(default_model_card()))
+    contract = _WORKER["contract"]
+    specs = case_faults(faults, at_s, contract)
+    run = run_case(LoopCase(scenario, "preview", MRDamperParams(), specs),
+                   runner=_WORKER["runner"], contract=contract)
+    merged = _merge(run.fault_outcomes)
+    # Frames faulted: per message, the fault that touched most (several sticks of one
+    # message change the same frames).
+    by_id: dict[int, int] = {}
+    for spec in specs:
+        by_id[spec.frame_id] = max(by_id.get(spec.frame_id, 0),
+                                   run.injected.get(spec.text, 0))
+    d = run.daemon or {}
+    return FaultRow(
+        name, tuple(f.format(t=at_s) for f in faults), sum(by_id.values()),
+        _ms(merged["detected"]), merged["reasons"], _ms(merged["fallback"]),
+        merged["mode"], _ms(merged["recovered"]), _ms(merged["ecu_recovered"]),
+        int(d.get("missed_deadlines", 0)), dict(d.get("input_faults", {})),
+        dict(run.ecu.get("input_faults", {})))
 
 
 def _merge(outcomes):  # type: ignore[no-untyped-def]
