@@ -254,7 +254,10 @@ def _run_here(tasks: Sequence[Task], todo: list[int], outcome: Outcome,
 
 
 def _last_line(exc: BaseException) -> str:
-    lines = [ln for ln in traceback.format_exception_only(exc)[-1].splitlines() if ln.strip()]
+    # A HilError is the user's, and says it all (docs/architecture.md, principle 6); any
+    # other exception is named by its type.
+    text = str(exc) if isinstance(exc, HilError) else traceback.format_exception_only(exc)[-1]
+    lines = [ln for ln in text.splitlines() if ln.strip()]
     return lines[-1].strip() if lines else type(exc).__name__
 
 
