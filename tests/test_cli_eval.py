@@ -16,7 +16,8 @@ def test_track_tables_json_and_plots(capsys, tmp_path) -> None:
     plots, report = tmp_path / "plots", tmp_path / "eval.json"
     rc, out, err = run_cli(capsys, "eval", "--tracks", "track_b", "--speeds", "60",
                            "--masses", "5500", "--lead-speed-kmh", "30", "--duration-s", "40",
-                           "--stride", "10", "--plots", str(plots), "--json", str(report))
+                           "--stride", "10", "--plots", str(plots), "--json", str(report),
+                           "--jobs", "1", "--results-dir", str(tmp_path / "cases"))
     assert rc == 0, err
     # 60 km/h is the R grid; 30 km/h is added for the phase lead.
     assert "+ 30 km/h for the phase lead" in out
@@ -54,7 +55,7 @@ def test_a_pvs_folder_is_scored_with_its_bump_labels_as_shocks(capsys, tmp_path)
                               bumps=(SyntheticBump(10.0), SyntheticBump(20.0)))
     report = tmp_path / "pvs.json"
     rc, out, err = run_cli(capsys, "eval", "--pvs", str(folder), "--json", str(report),
-                           "--stride", "10")
+                           "--stride", "10", "--results-dir", str(tmp_path / "cases"))
     assert rc == 0, err
     assert "PVS 9 (PVS; the truth is its own IMU motion)" in out
     assert "track_a" not in out  # --pvs alone scores only the folder
@@ -75,3 +76,36 @@ def test_a_card_that_is_not_json_names_the_file(capsys, tmp_path) -> None:
     card.write_text("{not json")
     rc, _, err = run_cli(capsys, "eval", "--model", f"mine={card}")
     assert rc != 0 and str(card) in err and "not a model card" in err
+
+
+def test_conditions_and_a_pvs_folder_the_same_here_and_on_a_local_ray_and_kept(
+        capsys, tmp_path) -> None:
+    """Each condition (the phase-lead run too) and the PVS folder is a task: in this
+    process and on a local Ray the tables and every number are the same, and the same
+    command again takes every case from the kept results and runs none."""
+    folder = write_pvs_folder(tmp_path / "PVS 9", duration_s=15.0, seed=4, speed_mps=8.0,
+                              bumps=(SyntheticBump(8.0),))
+
+    def run(jobs: str, kept: str) -> tuple[str, dict, str]:
+        report = tmp_path / f"eval-{jobs}-{kept}.json"
+        rc, out, err = run_cli(capsys, "eval", "--tracks", "track_b", "--speeds", "60",
+                               "--masses", "5500", "--duration-s", "12", "--stride", "20",
+                               "--pvs", str(folder), "--json", str(report), "--jobs", jobs,
+                               "--results-dir", str(tmp_path / kept))
+        assert rc == 0, err
+        return out, json.loads(report.read_text()), err
+
+    here, numbers, err = run("1", "here")
+    assert "3 cases in this process" in err
+    on_ray, ray_numbers, err = run("2", "ray")
+    assert "3 cases on a local Ray, 2 workers" in err
+    assert set(numbers) == {"track_b", "PVS 9"}
+    assert numbers["track_b"]["pearson_r"]["persistence"][0] is not None
+    assert ray_numbers == numbers and on_ray == here  # exactly: floats as JSON writes them
+    kept = sorted((tmp_path / "here").glob("*.pkl"))
+    stamps = [(p.stat().st_ino, p.stat().st_mtime_ns) for p in kept]
+    assert len(kept) == 3
+    again, again_numbers, err = run("1", "here")
+    assert "3 cases taken from" in err
+    assert again_numbers == numbers and again == here
+    assert [(p.stat().st_ino, p.stat().st_mtime_ns) for p in kept] == stamps

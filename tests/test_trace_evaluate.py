@@ -117,8 +117,10 @@ def clean(blf):
 
 
 @pytest.fixture
-def run_cli_capture(capsys):
-    return lambda path, *extra: run_cli(capsys, "eval", "--trace", str(path), *extra)
+def run_cli_capture(capsys, tmp_path):
+    # Its finished cases kept under the test's own folder, not the working directory's.
+    return lambda path, *extra: run_cli(capsys, "eval", "--trace", str(path), "--results-dir",
+                                        str(tmp_path / "cases"), *extra)
 
 
 # ------------------------------------------------------------------ decoding and the drive

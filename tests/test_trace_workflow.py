@@ -83,7 +83,8 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     assert sum(m.arbitration_id == 0x203 for m in frames) == daemon.predictor.counters.cycles + 1
 
     out = tmp_path / "eval.json"
-    rc, stdout, err = run_cli(capsys, "eval", "--trace", str(recording), "--json", str(out))
+    rc, stdout, err = run_cli(capsys, "eval", "--trace", str(recording), "--json", str(out),
+                                 "--results-dir", str(tmp_path / "cases"))
     assert rc == 0, err
     rep = json.loads(out.read_text())["bench.blf"]
     info = rep["recording"]

@@ -8,7 +8,10 @@ import json
 import textwrap
 from pathlib import Path
 
-from hil.cli.options import positive_int, positive_seconds
+from hil.cli.options import add_fanout_arguments, fanout_from_args, positive_int, positive_seconds
+
+#: Where ``hil eval`` keeps each finished case.
+RESULTS_DIR = "runs/eval/cases"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,7 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--pvs, a recorded PVS folder is scored instead (its own IMU motion is the truth and "
         "its speed-bump labels are the shocks). With --trace, a recording of a bench run (hil "
         "record) is scored: the daemon's recorded prediction frames next to the offline "
-        "models on the same IMU data, and how closely they agree.", width=88,
+        "models on the same IMU data, and how closely they agree. Each simulated condition, "
+        "PVS folder and trace file is a case of its own: they fan out over --jobs (below) "
+        "and are kept as they finish.", width=88,
         break_on_hyphens=False),
         epilog="Examples:\n  hil eval --model runs/pigcnn-cpu/model.json --plots eval-plots\n"
         "  hil eval --model full=runs/ablation-full/model.json "
@@ -61,6 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="evaluate every N-th valid sample (default: %(default)s, 100 Hz)")
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
     p.add_argument("--json", metavar="FILE", help="also write every table as JSON")
+    add_fanout_arguments(p, results_default=RESULTS_DIR, what="case")
     p.set_defaults(func=run)
 
 
@@ -73,30 +79,43 @@ def _label(spec: str) -> tuple[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
+    import sys
 
+    import numpy as np
+    from tqdm import tqdm
+
+    from hil.fanout import fan_out
     from hil.jsonsafe import json_safe
     from hil.model.bundled import default_model_card
-    from hil.model.checkpoint import load_model
-    from hil.model.evaluate import Condition, ConditionResult, evaluate_conditions, evaluate_drive
-    from hil.model.features import FeatureConfig
+    from hil.model.evaluate import (
+        Condition,
+        ConditionResult,
+        condition_task,
+        models_from_cards,
+        pvs_task,
+    )
     from hil.model.plots import plot_prediction_run, plot_r_per_channel
     from hil.model.report import track_report
     from hil.sim.scenario import load_scenario
+    from hil.trace.evaluate import cycle_stride, recording_task
 
     specs = args.model or [f"PI-GCNN (bundled)={default_model_card()}"]
-    models, cards = {}, {}
-    for spec in specs:
-        label, card_path = _label(spec)
-        model, card = load_model(card_path)
-        models[label] = (model, FeatureConfig.from_dict(card["features"]))
-        cards[label] = card
+    cards = tuple((label, str(path)) for label, path in map(_label, specs))
+    # Loaded here first: a bad card is one line before any work, and the tasks run in this
+    # process reuse them. The tasks themselves carry only the cards' paths.
+    models_from_cards(cards)
+    options = fanout_from_args(args, RESULTS_DIR)
+    _check_inputs(args.pvs, args.trace)
     plots = Path(args.plots) if args.plots else None
     if plots:
         plots.mkdir(parents=True, exist_ok=True)
     tracks = args.tracks if args.tracks is not None else (
         [] if args.pvs or args.trace else ["track_a", "track_b"])
-    report: dict = {}
+    # Every simulated condition, PVS folder and trace file is one task; the report is
+    # made from their results in this order, as one after another would make it.
+    tasks: list = []
+    sections: list[tuple] = []
+    names: set[str] = set()
     for track in tracks:
         sc = load_scenario(track)
         speeds = args.speeds or list(sc.eval_speeds_kmh) or [sc.speed.range_kmh()[0]]
@@ -107,37 +126,72 @@ def run(args: argparse.Namespace) -> int:
         print(f"{track}: {len(grid)} conditions ({speeds} km/h x {masses} kg)"
               + (f" + {args.lead_speed_kmh:g} km/h for the phase lead" if extra else ""),
               flush=True)
-        results = evaluate_conditions(
-            grid + extra, models, stride=args.stride, duration_s=args.duration_s,
-            progress=lambda c: print(f"  done {c.speed_kmh:g} km/h {c.mass_kg:g} kg",
-                                     flush=True))
-        lead_runs = [r for r in results if abs(r.condition.speed_kmh - args.lead_speed_kmh) < 1e-6]
-        rep, timings = track_report(results[:len(grid)], [r.drive for r in lead_runs],
-                                    args.lead_speed_kmh)
-        report[track] = rep
-        _print_track(track, rep)
-        if plots:
-            _track_plots(plots, track, lead_runs, timings, args.lead_speed_kmh)
+        first = len(tasks)
+        tasks += [condition_task(c, cards, args.stride, args.duration_s) for c in grid + extra]
+        sections.append(("track", track, range(first, len(tasks)), len(grid)))
+        names.add(track)
     for folder in args.pvs:
-        from hil.pvs.loader import load_pvs
-
         name = Path(folder).name
-        drive = evaluate_drive(load_pvs(folder), models, stride=args.stride)
-        res = ConditionResult(Condition(name, float("nan"), float("nan")), drive,
-                              smooth_road=False)
-        rep, _ = track_report([res], [drive], None)
-        rep["phase_lead"]["shocks"] = "the folder's speed-bump labels"
-        report[name] = rep
-        _print_track(f"{name} (PVS; the truth is its own IMU motion)", rep)
-        if plots:
-            plot_prediction_run(drive, plots / f"{_slug(name)}-prediction.png",
-                                f"{name}: next-0.5 s energy, truth (IMU) vs predictors")
+        sections.append(("pvs", name, len(tasks)))
+        tasks.append(pvs_task(folder, cards, args.stride, name))
+        names.add(name)
     for path in args.trace:
-        from hil.trace.evaluate import cycle_stride, evaluate_recording
+        name = Path(path).name if Path(path).name not in names else str(path)
+        sections.append(("trace", name, len(tasks)))
+        tasks.append(recording_task(path, cards, cycle_stride(args.stride), name))
+        names.add(name)
 
-        name = Path(path).name if Path(path).name not in report else str(path)
-        drive, info = evaluate_recording(path, models, stride=cycle_stride(args.stride),
-                                         cards=cards)
+    if len(tasks) > 1:
+        print(f"hil eval: {len(tasks)} cases {options.describe()}", file=sys.stderr)
+    with tqdm(total=len(tasks), desc="eval", unit="case", disable=None,
+              file=sys.stderr) as bar:
+        finished = [0]
+
+        def done(i: int, value, resumed: bool) -> None:  # type: ignore[no-untyped-def]
+            finished[0] += 1
+            bar.set_postfix_str(tasks[i].label, refresh=False)
+            bar.update(1)
+            if bar.disable:  # no terminal: a line per case instead of the bar
+                print(f"hil eval: {finished[0]}/{len(tasks)} {tasks[i].label}"
+                      + (" (kept)" if resumed else ""), file=sys.stderr, flush=True)
+
+        outcome = fan_out(tasks, options, done)
+    if outcome.resumed:
+        print(f"hil eval: {outcome.resumed} cases taken from {options.store} (--fresh runs "
+              "them again)", file=sys.stderr)
+    values = outcome.values
+    report: dict = {}
+    for kind, name, *where in sections:
+        if kind == "track":
+            span, n_grid = where
+            results = [values[i] for i in span]
+            if any(r is None for r in results):
+                continue  # a condition failed: no table for the track
+            lead_runs = [r for r in results
+                         if abs(r.condition.speed_kmh - args.lead_speed_kmh) < 1e-6]
+            rep, timings = track_report(results[:n_grid], [r.drive for r in lead_runs],
+                                        args.lead_speed_kmh)
+            report[name] = rep
+            _print_track(name, rep)
+            if plots:
+                _track_plots(plots, name, lead_runs, timings, args.lead_speed_kmh)
+            continue
+        value = values[where[0]]
+        if value is None:
+            continue
+        if kind == "pvs":
+            drive = value
+            res = ConditionResult(Condition(name, float("nan"), float("nan")), drive,
+                                  smooth_road=False)
+            rep, _ = track_report([res], [drive], None)
+            rep["phase_lead"]["shocks"] = "the folder's speed-bump labels"
+            report[name] = rep
+            _print_track(f"{name} (PVS; the truth is its own IMU motion)", rep)
+            if plots:
+                plot_prediction_run(drive, plots / f"{_slug(name)}-prediction.png",
+                                    f"{name}: next-0.5 s energy, truth (IMU) vs predictors")
+            continue
+        drive, info = value
         res = ConditionResult(Condition(name, float("nan"), float("nan")), drive,
                               smooth_road=False)
         rep, _ = track_report([res], [drive], None)
@@ -156,7 +210,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"plots written to {plots}/")
     if args.json:
         Path(args.json).write_text(json.dumps(json_safe(report), indent=1) + "\n")
-    return 0
+    for failure in outcome.failures:
+        print(f"hil eval: FAILED {failure}", file=sys.stderr)
+    return 1 if outcome.failures else 0
+
+
+def _check_inputs(folders: list[str], traces: list[str]) -> None:
+    """A missing PVS folder or trace file is one line before any case runs."""
+    from hil.errors import InputFileError
+    from hil.trace.formats import TraceError, trace_format
+
+    for folder in folders:
+        if not Path(folder).is_dir():
+            raise InputFileError(f"{folder}: no such folder (point at a 'PVS n' folder)")
+    for path in traces:
+        trace_format(path)  # a suffix no reader knows
+        if not Path(path).is_file():
+            raise TraceError(f"{path}: no such file")
 
 
 def _slug(name: str) -> str:

@@ -200,14 +200,19 @@ def add_fanout_arguments(parser: argparse.ArgumentParser, *, results_default: st
     """--jobs, --ray-address, --results-dir and --fresh: where the independent cases run
     and where each finished one is kept (hil.fanout); ``only_for``: the one positional
     choice of a shared parser they apply to (hil bench faults)."""
+    import textwrap
+
+    # Filled here for a parser with a raw description formatter (hil eval); argparse fills
+    # it again for the others.
     g = parser.add_argument_group(
-        "fan-out (Ray)" + (f", '{only_for}' only" if only_for else ""),
-        (f"For '{only_for}' (the other cases ignore these). " if only_for else "")
-        + f"Each {what} is an independent task. --jobs 1 runs them in this "
-        "process; more start a local Ray on this machine (no dashboard, quiet logs); "
-        "--ray-address joins a cluster (docs/scale.md). Every finished "
-        f"{what} is kept at once, so the same command, interrupted, resumes where it stopped; "
-        "a change to the code starts afresh. The numbers do not depend on where they ran.")
+        "fan-out (Ray)" + (f", '{only_for}' only" if only_for else ""), textwrap.fill(
+            (f"For '{only_for}' (the other cases ignore these). " if only_for else "")
+            + f"Each {what} is an independent task. --jobs 1 runs them in this "
+            "process; more start a local Ray on this machine (no dashboard, quiet logs); "
+            "--ray-address joins a cluster (docs/scale.md). Every finished "
+            f"{what} is kept at once, so the same command, interrupted, resumes where it "
+            "stopped; a change to the code starts afresh. The numbers do not depend on where "
+            "they ran.", width=78, break_on_hyphens=False))
     g.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="workers on this machine (default: one per CPU where Ray is "
                    "installed, else 1; 1 = in this process)")

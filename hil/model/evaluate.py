@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from hil.drive import DriveEvent, DriveRecord
+from hil.fanout import Task, files_fingerprint
 from hil.model.features import (
     FeatureConfig,
     band_sums,
@@ -31,6 +33,9 @@ from hil.model.features import (
 )
 from hil.model.train import pearson_per_channel
 from hil.spectral.targets import TargetEnergy, current_band_power, future_band_energy
+
+if TYPE_CHECKING:
+    from hil.sim.scenario import Scenario
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
 REALTIME_WINDOW_S = 0.14
@@ -165,19 +170,98 @@ def evaluate_conditions(
     progress: Callable[[Condition], None] | None = None,
     duration_s: float | None = None,
 ) -> list[ConditionResult]:
-    """Simulate and predict every condition; ``duration_s`` cuts each run short."""
-    from hil.sim.run import simulate
-    from hil.sim.scenario import load_scenario
-
+    """Simulate and predict every condition, one after another in this process;
+    ``duration_s`` cuts each run short. (``hil eval`` fans them out instead:
+    :func:`condition_task`.)"""
     out = []
     for cond in conditions:
-        scenario = load_scenario(cond.track).with_overrides(
-            speed_kmh=cond.speed_kmh, total_mass_kg=cond.mass_kg, duration_s=duration_s)
-        drive = evaluate_drive(simulate(scenario), models, stride=stride)
-        out.append(ConditionResult(cond, drive, smooth_road=scenario.road_class is None))
+        out.append(evaluate_condition(cond, condition_scenario(cond, duration_s), models,
+                                      stride))
         if progress is not None:
             progress(cond)
     return out
+
+
+def condition_scenario(cond: Condition, duration_s: float | None = None) -> Scenario:
+    """The condition's track at its speed and mass (``duration_s``: cut short)."""
+    from hil.sim.scenario import load_scenario
+
+    return load_scenario(cond.track).with_overrides(
+        speed_kmh=cond.speed_kmh, total_mass_kg=cond.mass_kg, duration_s=duration_s)
+
+
+def evaluate_condition(cond: Condition, scenario: Scenario,
+                       models: Mapping[str, tuple[nn.Module, FeatureConfig]], stride: int
+                       ) -> ConditionResult:
+    from hil.sim.run import simulate
+
+    drive = evaluate_drive(simulate(scenario), dict(models), stride=stride)
+    return ConditionResult(cond, drive, smooth_road=scenario.road_class is None)
+
+
+# ------------------------------------------------------------------ fanned out (hil eval)
+#: The models a task scores, as (label, model card path) pairs: tasks carry these, never
+#: the networks, and each process loads them once (:func:`models_from_cards`).
+ModelCards = tuple[tuple[str, str], ...]
+
+_WORKER_MODELS: dict[ModelCards, tuple[dict[str, tuple[nn.Module, FeatureConfig]],
+                                       dict[str, dict[str, Any]]]] = {}
+
+
+def models_from_cards(cards: ModelCards) -> tuple[dict[str, tuple[nn.Module, FeatureConfig]],
+                                                  dict[str, dict[str, Any]]]:
+    """label -> (network, feature config), and label -> card: loaded the first time these
+    cards are asked for in this process, then kept (only the last set of cards)."""
+    if cards not in _WORKER_MODELS:
+        from hil.model.checkpoint import load_model
+
+        models, read = {}, {}
+        for label, card_path in cards:
+            model, card = load_model(card_path)
+            models[label] = (model, FeatureConfig.from_dict(card["features"]))
+            read[label] = card
+        _WORKER_MODELS.clear()
+        _WORKER_MODELS[cards] = (models, read)
+    return _WORKER_MODELS[cards]
+
+
+def cards_identity(cards: ModelCards) -> tuple[tuple[str, str, str], ...]:
+    """Each card's label, path and SHA-256 (the card holds its weights' SHA-256): what a
+    task's identity says of its models, so that a retrained model is scored again."""
+    import hashlib
+    from pathlib import Path
+
+    return tuple((label, path, hashlib.sha256(Path(path).read_bytes()).hexdigest())
+                 for label, path in cards)
+
+
+def score_condition(cond: Condition, scenario: Scenario, cards: ModelCards, stride: int
+                    ) -> ConditionResult:
+    """One condition, wherever it runs (a :mod:`hil.fanout` task)."""
+    return evaluate_condition(cond, scenario, models_from_cards(cards)[0], stride)
+
+
+def score_pvs(folder: str, cards: ModelCards, stride: int) -> DrivePredictions:
+    """A PVS folder's drive, wherever it runs (a :mod:`hil.fanout` task)."""
+    from hil.pvs.loader import load_pvs
+
+    return evaluate_drive(load_pvs(folder), models_from_cards(cards)[0], stride=stride)
+
+
+def condition_task(cond: Condition, cards: ModelCards, stride: int,
+                   duration_s: float | None = None) -> Task:
+    scenario = condition_scenario(cond, duration_s)
+    return Task(f"{cond.track} {cond.speed_kmh:g} km/h {cond.mass_kg:g} kg", score_condition,
+                (cond, scenario, cards, stride),
+                identity=repr((cond, scenario, cards_identity(cards), stride)))
+
+
+def pvs_task(folder: str, cards: ModelCards, stride: int, label: str | None = None) -> Task:
+    from pathlib import Path
+
+    return Task(label or Path(folder).name, score_pvs, (str(folder), cards, stride),
+                identity=repr((str(folder), files_fingerprint(folder), cards_identity(cards),
+                               stride)))
 
 
 def pearson_by_condition(results: Sequence[ConditionResult]) -> dict[str, np.ndarray]:

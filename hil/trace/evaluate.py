@@ -50,13 +50,14 @@ from hil.canbus.codec import Codec, Decoded, Rejected
 from hil.canbus.contract import load_contract
 from hil.canbus.e2e import COUNTER_MODULO
 from hil.drive import DriveRecord
+from hil.fanout import Task, files_fingerprint
 from hil.trace.formats import TraceError, load_trace
 from hil.units import DEG_PER_RAD
 
 if TYPE_CHECKING:
     from torch import nn
 
-    from hil.model.evaluate import DrivePredictions
+    from hil.model.evaluate import DrivePredictions, ModelCards
     from hil.model.features import FeatureConfig
     from hil.spectral.targets import TargetEnergy
 
@@ -517,6 +518,24 @@ def evaluate_recording(
     return result, info
 
 
+def score_recording(path: str, cards: ModelCards, stride: int
+                    ) -> tuple[DrivePredictions, TraceInfo]:
+    """A trace file scored with the models ``cards`` name, wherever it runs (a
+    :mod:`hil.fanout` task; the models are loaded once per process)."""
+    from hil.model.evaluate import models_from_cards
+
+    models, read = models_from_cards(cards)
+    return evaluate_recording(path, models, stride=stride, cards=read)
+
+
+def recording_task(path: str, cards: ModelCards, stride: int, label: str) -> Task:
+    from hil.model.evaluate import cards_identity
+
+    return Task(label, score_recording, (str(path), cards, stride),
+                identity=repr((str(path), files_fingerprint(path), cards_identity(cards),
+                               stride)))
+
+
 def _scored_rows(drive: RebuiltDrive, cycles: PredictionCycles,
                  models: Mapping[str, tuple[nn.Module, FeatureConfig]], target: TargetEnergy
                  ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
@@ -564,4 +583,4 @@ def _bundled() -> tuple[dict[str, tuple[nn.Module, FeatureConfig]], dict[str, An
 __all__ = ["DAEMON_LABEL", "Agreement", "DecodedTrace", "PredictionCycles", "RebuiltDrive",
            "RecordingError", "TraceInfo", "card_model_version", "cycle_stride",
            "db_to_model_space", "decode_trace", "evaluate_recording", "model_space_to_db",
-           "prediction_cycles", "rebuild_drive"]
+           "prediction_cycles", "rebuild_drive", "recording_task", "score_recording"]
