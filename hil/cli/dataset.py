@@ -85,8 +85,8 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
             for failure in exc.failures:
                 print(f"hil dataset: FAILED {failure}", file=sys.stderr)
-            print(f"hil dataset: no dataset written; the finished runs are kept in "
-                  f"{exc.store} for the next try" if exc.store else
+            print(f"hil dataset: no dataset written; the {exc.finished} finished runs are "
+                  f"kept in {exc.store} for the next try" if exc.store and exc.finished else
                   "hil dataset: no dataset written", file=sys.stderr)
             return 1
     if resumed[0]:

@@ -79,6 +79,7 @@ class BuildFailed(HilError):
     def __init__(self, failures: Sequence[Failure], runs: int, store: Path | None) -> None:
         self.failures = list(failures)
         self.store = store
+        self.finished = runs - len(self.failures)
         super().__init__(f"{len(self.failures)} of {runs} runs failed, no dataset written: "
                          + "; ".join(str(f) for f in self.failures))
 
@@ -210,8 +211,8 @@ def check_out_dir(out: Path, force: bool) -> None:
 
 def run_tasks(specs: Sequence[RunSpec], plan: DatasetPlan) -> list[Task]:
     """One :class:`hil.fanout.Task` per planned run."""
-    return [Task(f"run {spec.index} ({spec.category}, {spec.scenario.name})", simulate_run,
-                 (spec, plan), identity=repr((spec, plan))) for spec in specs]
+    return [Task(spec.scenario.name, simulate_run, (spec, plan), identity=repr((spec, plan)))
+            for spec in specs]
 
 
 def _open(path: Path, dtype: type, shape: tuple[int, ...]) -> np.memmap:
