@@ -91,11 +91,12 @@ class FanoutOptions:
     def uses_ray(self) -> bool:
         return self.address is not None or self.jobs > 1
 
-    def describe(self) -> str:
+    def describe(self, tasks: int | None = None) -> str:
+        """Where ``tasks`` tasks will run (one runs in this process unless on a cluster)."""
         if self.address:
             return f"on the Ray cluster at {self.address}"
-        if self.jobs > 1:
-            return f"on a local Ray, {self.jobs} workers"
+        if self.jobs > 1 and (tasks is None or tasks > 1):
+            return f"on a local Ray, {min(self.jobs, os.cpu_count() or 1)} workers"
         return "in this process"
 
 

@@ -41,8 +41,11 @@ def _loop(out: Path, extra: list[str], duration: str) -> dict:
     argv = [str(BIN / "hil"), "loop", "--duration", duration, "--fresh", "--out", str(out),
             *extra]
     start = time.perf_counter()
-    proc = subprocess.run(argv, capture_output=True, text=True,
-                          env={k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"})
+    # One compute thread in every path, as Ray gives its workers: otherwise the in-process
+    # run's ONNX Runtime and BLAS threads contend for the cores, and it is slower per run.
+    env = {**{k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"},
+           "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         sys.exit(f"scale_bench: {' '.join(argv)} failed:\n{proc.stderr[-2000:]}")
@@ -74,7 +77,11 @@ def _one_cpu_cluster(out: Path, duration: str) -> dict:
         return _loop(out / "ray-1", ["--ray-address", f"127.0.0.1:{port}"], duration)
     finally:
         os.killpg(head.pid, signal.SIGTERM)
-        head.wait(timeout=30)
+        try:
+            head.wait(timeout=15)
+        except subprocess.TimeoutExpired:  # its drain RPC can hang once the GCS is gone
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(timeout=15)
 
 
 def main() -> int:

@@ -196,7 +196,7 @@ def _faults(args: argparse.Namespace) -> int:
         raise HilError(f"no fault case has {args.only!r} in its name (cases: "
                        + "; ".join(name for name, _ in CASES) + ")")
     options = fanout_from_args(args, FAULTS_RESULTS)
-    print(f"hil bench faults: {total} cases {options.describe()}", file=sys.stderr)
+    print(f"hil bench faults: {total} cases {options.describe(total)}", file=sys.stderr)
     with tqdm(total=total, desc="faults", unit="case", disable=None, file=sys.stderr) as bar:
         def step(row) -> None:  # type: ignore[no-untyped-def]
             bar.set_postfix_str(row.name, refresh=False)

@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     check_out_dir(out, args.force)
     options = fanout_from_args(args, str(out.with_name(out.name + ".cases")))
-    print(f"hil dataset: {plan.runs} runs {options.describe()}", file=sys.stderr)
+    print(f"hil dataset: {plan.runs} runs {options.describe(plan.runs)}", file=sys.stderr)
     resumed = [0]
     with tqdm(total=plan.runs, desc="dataset", unit="run", disable=None) as bar:
         def done(summary: dict, from_store: bool) -> None:

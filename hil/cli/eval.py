@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         names.add(name)
 
     if len(tasks) > 1:
-        print(f"hil eval: {len(tasks)} cases {options.describe()}", file=sys.stderr)
+        print(f"hil eval: {len(tasks)} cases {options.describe(len(tasks))}", file=sys.stderr)
     with tqdm(total=len(tasks), desc="eval", unit="case", disable=None,
               file=sys.stderr) as bar:
         finished = [0]

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         if sys.argv[1:2] == ["loop"] else "hil loop"
     options = fanout_from_args(args, str(Path(args.out) / "cases"))
     print(f"hil loop: {len(cases)} runs ({', '.join(matrix.tracks)}; "
-          f"{', '.join(matrix.controllers)}) {options.describe()}", file=sys.stderr)
+          f"{', '.join(matrix.controllers)}) {options.describe(len(cases))}", file=sys.stderr)
     with tqdm(total=len(cases), desc="loop", unit="run", disable=None) as bar:
         finished = [0]
 
