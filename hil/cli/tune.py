@@ -108,6 +108,11 @@ def run(args: argparse.Namespace) -> int:
                 bar.update(1)
                 if "wk_change_pct" in metrics:
                     bar.set_postfix_str(f"Wk {metrics['wk_change_pct']:+.2f} %", refresh=False)
+                if bar.disable:  # no terminal: a line per trial instead of the bar
+                    wk = metrics.get("wk_change_pct")
+                    print(f"hil tune: trial {bar.n}/{bar.total} done"
+                          + ("" if wk is None else f", Wk {wk:+.2f} %"), file=sys.stderr,
+                          flush=True)
 
             result = tune.tune_ecu(stages=stages, trials=args.trials, minutes=args.minutes,
                                    predictor=args.predictor, seed=args.seed,
