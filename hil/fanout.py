@@ -23,7 +23,7 @@ import socket
 import sys
 import tempfile
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -347,7 +347,8 @@ def connect(options: FanoutOptions) -> bool:
     if address:
         check_address(address)
         try:
-            ray.init(address=address, **quiet)
+            with _neutral_cwd():
+                ray.init(address=address, **quiet)
         except Exception as exc:
             raise HilError(f"--ray-address {address}: cannot join a Ray cluster there "
                            f"({_last_line(exc)})") from None
@@ -358,9 +359,29 @@ def connect(options: FanoutOptions) -> bool:
               file=sys.stderr)
     # "local": a Ray of our own, even where this machine runs a cluster (``ray start``
     # leaves its address in /tmp/ray, and a plain ray.init() would join it).
-    ray.init(address="local", num_cpus=min(options.jobs, cpus), include_dashboard=False,
-             object_store_memory=_object_store_bytes(), **quiet)
+    with _neutral_cwd():
+        ray.init(address="local", num_cpus=min(options.jobs, cpus), include_dashboard=False,
+                 object_store_memory=_object_store_bytes(), **quiet)
     return True
+
+
+_WORKER_CWD: list[tempfile.TemporaryDirectory] = []
+
+
+@contextlib.contextmanager
+def _neutral_cwd() -> Iterator[None]:
+    """Ray puts the driver's working folder first on its workers' import path: a folder
+    there named like a package (a ``hil/`` that ``hil export --out hil/model/bundled``
+    made) would shadow the installed one. So ray.init runs from an empty folder of its own
+    (which a local Ray's workers then run in), and the tasks carry absolute paths."""
+    if not _WORKER_CWD:
+        _WORKER_CWD.append(tempfile.TemporaryDirectory(prefix="hil-ray-"))
+    here = os.getcwd()
+    os.chdir(_WORKER_CWD[0].name)
+    try:
+        yield
+    finally:
+        os.chdir(here)
 
 
 def _object_store_bytes() -> int:

@@ -3,6 +3,8 @@ results are kept and resumed, a failure is retried once and then reported by nam
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 import hil.fanout as fanout
@@ -123,3 +125,18 @@ def test_a_local_ray_gives_what_this_process_gives_and_retries_and_reports_the_s
     assert on_ray.values == here.values == [0, 1, 4, 9, 16, 109, 7, None, None]
     assert [str(f) for f in on_ray.failures] == [str(f) for f in here.failures]
     assert not ray.is_initialized()  # the local Ray it started is shut down
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_a_folder_named_hil_where_the_command_runs_does_not_shadow_the_package(tmp_path,
+                                                                            monkeypatch):
+    """Ray puts the driver's working folder on its workers' import path; `hil export --out
+    hil/model/bundled` in a reader's folder makes such a hil/ there."""
+    (tmp_path / "hil" / "model" / "bundled").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    tasks = [Task(f"fingerprint {k}", fanout.code_fingerprint) for k in range(2)]
+    out = fan_out(tasks, FanoutOptions(jobs=2))
+    assert not out.failures, out.failures
+    assert out.values == [fanout.code_fingerprint()] * 2
+    assert Path.cwd() == tmp_path  # the command's own folder is left as it was

@@ -32,9 +32,14 @@ def _free_port() -> int:
 
 def _start(*argv: str, log: Path) -> subprocess.Popen:
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    # Ports of their own for the agents a node starts (their defaults are fixed numbers,
+    # which the other node, or a local Ray of another test, may hold).
+    ports = [arg for name in ("--dashboard-agent-listen-port", "--dashboard-agent-grpc-port",
+                              "--metrics-export-port", "--runtime-env-agent-port")
+             for arg in (name, str(_free_port()))]
     return subprocess.Popen([str(BIN / "ray"), "start", "--block", "--disable-usage-stats",
                              "--node-ip-address", "127.0.0.1", "--num-cpus", "1",
-                             "--object-store-memory", str(200 * 1024 ** 2), *argv],
+                             "--object-store-memory", str(200 * 1024 ** 2), *ports, *argv],
                             stdout=log.open("w"), stderr=subprocess.STDOUT, env=env,
                             start_new_session=True)
 
@@ -65,7 +70,7 @@ def cluster(tmp_path_factory):
     port = _free_port()
     address = f"127.0.0.1:{port}"
     head = _start("--head", "--port", str(port), "--include-dashboard=false",
-                  log=logs / "head.log")
+                  "--ray-client-server-port", str(_free_port()), log=logs / "head.log")
     worker = None
     try:
         deadline = time.monotonic() + 60

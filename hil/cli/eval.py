@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.trace.evaluate import cycle_stride, recording_task
 
     specs = args.model or [f"PI-GCNN (bundled)={default_model_card()}"]
-    cards = tuple((label, str(path)) for label, path in map(_label, specs))
+    # Absolute paths: a Ray worker runs elsewhere (another folder, another node).
+    cards = tuple((label, str(Path(path).resolve())) for label, path in map(_label, specs))
     # Loaded here first: a bad card is one line before any work, and the tasks run in this
     # process reuse them. The tasks themselves carry only the cards' paths.
     models_from_cards(cards)
@@ -133,12 +134,13 @@ def run(args: argparse.Namespace) -> int:
     for folder in args.pvs:
         name = Path(folder).name
         sections.append(("pvs", name, len(tasks)))
-        tasks.append(pvs_task(folder, cards, args.stride, name))
+        tasks.append(pvs_task(str(Path(folder).resolve()), cards, args.stride, name))
         names.add(name)
     for path in args.trace:
         name = Path(path).name if Path(path).name not in names else str(path)
         sections.append(("trace", name, len(tasks)))
-        tasks.append(recording_task(path, cards, cycle_stride(args.stride), name))
+        tasks.append(recording_task(str(Path(path).resolve()), cards, cycle_stride(args.stride),
+                                    name))
         names.add(name)
 
     if len(tasks) > 1:

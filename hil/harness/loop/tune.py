@@ -157,7 +157,7 @@ def search(stage: Stage, *, trials: int, minutes: float | None, seed: int,
     from ray.tune.search.basic_variant import BasicVariantGenerator
 
     space = SKYHOOK_SPACE if stage.name == "skyhook" else PREVIEW_SPACE
-    callbacks = [_Progress(on_trial)] if on_trial is not None else []
+    callbacks = [_progress(on_trial)] if on_trial is not None else []
     tuner = tune.Tuner(
         tune.with_resources(tune.with_parameters(_trainable, stage=stage), {"cpu": 1}),
         param_space={k: tune.uniform(lo, hi) for k, (lo, hi) in space.items()},
@@ -185,17 +185,16 @@ def search(stage: Stage, *, trials: int, minutes: float | None, seed: int,
     return sorted(out, key=lambda t: t["objective"])
 
 
-class _Progress:
-    """A Tune callback: each finished trial to ``on_trial``."""
+def _progress(on_trial: Callable[[dict[str, Any]], None]) -> Any:
+    """A Tune callback handing each finished trial's last result to ``on_trial`` (made
+    here: Ray is imported only when a search runs)."""
+    from ray.tune import Callback
 
-    def __new__(cls, on_trial: Callable[[dict[str, Any]], None]):  # type: ignore[no-untyped-def]
-        from ray.tune import Callback
+    class Progress(Callback):
+        def on_trial_complete(self, iteration, trials, trial, **info):  # type: ignore[no-untyped-def]
+            on_trial(dict(trial.last_result or {}))
 
-        class Progress(Callback):
-            def on_trial_complete(self, iteration, trials, trial, **info):  # type: ignore[no-untyped-def]
-                on_trial(dict(trial.last_result or {}))
-
-        return Progress()
+    return Progress()
 
 
 @dataclass
