@@ -399,7 +399,7 @@ def check_address(address: str) -> None:
     host, sep, port = hostport.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise HilError(f"--ray-address {address!r}: expected HOST:PORT (the head's GCS "
-                       "address, e.g. 10.0.0.5:6379), ray://HOST:PORT or auto")
+                       "address, e.g. 10.0.0.5:6379) or auto")
     try:
         with socket.create_connection((host, int(port)), timeout=5.0):
             pass

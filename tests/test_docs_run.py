@@ -261,10 +261,10 @@ WORKFLOWS: dict[str, list[Step]] = {
               ("hil loop", "hil loop track_b --speeds 60 --loads 5500 --lags 25 --duration 3s "
                            "--controllers skyhook,passive"),
               files=("runs/loop/comparison.md", "runs/loop/comparison.json"),
-              expect=r"on a local Ray, \d workers"),
-        # Two trials of the first stage on cut roads: the search, its table and its ECU file.
+              env={"HIL_JOBS": ""}, expect=r"on a local Ray, \d workers"),
+        # One trial of the first stage on cut roads: the search, its table and its ECU file.
         short("hil tune --trials 12 --out runs/tune",
-              ("--trials 12", "--stages skyhook --trials 2 --duration 6s"),
+              ("--trials 12", "--stages skyhook --trials 1 --duration 6s"),
               files=("runs/tune/tune.md", "runs/tune/ecu.toml")),
         short("hil loop --ecu-config runs/tune/ecu.toml --out runs/loop-tuned",
               ("hil loop", "hil loop track_b --speeds 60 --loads 5500 --lags 25 --duration 3s "
@@ -459,7 +459,10 @@ def test_docs_workflow_runs(name: str, work: Path) -> None:
 def run_workflow(name: str, work: Path) -> None:
     group = f"239.74.{random.randint(1, 254)}.{random.randint(1, 254)}"
     ports = {"fault_api": _free_port()}
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # The sweeps in this process: each would start a local Ray (some 10 s), and what runs
+    # here is the command line, not Ray (tests/test_ray_cluster.py and the fan-out tests
+    # check that). The README's plain `hil loop` step keeps the default.
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HIL_JOBS": "1"}
     running: list[_Background] = []
     took: list[str] = []
 

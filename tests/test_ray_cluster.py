@@ -58,8 +58,8 @@ def _stop(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGTERM)  # --block: ray stops its node's processes
         try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:  # the head's drain can hang once its GCS is gone
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=10)
 
@@ -70,7 +70,7 @@ def cluster(tmp_path_factory):
     port = _free_port()
     address = f"127.0.0.1:{port}"
     head = _start("--head", "--port", str(port), "--include-dashboard=false",
-                  "--ray-client-server-port", str(_free_port()), log=logs / "head.log")
+                  log=logs / "head.log")
     worker = None
     try:
         deadline = time.monotonic() + 60

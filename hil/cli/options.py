@@ -214,20 +214,35 @@ def add_fanout_arguments(parser: argparse.ArgumentParser, *, results_default: st
             "stopped; a change to the code starts afresh. The numbers do not depend on where "
             "they ran.", width=78, break_on_hyphens=False))
     g.add_argument("--jobs", type=positive_int, default=None, metavar="N",
-                   help="workers on this machine (default: one per CPU where Ray is "
-                   "installed, else 1; 1 = in this process)")
+                   help="workers on this machine (default: $HIL_JOBS, else one per CPU "
+                   "where Ray is installed, else 1; 1 = in this process)")
     g.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="join the Ray cluster whose head is at HOST:PORT (or ray://HOST:PORT, "
-                   "or auto); default: $RAY_ADDRESS, else no cluster")
+                   help="join the Ray cluster whose head is at HOST:PORT (or auto: the one "
+                   "on this machine); default: $RAY_ADDRESS, else no cluster")
     g.add_argument("--results-dir", default=None, metavar="DIR",
                    help=f"where each finished {what} is kept (default: {results_default})")
     g.add_argument("--fresh", action="store_true",
                    help=f"run every {what} again, ignoring the kept results")
 
 
+def default_jobs() -> int:
+    """$HIL_JOBS where set, else one per CPU where Ray is installed, else 1."""
+    import importlib.util
+    import os
+
+    text = os.environ.get("HIL_JOBS", "").strip()
+    if text:
+        try:
+            return positive_int(text)
+        except argparse.ArgumentTypeError as exc:
+            from hil.errors import HilError
+
+            raise HilError(f"HIL_JOBS={text!r}: {exc}") from None
+    return (os.cpu_count() or 1) if importlib.util.find_spec("ray") else 1
+
+
 def fanout_from_args(args: argparse.Namespace, results_dir: str | None):  # type: ignore[no-untyped-def]
     """The :class:`hil.fanout.FanoutOptions` the arguments ask for."""
-    import importlib.util
     import os
     from pathlib import Path
 
@@ -236,9 +251,7 @@ def fanout_from_args(args: argparse.Namespace, results_dir: str | None):  # type
     address = args.ray_address or os.environ.get("RAY_ADDRESS")
     if address:
         check_address(address)  # before any work: a wrong address is one line at once
-    jobs = args.jobs
-    if jobs is None:
-        jobs = (os.cpu_count() or 1) if importlib.util.find_spec("ray") else 1
+    jobs = args.jobs or default_jobs()
     folder = args.results_dir or results_dir
     return FanoutOptions(jobs=jobs, ray_address=args.ray_address,
                          store=Path(folder) if folder else None, fresh=args.fresh)

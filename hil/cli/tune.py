@@ -9,7 +9,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from hil.cli.options import positive_float, positive_int, positive_seconds
+from hil.cli.options import default_jobs, positive_float, positive_int, positive_seconds
 
 
 def _stages(text: str) -> tuple[str, ...]:
@@ -68,9 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(default: %(default)s)")
     g = p.add_argument_group("Ray")
     g.add_argument("--jobs", type=positive_int, default=None, metavar="N",
-                   help="trials at once on a local Ray (default: one per CPU)")
+                   help="trials at once on a local Ray (default: $HIL_JOBS, else one per CPU)")
     g.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="join the Ray cluster at HOST:PORT (or ray://HOST:PORT, auto); "
+                   help="join the Ray cluster at HOST:PORT (or auto); "
                    "default: $RAY_ADDRESS, else a local Ray")
     p.set_defaults(func=run)
 
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     if address:
         check_address(address)
     cases = tune.development_cases(args.duration_s)
-    options = FanoutOptions(jobs=args.jobs or os.cpu_count() or 1, ray_address=address)
+    options = FanoutOptions(jobs=args.jobs or default_jobs(), ray_address=address)
     command = "hil tune " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
         if sys.argv[1:2] == ["tune"] else "hil tune"
     stages = [s for s in tune.STAGES if s in args.stages]

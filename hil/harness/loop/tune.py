@@ -162,7 +162,8 @@ def search(stage: Stage, *, trials: int, minutes: float | None, seed: int,
         tune.with_resources(tune.with_parameters(_trainable, stage=stage), {"cpu": 1}),
         param_space={k: tune.uniform(lo, hi) for k, (lo, hi) in space.items()},
         tune_config=tune.TuneConfig(
-            metric="objective", mode="min", num_samples=trials,
+            # One process per worker for all its trials, not a new one per trial.
+            metric="objective", mode="min", num_samples=trials, reuse_actors=True,
             time_budget_s=None if minutes is None else minutes * 60.0,
             search_alg=BasicVariantGenerator(points_to_evaluate=[defaults(stage.name)],
                                              random_state=seed)),
