@@ -67,6 +67,14 @@ class Outcome:
     failures: list[Failure] = field(default_factory=list)
     resumed: int = 0  # results loaded from the store instead of run
 
+    def finished(self, what: str) -> list[Any]:
+        """The values of the tasks that finished, in task order; the failures as one
+        error when none did."""
+        values = [v for v in self.values if v is not None]
+        if not values:
+            self.raise_failures(what)
+        return values
+
     def raise_failures(self, what: str) -> None:
         if self.failures:
             raise HilError(f"{what}: {len(self.failures)} of {len(self.values)} failed: "
@@ -86,10 +94,6 @@ class FanoutOptions:
     @property
     def address(self) -> str | None:
         return self.ray_address or os.environ.get("RAY_ADDRESS") or None
-
-    @property
-    def uses_ray(self) -> bool:
-        return self.address is not None or self.jobs > 1
 
     def describe(self, tasks: int | None = None) -> str:
         """Where ``tasks`` tasks will run (one runs in this process unless on a cluster)."""

@@ -11,6 +11,8 @@ from hil.cli.options import (
     non_negative_int,
     positive_float,
     positive_seconds,
+    report_failures,
+    report_resumed,
     resolve_bus,
 )
 
@@ -203,17 +205,11 @@ def _faults(args: argparse.Namespace) -> int:
             bar.update(1)
 
         outcome = run_table(only=args.only, options=options, progress=step)
-    if outcome.resumed:
-        print(f"hil bench faults: {outcome.resumed} cases taken from {options.store} (--fresh "
-              "runs them again)", file=sys.stderr)
-    rows = [r for r in outcome.values if r is not None]
-    if not rows:
-        outcome.raise_failures("hil bench faults")
+    report_resumed("hil bench faults", outcome.resumed, options.store)
+    rows = outcome.finished("hil bench faults")
     print(markdown(rows))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump([r.as_dict() for r in rows], fh, indent=1)
             fh.write("\n")
-    for failure in outcome.failures:
-        print(f"hil bench faults: FAILED {failure}", file=sys.stderr)
-    return 1 if outcome.failures else 0
+    return report_failures("hil bench faults", outcome.failures)

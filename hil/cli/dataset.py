@@ -7,7 +7,14 @@ import json
 import sys
 from pathlib import Path
 
-from hil.cli.options import add_fanout_arguments, fanout_from_args, positive_float, positive_int
+from hil.cli.options import (
+    add_fanout_arguments,
+    fanout_from_args,
+    positive_float,
+    positive_int,
+    report_failures,
+    report_resumed,
+)
 from hil.dataset.plan import DatasetPlan
 
 
@@ -83,15 +90,12 @@ def run(args: argparse.Namespace) -> int:
                                      progress=done)
         except BuildFailed as exc:
             bar.close()
-            for failure in exc.failures:
-                print(f"hil dataset: FAILED {failure}", file=sys.stderr)
+            report_failures("hil dataset", exc.failures)
             print(f"hil dataset: no dataset written; the {exc.finished} finished runs are "
                   f"kept in {exc.store} for the next try" if exc.store and exc.finished else
                   "hil dataset: no dataset written", file=sys.stderr)
             return 1
-    if resumed[0]:
-        print(f"hil dataset: {resumed[0]} runs taken from {options.store} (--fresh runs them "
-              "again)", file=sys.stderr)
+    report_resumed("hil dataset", resumed[0], options.store, "runs")
     _print(manifest, args.json)
     return 0
 

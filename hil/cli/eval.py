@@ -8,7 +8,14 @@ import json
 import textwrap
 from pathlib import Path
 
-from hil.cli.options import add_fanout_arguments, fanout_from_args, positive_int, positive_seconds
+from hil.cli.options import (
+    add_fanout_arguments,
+    fanout_from_args,
+    positive_int,
+    positive_seconds,
+    report_failures,
+    report_resumed,
+)
 
 #: Where ``hil eval`` keeps each finished case.
 RESULTS_DIR = "runs/eval/cases"
@@ -158,9 +165,7 @@ def run(args: argparse.Namespace) -> int:
                       + (" (kept)" if resumed else ""), file=sys.stderr, flush=True)
 
         outcome = fan_out(tasks, options, done)
-    if outcome.resumed:
-        print(f"hil eval: {outcome.resumed} cases taken from {options.store} (--fresh runs "
-              "them again)", file=sys.stderr)
+    report_resumed("hil eval", outcome.resumed, options.store)
     values = outcome.values
     report: dict = {}
     for kind, name, *where in sections:
@@ -212,9 +217,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"plots written to {plots}/")
     if args.json:
         Path(args.json).write_text(json.dumps(json_safe(report), indent=1) + "\n")
-    for failure in outcome.failures:
-        print(f"hil eval: FAILED {failure}", file=sys.stderr)
-    return 1 if outcome.failures else 0
+    return report_failures("hil eval", outcome.failures)
 
 
 def _check_inputs(folders: list[str], traces: list[str]) -> None:

@@ -14,6 +14,8 @@ from hil.cli.options import (
     fault_argument,
     node_session,
     positive_seconds,
+    report_failures,
+    report_resumed,
     resolve_bus,
 )
 from hil.errors import HilError
@@ -148,12 +150,8 @@ def run(args: argparse.Namespace) -> int:
                       f"({result.wall_s:.0f} s)", file=sys.stderr, flush=True)
 
         outcome = run_matrix(cases, options, on_result=done, ecu_config=ecu_config)
-    if outcome.resumed:
-        print(f"hil loop: {outcome.resumed} runs taken from {options.store} (--fresh runs "
-              "them again)", file=sys.stderr)
-    results = [r for r in outcome.values if r is not None]
-    if not results:
-        outcome.raise_failures("hil loop")
+    report_resumed("hil loop", outcome.resumed, options.store, "runs")
+    results = outcome.finished("hil loop")
     rows = rows_with_change(results)
     print(markdown_table(rows))
     paths = save(results, Path(args.out), command)
@@ -169,9 +167,7 @@ def run(args: argparse.Namespace) -> int:
                   + "; ".join(f"{t['to']}@{t['time_s']:.3f}s" for t in r.ecu["transitions"]))
             print(format_outcomes(r.fault_outcomes))
     print("wrote " + ", ".join(str(p) for p in paths.values()))
-    for failure in outcome.failures:
-        print(f"hil loop: FAILED {failure}", file=sys.stderr)
-    return 1 if outcome.failures else 0
+    return report_failures("hil loop", outcome.failures)
 
 
 def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: ignore[no-untyped-def]

@@ -255,3 +255,17 @@ def fanout_from_args(args: argparse.Namespace, results_dir: str | None):  # type
     folder = args.results_dir or results_dir
     return FanoutOptions(jobs=jobs, ray_address=args.ray_address,
                          store=Path(folder) if folder else None, fresh=args.fresh)
+
+
+def report_resumed(prefix: str, count: int, store, what: str = "cases") -> None:  # type: ignore[no-untyped-def]
+    """The line saying how many results a fanned-out command took from its store."""
+    if count:
+        print(f"{prefix}: {count} {what} taken from {store} (--fresh runs them again)",
+              file=sys.stderr)
+
+
+def report_failures(prefix: str, failures) -> int:  # type: ignore[no-untyped-def]
+    """A FAILED line per failed task; the command's exit status (1 when any failed)."""
+    for failure in failures:
+        print(f"{prefix}: FAILED {failure}", file=sys.stderr)
+    return 1 if failures else 0

@@ -31,7 +31,7 @@ from hil.errors import HilError
 from hil.harness.loop.closed_loop import LoopCase, LoopResult
 from hil.harness.loop.sweep import TYRE_SLACK, dev_cases, ecu_config, score
 from hil.jsonsafe import json_safe
-from hil.sim.scenario import Scenario, load_scenario
+from hil.sim.scenario import load_scenario
 from sim_ecu.control import ControlConfig
 
 TEST_TRACKS = ("track_a", "track_b")
@@ -67,13 +67,10 @@ def check_development(cases: Sequence[LoopCase]) -> None:
 def development_cases(duration_s: float | None = None) -> list[LoopCase]:
     cases = dev_cases()
     if duration_s is not None:
-        cases = [dataclasses.replace(c, scenario=_cut(c.scenario, duration_s)) for c in cases]
+        cases = [dataclasses.replace(c, scenario=c.scenario.with_overrides(
+            duration_s=duration_s)) for c in cases]
     check_development(cases)
     return cases
-
-
-def _cut(scenario: Scenario, duration_s: float) -> Scenario:
-    return scenario.with_overrides(duration_s=duration_s)
 
 
 def defaults(stage: str) -> dict[str, float]:
