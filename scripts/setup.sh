@@ -82,7 +82,9 @@ EXTRAS="train,mf4,ray,dev"
 STAMP="$VENV/.hil-installed-$EXTRAS"
 if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
   say "pip install -e .[$EXTRAS] (torch==2.13.0 is pinned; the first run takes minutes)"
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
+  # --no-compile: pip would byte-compile all ~16,000 files of the environment (torch, Ray,
+  # pandas...); Python compiles the modules that are imported, on their first import.
+  "$VENV/bin/python" -m pip install -q --no-compile --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
     >>"$LOG" 2>&1 || fail "pip install failed"
   touch "$STAMP"
 fi

@@ -66,7 +66,7 @@ THREADS=()
 # thread per core (spinning while they wait) starved the other worker's real-time tests.
 [[ "$WORKERS" -gt 1 ]] && XDIST=(-n "$WORKERS" --dist loadfile) && THREADS=(OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
 env "${THREADS[@]}" HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan and not docker" "${XDIST[@]}" \
-  --junitxml="$OUT/host-junit.xml" -q "$@" || STATUS=1
+  --junitxml="$OUT/host-junit.xml" -o junit_logging=system-out -q "$@" || STATUS=1
 T_HOST=$(since "$t")
 
 T_BOOT=0; T_VCAN=0; VCAN_WHERE="$MODE"

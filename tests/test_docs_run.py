@@ -107,7 +107,7 @@ DAEMON_UP = r"hil run: t="
 ECU_UP = r"hil ecu: "
 RECORD_UP = r"hil record: "
 TRAIN_SHORT = "--epochs 1 --samples 256 --val-samples 256"
-EVAL_SHORT = " --tracks track_b --speeds 60 --masses 5500 --duration-s 12"
+EVAL_SHORT = " --tracks track_b --speeds 60 --masses 5500 --duration-s 8"
 
 
 def train(doc: str, config: str) -> Step:
@@ -244,7 +244,7 @@ WORKFLOWS: dict[str, list[Step]] = {
         short("hil bench cwt"),
         short("hil bench daemon --duration 600s", ("600s", "3s")),
         short("hil bench ingest --duration 60s", ("60s", "3s")),
-        short("hil bench suite", ("suite", "suite --duration 3s --drive 20s")),
+        short("hil bench suite", ("suite", "suite --duration 3s --drive 8s")),
         short("hil bench loop --duration 30s", ("30s", "3s"),  # docs/demo.md
               expect=r"CPU cores plant \(this process\) \d\.\d\d, hil run \d\.\d\d, hil ecu "
                      r"\d\.\d\d, total \d\.\d\d"),
@@ -255,13 +255,13 @@ WORKFLOWS: dict[str, list[Step]] = {
         short("hil ecu --iface vcan0 --mode skyhook --config configs/ecu.toml --json ecu.json",
               background=True, ready=ECU_UP, hold_s=2, files=("ecu.json",)),
         short("hil loop track_b --speeds 60 --loads 5500 --lags 25",
-              ("--lags 25", "--lags 25 --duration 5s")),
-        # The whole comparison is 40 runs of whole tracks: two short cases, on the local Ray.
+              ("--lags 25", "--lags 25 --duration 3s")),
+        # The whole comparison is 40 runs of whole tracks: two short cases, in this process
+        # like every sweep here.
         short("hil loop --out runs/loop",
               ("hil loop", "hil loop track_b --speeds 60 --loads 5500 --lags 25 --duration 3s "
                            "--controllers skyhook,passive"),
-              files=("runs/loop/comparison.md", "runs/loop/comparison.json"),
-              env={"HIL_JOBS": ""}, expect=r"on a local Ray, \d workers"),
+              files=("runs/loop/comparison.md", "runs/loop/comparison.json")),
         # One trial of the first stage on cut roads: the search, its table and its ECU file.
         short("hil tune --trials 12 --out runs/tune",
               ("--trials 12", "--stages skyhook --trials 1 --duration 6s"),
@@ -273,7 +273,8 @@ WORKFLOWS: dict[str, list[Step]] = {
         short("hil loop", ("hil loop", "hil loop track_a --speeds 60 --loads 5500 --lags 20 "
                                        "--duration 2s --out runs/loop2")),  # docs/ecu.md
         short("hil loop track_a --controllers preview --speeds 60 --loads 5500 --lags 25 "
-              "--duration 20s --inject stale@10-10.5 --inject corrupt@15-15.01"),
+              "--duration 20s --inject stale@10-10.5 --inject corrupt@15-15.01",
+              ("20s", "9s"), ("@10-10.5", "@5-5.5"), ("@15-15.01", "@7-7.01")),
         short("hil loop track_b --controllers preview --speeds 60 --loads 5500 --lags 25 "
               "--realtime",
               ("--realtime", "--realtime --duration 3s")),
@@ -461,7 +462,7 @@ def run_workflow(name: str, work: Path) -> None:
     ports = {"fault_api": _free_port()}
     # The sweeps in this process: each would start a local Ray (some 10 s), and what runs
     # here is the command line, not Ray (tests/test_ray_cluster.py and the fan-out tests
-    # check that). The README's plain `hil loop` step keeps the default.
+    # check that). hil tune needs Ray Tune: it starts its local Ray.
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "HIL_JOBS": "1"}
     running: list[_Background] = []
     took: list[str] = []

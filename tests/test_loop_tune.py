@@ -81,3 +81,24 @@ def test_the_written_ecu_toml_is_what_hil_ecu_reads_back(tmp_path):
     assert control.event_on_db == 4.25 and control.event_full_db == pytest.approx(14.75)
     assert control.preview_law == "event" and control.groundhook_share == 0.25
     assert control.current_max_a == ControlConfig().current_max_a  # the rest: defaults
+
+
+@pytest.mark.slow
+def test_the_shipped_skyhook_trial_takes_the_reference_rows_a_run_would_give():
+    from hil.harness.loop.compare import run_loop_case
+
+    case = next(c for c in tune.development_cases(4.0) if c.label.startswith("dev_rough 50"))
+    case = dataclasses.replace(case, controller="skyhook")
+    shipped = {k: getattr(ControlConfig(), k) for k in tune.SKYHOOK_SPACE}
+    reference = [run_loop_case(case, {"ecu_config": sweep.ecu_config(shipped)}).row()]
+    first = tune.control_of("skyhook", tune.defaults("skyhook"), {})
+    stage = tune.Stage("skyhook", [case], "skyhook", reference, None, reference_control=shipped)
+
+    def no_wall(rows):
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+    ran = tune.run_trial(dataclasses.replace(stage, reference_control=None), first)
+    assert no_wall(ran["rows"]) == no_wall(reference)  # the reuse gives what a run gives
+    assert ran["objective"] == 0.0
+    reused = tune.run_trial(stage, first)
+    assert reused["rows"] == reference and reused["objective"] == 0.0

@@ -19,8 +19,9 @@ pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-LOOP = ["loop", "track_b", "--speeds", "60", "--loads", "5500", "--lags", "25",
-        "--controllers", "passive,skyhook,oracle,preview", "--duration", "6s"]
+# A rough development road: each controller's ride differs within its first 4 s.
+LOOP = ["loop", "dev_rough", "--speeds", "50", "--loads", "4500", "--lags", "25",
+        "--controllers", "passive,skyhook,oracle,preview", "--duration", "4s"]
 TUNE = ["tune", "--stages", "skyhook", "--trials", "2", "--duration", "6s", "--seed", "3"]
 
 
@@ -114,6 +115,7 @@ def test_a_loop_sweep_on_the_two_node_cluster_equals_the_single_process_run(clus
     cluster_rows, here_rows = _rows(tmp_path / "cluster"), _rows(tmp_path / "here")
     assert [r["controller"] for r in here_rows] == ["passive", "skyhook", "oracle", "preview"]
     assert all(r["wk_rms_mps2"] > 0 for r in here_rows)
+    assert len({r["wk_rms_mps2"] for r in here_rows}) == 4  # four different rides
     assert cluster_rows == here_rows  # exactly: same seeds, same numbers
     assert len(list((tmp_path / "cluster" / "cases").glob("*.pkl"))) == 4
 

@@ -21,7 +21,6 @@ from functools import cache
 
 import numpy as np
 import pywt
-from scipy import integrate
 
 from hil.spectral.bands import BANDS_HZ, band_index
 
@@ -138,11 +137,18 @@ def wavelet_admissibility(bandwidth_b: float, center_c: float) -> float:
     u0 = 2.0 * math.pi * center_c
     width = 1.0 / math.sqrt(bandwidth_b)  # std of |Psi|² in u
 
-    def integrand(u: float) -> float:
-        return math.exp(-bandwidth_b * (u - u0) ** 2 / 2.0) / u
+    def integrand(u: np.ndarray) -> np.ndarray:
+        return np.exp(-bandwidth_b * (u - u0) ** 2 / 2.0) / u
 
     lo, hi = max(u0 - 12 * width, 1e-9), u0 + 12 * width
-    value, _ = integrate.quad(integrand, lo, hi, points=[u0], limit=200)
+    # Gauss-Legendre on each side of the peak: the smooth integrand converges to machine
+    # precision with a few dozen nodes (scipy.integrate.quad agrees to 1e-13), and the
+    # daemon starts without importing SciPy (0.7 s of its start-up here).
+    nodes, weights = np.polynomial.legendre.leggauss(48)
+    value = 0.0
+    for a, b in ((lo, u0), (u0, hi)):
+        u = 0.5 * (b - a) * nodes + 0.5 * (b + a)
+        value += 0.5 * (b - a) * float(np.sum(weights * integrand(u)))
     return value
 
 

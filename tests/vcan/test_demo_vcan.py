@@ -15,7 +15,7 @@ from tests.vcan.peers import Candump, parse_candump_l, sync_marker
 
 pytestmark = pytest.mark.vcan
 
-TRACK_S = 4.0
+TRACK_S = 2.0  # the ride metrics skip the first second: one is left
 LEAD_IN_S = 3.0  # the simulator's settling lead-in before the track (plant cycles count it)
 WITNESSED = {0x0A0: "ImuAccel", 0x200: "PredHeave", 0x203: "PredStatus", 0x090: "DamperCmd"}
 

@@ -104,7 +104,10 @@ def objective(scored: Any) -> float:
 @dataclass
 class Stage:
     """What one stage's trials share: the cases, their controller, the reference rows, the
-    oracle's futures (one record per case, or None) and the base control."""
+    oracle's futures (one record per case, or None) and the base control. Where the
+    reference rows are this stage's own controller run with ``reference_control``, a trial
+    of that control takes them instead of running the cases again (the runs are
+    deterministic: the same rows to the bit)."""
 
     name: str
     cases: list[LoopCase]
@@ -112,6 +115,7 @@ class Stage:
     reference_rows: list[dict[str, Any]]
     futures: list[Any] | None
     base: dict[str, Any] = field(default_factory=dict)
+    reference_control: dict[str, Any] | None = None
 
 
 def run_trial(stage: Stage, control: dict[str, Any]) -> dict[str, Any]:
@@ -119,13 +123,16 @@ def run_trial(stage: Stage, control: dict[str, Any]) -> dict[str, Any]:
     from hil.harness.loop.closed_loop import run_case
     from hil.harness.loop.compare import cached_runner
 
-    cfg = ecu_config(control)
-    runner = cached_runner() if stage.controller == "preview" else None
-    rows = []
-    for k, case in enumerate(stage.cases):
-        case = dataclasses.replace(case, controller=stage.controller)
-        future = None if stage.futures is None else stage.futures[k]
-        rows.append(run_case(case, ecu_config=cfg, runner=runner, reference=future).row())
+    if stage.reference_control is not None and control == stage.reference_control:
+        rows = [dict(r) for r in stage.reference_rows]
+    else:
+        cfg = ecu_config(control)
+        runner = cached_runner() if stage.controller == "preview" else None
+        rows = []
+        for k, case in enumerate(stage.cases):
+            case = dataclasses.replace(case, controller=stage.controller)
+            future = None if stage.futures is None else stage.futures[k]
+            rows.append(run_case(case, ecu_config=cfg, runner=runner, reference=future).row())
     s = score(control, rows, stage.reference_rows)
     return {"objective": objective(s), "wk_change_pct": s.wk_change_pct,
             "tyre_change_pct": s.tyre_change_pct, "stop_hits": s.stop_hits,
@@ -236,7 +243,8 @@ def tune_ecu(*, stages: Sequence[str] = STAGES, trials: int = 12, minutes: float
     chosen: dict[str, Any] = dict(shipped_sky)
     bar_runs = shipped_runs
     if "skyhook" in stages:
-        stage = Stage("skyhook", cases, "skyhook", shipped_rows, None)
+        stage = Stage("skyhook", cases, "skyhook", shipped_rows, None,
+                      reference_control=dict(shipped_sky))
         found["skyhook"] = search(stage, trials=trials, minutes=minutes, seed=seed,
                                   storage=out / "ray", on_trial=on_trial)
         chosen = dict(found["skyhook"][0]["control"])
