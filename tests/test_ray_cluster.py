@@ -1,6 +1,6 @@
 """A real two-node Ray cluster on 127.0.0.1: a head and one more worker node, each its own
 ``ray start`` (one CPU each). A small loop sweep and a two-trial tune go through
-``--ray-address`` and must give exactly what the local paths give."""
+``--ray-address`` and must give exactly what the same work gives in this process."""
 
 from __future__ import annotations
 
@@ -55,12 +55,17 @@ def _alive_nodes(address: str) -> int:
         ray.shutdown()
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)  # --block: ray stops its node's processes
+def _stop(*procs: subprocess.Popen | None) -> None:
+    """SIGTERM to each ``--block`` process at once (ray stops its node's processes), then
+    SIGKILL to any still there after 5 s (the head's drain can hang once its GCS is gone)."""
+    running = [p for p in procs if p is not None and p.poll() is None]
+    for proc in running:
+        os.killpg(proc.pid, signal.SIGTERM)
+    deadline = time.monotonic() + 5
+    for proc in running:
         try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:  # the head's drain can hang once its GCS is gone
+            proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=10)
 
@@ -90,9 +95,7 @@ def cluster(tmp_path_factory):
             time.sleep(0.5)
         yield address
     finally:
-        for proc in (worker, head):
-            if proc is not None:
-                _stop(proc)
+        _stop(worker, head)
 
 
 def _hil(*argv: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -120,23 +123,34 @@ def test_a_loop_sweep_on_the_two_node_cluster_equals_the_single_process_run(clus
     assert len(list((tmp_path / "cluster" / "cases").glob("*.pkl"))) == 4
 
 
-def test_a_two_trial_tune_on_the_cluster_equals_the_local_ray(cluster, tmp_path):
-    _hil(*TUNE, "--ray-address", cluster, "--out", "cluster", cwd=tmp_path)
-    _hil(*TUNE, "--jobs", "2", "--out", "here", cwd=tmp_path)
-
-    def found(folder: str) -> dict:
-        data = json.loads((tmp_path / folder / "tune.json").read_text())
-        trials = sorted(data["stages"]["skyhook"], key=lambda t: t["config"]["skyhook_ns_per_m"])
-        for t in trials:  # everything but how long each run took
-            t["rows"] = [{k: v for k, v in r.items() if k != "wall_s"} for r in t["rows"]]
-        return {"trials": trials, "chosen": data["chosen"], "shipped": data["shipped"]}
-
-    cluster_found, here_found = found("cluster"), found("here")
-    assert len(here_found["trials"]) == 2
-    assert cluster_found == here_found
-    toml = (tmp_path / "cluster" / "ecu.toml").read_text()
+def test_a_two_trial_tune_on_the_cluster_equals_this_process(cluster, tmp_path):
+    from hil.harness.loop import tune
+    from hil.jsonsafe import json_safe
     from sim_ecu.config import load_config
 
+    _hil(*TUNE, "--ray-address", cluster, "--out", "cluster", cwd=tmp_path)
+    data = json.loads((tmp_path / "cluster" / "tune.json").read_text())
+    trials = data["stages"]["skyhook"]
+    assert len(trials) == 2
+    shipped = [t for t in trials if t["config"] == tune.defaults("skyhook")]
+    drawn = [t for t in trials if t["config"] != tune.defaults("skyhook")]
+    assert len(shipped) == len(drawn) == 1
+    assert shipped[0]["objective"] == 0.0  # the shipped skyhook against itself
+
+    # The drawn trial again, in this process, against the cluster's reference rows (the
+    # shipped trial's: tests/test_loop_tune.py shows they are what a run gives).
+    stage = tune.Stage("skyhook", tune.development_cases(6.0), "skyhook", shipped[0]["rows"],
+                       None)
+    here = json.loads(json.dumps(json_safe(tune.run_trial(stage, drawn[0]["control"]))))
+
+    def no_wall(rows: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+    assert no_wall(drawn[0]["rows"]) == no_wall(here["rows"])  # exactly: same seeds
+    for key in ("objective", "wk_change_pct", "tyre_change_pct", "stop_hits", "feasible"):
+        assert drawn[0][key] == here[key], key
+    best = min(trials, key=lambda t: t["objective"])
+    assert data["chosen"] == tune._control_only(best["control"])
     control = load_config(tmp_path / "cluster" / "ecu.toml").control
-    for key, value in cluster_found["chosen"].items():
-        assert getattr(control, key) == pytest.approx(value, abs=1e-6), (key, toml)
+    for key, value in data["chosen"].items():
+        assert getattr(control, key) == pytest.approx(value, abs=1e-6), key
