@@ -93,6 +93,7 @@ def simulate(
     scenario: Scenario,
     progress: Callable[[float], None] | None = None,
     chunk_substeps: int = 20_000,
+    keep_state: bool = False,
 ) -> DriveRecord:
     """Simulate one run; the same scenario (and seed) gives the same record, bit for bit,
     with the same numpy and scipy builds.
@@ -101,7 +102,8 @@ def simulate(
     ``lead_in_s`` before that at the initial speed so start-up transients have died out.
     The integration runs in chunks of ``chunk_substeps`` and keeps only output-rate samples,
     so memory grows with the output, not with the 2 kHz substeps. ``progress`` is called
-    with the fraction done.
+    with the fraction done. ``keep_state`` adds the full plant state at each sample to the
+    record's extras as ``state`` (N, 14): what hil.model.ceiling re-runs the plant from.
     """
     setup = prepare(scenario)
     params, n_sub, n_lead, n_steps = setup.params, setup.n_sub, setup.n_lead, setup.n_steps
@@ -141,7 +143,8 @@ def simulate(
         out["speed"], tyre_load - static, np.array(params.tyre_stiffness_n_per_m),
         params.rolling_radius_m, cfg, rng,
     )
-    return drive_record(setup, model, out, imu_accel, imu_rate, wheel_speed)
+    return drive_record(setup, model, out, imu_accel, imu_rate, wheel_speed,
+                        extras={"state": out["x"].copy()} if keep_state else None)
 
 
 #: The per-substep outputs a run keeps at its sample rate.

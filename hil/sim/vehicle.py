@@ -221,6 +221,33 @@ class RideModel:
         w[_W_NL_SUSP.start:] = nl
         return w
 
+    def substep_many(self, x: np.ndarray, zr0_m: np.ndarray, zr1_m: np.ndarray,
+                     pitch_moment_nm: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`substep` for many independent passive states at once, (R, 14) with roads
+        (R, 4) and pitch moments (R,): the new states and the input vectors (R, 17).
+
+        The same step (exact linear part, Heun-averaged contact forces) without external
+        damper forces; it leaves :attr:`x` alone. Offline predictors that re-run the plant
+        from many start states (hil.model.ceiling) use it instead of R Python loops.
+        """
+        zr_dot = (zr1_m - zr0_m) / self.substep_s
+        linear = x @ self._phi.T + zr0_m @ self._road0.T + zr1_m @ self._road1.T
+        if pitch_moment_nm is not None:
+            linear += pitch_moment_nm[:, None] * self._gamma_pitch
+        nl = self.contact_forces(x, zr0_m, zr_dot)
+        started = nl.any(axis=1)
+        predicted = linear + np.where(started[:, None], nl @ self._gamma_nl.T, 0.0)
+        nl_end = self.contact_forces(predicted, zr1_m, zr_dot)
+        averaged = np.where((started | nl_end.any(axis=1))[:, None], 0.5 * (nl + nl_end), nl)
+        new_x = linear + averaged @ self._gamma_nl.T
+        w = np.zeros((len(x), _N_W))
+        w[:, _W_ZR_DOT] = zr_dot
+        if pitch_moment_nm is not None:
+            w[:, _W_PITCH] = pitch_moment_nm
+        w[:, _W_NL_SUSP.start:] = averaged
+        return new_x, w
+
     def accelerations(self, x: np.ndarray, zr_m: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Generalised accelerations q'' for states (..., 14), road (..., 4), inputs (..., 17)."""
         xd = x @ self._a.T + zr_m @ self._br.T + w @ self._bw.T
