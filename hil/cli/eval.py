@@ -71,6 +71,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="cut each simulated run to this long (quick looks)")
     p.add_argument("--stride", type=positive_int, default=5,
                    help="evaluate every N-th valid sample (default: %(default)s, 100 Hz)")
+    p.add_argument("--no-ceiling", dest="ceiling", action="store_false",
+                   help="skip the causal ceiling (the plant re-run from the true state at "
+                   "each scored time on the road the front axle has passed; docs/model.md)")
+    p.add_argument("--ceiling-stride-s", type=positive_seconds, default=0.05,
+                   help="time between the ceiling's rows; every predictor's stated-space "
+                   "scores use those rows (default: %(default)s)")
+    p.add_argument("--ridge", metavar="FILE", default=None,
+                   help="the ridge baseline to score (default: the bundled one, fitted on "
+                   "development roads)")
+    p.add_argument("--fit-ridge", metavar="FILE", default=None,
+                   help="fit the ridge baseline on the development roads first (dev_rough, "
+                   "dev_proving at 15-120 km/h, 3000-9000 kg; about 2 min), write it to "
+                   "FILE and score it")
+    p.add_argument("--no-ridge", dest="use_ridge", action="store_false",
+                   help="leave the ridge baseline out")
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
     p.add_argument("--json", metavar="FILE", help="also write every table as JSON")
     add_fanout_arguments(p, results_default=RESULTS_DIR, what="case")
@@ -94,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.fanout import fan_out
     from hil.jsonsafe import json_safe
     from hil.model.bundled import default_model_card
+    from hil.model.ceiling import CeilingConfig
     from hil.model.evaluate import (
         Condition,
         ConditionResult,
@@ -119,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
         plots.mkdir(parents=True, exist_ok=True)
     tracks = args.tracks if args.tracks is not None else (
         [] if args.pvs or args.trace else ["track_a", "track_b"])
+    ridge_path = _ridge_path(args, models_from_cards(cards)[0]) if args.use_ridge else None
+    ceiling = CeilingConfig(stride_s=args.ceiling_stride_s) if args.ceiling else None
     # Every simulated condition, PVS folder and trace file is one task; the report is
     # made from their results in this order, as one after another would make it.
     tasks: list = []
@@ -135,13 +153,15 @@ def run(args: argparse.Namespace) -> int:
               + (f" + {args.lead_speed_kmh:g} km/h for the phase lead" if extra else ""),
               flush=True)
         first = len(tasks)
-        tasks += [condition_task(c, cards, args.stride, args.duration_s) for c in grid + extra]
+        tasks += [condition_task(c, cards, args.stride, args.duration_s, ridge_path, ceiling)
+                  for c in grid + extra]
         sections.append(("track", track, range(first, len(tasks)), len(grid)))
         names.add(track)
     for folder in args.pvs:
         name = Path(folder).name
         sections.append(("pvs", name, len(tasks)))
-        tasks.append(pvs_task(str(Path(folder).resolve()), cards, args.stride, name))
+        tasks.append(pvs_task(str(Path(folder).resolve()), cards, args.stride, name,
+                              ridge_path))
         names.add(name)
     for path in args.trace:
         name = Path(path).name if Path(path).name not in names else str(path)
@@ -220,6 +240,26 @@ def run(args: argparse.Namespace) -> int:
     return report_failures("hil eval", outcome.failures)
 
 
+def _ridge_path(args: argparse.Namespace, models: dict) -> str | None:
+    """The ridge file to score: fitted now (--fit-ridge), given (--ridge) or bundled."""
+    from hil.errors import InputFileError
+    from hil.model.bundled import default_ridge
+    from hil.model.ridge import RidgeBaseline, development_scenarios, fit_ridge
+
+    if args.fit_ridge:
+        features = next(iter(models.values()))[1]
+        print("hil eval: fitting the ridge baseline on the development roads", flush=True)
+        fit_ridge(development_scenarios(), features).save(args.fit_ridge)
+        print(f"hil eval: ridge baseline written to {args.fit_ridge}", flush=True)
+        return str(Path(args.fit_ridge).resolve())
+    if args.ridge:
+        if not Path(args.ridge).is_file():
+            raise InputFileError(f"{args.ridge}: no such ridge baseline file")
+        RidgeBaseline.load(args.ridge)  # a bad file is one line before any work
+        return str(Path(args.ridge).resolve())
+    return str(default_ridge())
+
+
 def _check_inputs(folders: list[str], traces: list[str]) -> None:
     """A missing PVS folder or trace file is one line before any case runs."""
     from hil.errors import InputFileError
@@ -239,10 +279,21 @@ def _slug(name: str) -> str:
 
 
 def _print_track(title: str, rep: dict) -> None:
-    from hil.model.report import flat_table, lead_table, r_table
+    from hil.model.report import flat_table, lead_table, r_table, scores_table, speed_table
 
-    print(f"\n{title}: Pearson R per channel (mean over conditions)\n")
+    print(f"\n{title}: Pearson R per channel in log(1 + E), the models' output space (mean "
+          "over conditions, every evaluated row)\n")
     print(r_table(rep["pearson_r"]))
+    scores = rep["scores"]
+    rows = ("on the causal ceiling's rows" if scores["ceiling"] else "every evaluated row")
+    for key in ("log_floor", "linear"):
+        space = scores[key]
+        print(f"\n{title}: Pearson R in {space['space']} (mean over conditions, {rows}); "
+              "of ceiling = mean R / the causal ceiling's\n")
+        print(scores_table(space))
+    print(f"\n{title}: mean R in {scores['log_floor']['space']} by speed (fraction of the "
+          "ceiling)\n")
+    print(speed_table(scores["log_floor"]))
     lead = rep["phase_lead"]
     where = f"at {lead['speed_kmh']:g} km/h" if lead.get("speed_kmh") else "at the labels"
     print(f"\n{title}: phase lead of the energy peak on shocks {where} "

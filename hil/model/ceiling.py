@@ -25,7 +25,7 @@ axle, the sensor noise and the CWT's far tails separate it from the target.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -51,7 +51,7 @@ class CeilingConfig:
     #: Truth before t that the CWT's left-hand side sees.
     past_s: float = 1.0
     chunk_rows: int = 256
-    cwt: CwtConfig = CwtConfig()
+    cwt: CwtConfig = field(default_factory=CwtConfig)
 
     def __post_init__(self) -> None:
         for name in ("stride_s", "horizon_s", "past_s"):

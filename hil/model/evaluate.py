@@ -35,6 +35,8 @@ from hil.model.train import pearson_per_channel
 from hil.spectral.targets import TargetEnergy, current_band_power, future_band_energy
 
 if TYPE_CHECKING:
+    from hil.model.ceiling import CeilingConfig
+    from hil.model.ridge import RidgeBaseline
     from hil.sim.scenario import Scenario
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
@@ -54,6 +56,10 @@ class DrivePredictions:
     events: list[DriveEvent] = field(default_factory=list)
     #: Body truth: simulated centre-of-mass motion, or the IMU itself for a PVS drive.
     truth: str = "body"
+    #: The causal ceiling (hil.model.ceiling), where the drive is a simulated run: the
+    #: positions within ``rows`` it was computed at, and its (len, 3, 4) SI energies.
+    ceiling_at: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    ceiling_si: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 4)))
 
 
 @dataclass(frozen=True)
@@ -109,18 +115,35 @@ def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
 
 
 def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, FeatureConfig]],
-                   stride: int = 5) -> DrivePredictions:
+                   stride: int = 5, ridge: RidgeBaseline | None = None,
+                   ceiling: tuple[Scenario, CeilingConfig] | None = None) -> DrivePredictions:
+    """Every predictor on a drive; ``ceiling``: the scenario the record was simulated from
+    (with ``keep_state=True``) and how to compute its causal ceiling."""
     target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
     first = max(f.history_samples for _, f in models.values()) if models else 0
+    if ceiling is not None:
+        first = max(first, ceiling[1].samples(ceiling[1].past_s))
     valid = target.valid.copy()
     valid[:first] = False
-    return evaluate_rows(record, models, np.nonzero(valid)[0][::stride], target)
+    result = evaluate_rows(record, models, np.nonzero(valid)[0][::stride], target, ridge)
+    if ceiling is not None:
+        from hil.model.ceiling import ceiling_energy, ceiling_rows
+        from hil.sim.run import prepare
+
+        scenario, config = ceiling
+        at = ceiling_rows(result.rows, stride, config)
+        result.ceiling_at = at
+        result.ceiling_si = ceiling_energy(prepare(scenario), record.extras["state"],
+                                           record.modes(), result.rows[at], config)
+    return result
 
 
 def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[nn.Module, FeatureConfig]],
-                  rows: np.ndarray, target: TargetEnergy | None = None) -> DrivePredictions:
-    """The target, the realised energy, every model and the two baselines at ``rows``
-    (``target``: the record's :func:`future_band_energy`, if already computed)."""
+                  rows: np.ndarray, target: TargetEnergy | None = None,
+                  ridge: RidgeBaseline | None = None) -> DrivePredictions:
+    """The target, the realised energy, every model and the baselines at ``rows``
+    (``target``: the record's :func:`future_band_energy`, if already computed; the ridge
+    where given and the drive says its wheelbase)."""
     fs = record.sample_rate_hz
     target = target or future_band_energy(record.modes(), sample_rate_hz=fs)
     realised = current_band_power(record.modes(), sample_rate_hz=fs)
@@ -145,6 +168,15 @@ def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[nn.Module, Fea
                            ("persistence", PERSISTENCE_WINDOW_S)):
         energy = causal_band_energy(base.power, round(window_s * fs), features)
         result.predictions[name] = energy[rows].reshape(len(rows), 12)
+    if ridge is not None and "vehicle" in record.meta:
+        from hil.model.ridge import RIDGE, wheelbase_of
+
+        if ridge.features not in inputs:
+            inputs[ridge.features] = (base if ridge.features == features
+                                      else DriveInputs.of(record, ridge.features))
+        ri = inputs[ridge.features]
+        result.predictions[RIDGE] = ridge.predict_model_space(ri.power, ri.speed_mps,
+                                                              wheelbase_of(record), rows)
     return result
 
 
@@ -169,6 +201,8 @@ def evaluate_conditions(
     stride: int = 5,
     progress: Callable[[Condition], None] | None = None,
     duration_s: float | None = None,
+    ridge: RidgeBaseline | None = None,
+    ceiling: CeilingConfig | None = None,
 ) -> list[ConditionResult]:
     """Simulate and predict every condition, one after another in this process;
     ``duration_s`` cuts each run short. (``hil eval`` fans them out instead:
@@ -176,7 +210,7 @@ def evaluate_conditions(
     out = []
     for cond in conditions:
         out.append(evaluate_condition(cond, condition_scenario(cond, duration_s), models,
-                                      stride))
+                                      stride, ridge, ceiling))
         if progress is not None:
             progress(cond)
     return out
@@ -191,11 +225,14 @@ def condition_scenario(cond: Condition, duration_s: float | None = None) -> Scen
 
 
 def evaluate_condition(cond: Condition, scenario: Scenario,
-                       models: Mapping[str, tuple[nn.Module, FeatureConfig]], stride: int
-                       ) -> ConditionResult:
+                       models: Mapping[str, tuple[nn.Module, FeatureConfig]], stride: int,
+                       ridge: RidgeBaseline | None = None,
+                       ceiling: CeilingConfig | None = None) -> ConditionResult:
     from hil.sim.run import simulate
 
-    drive = evaluate_drive(simulate(scenario), dict(models), stride=stride)
+    record = simulate(scenario, keep_state=ceiling is not None)
+    drive = evaluate_drive(record, dict(models), stride=stride, ridge=ridge,
+                           ceiling=None if ceiling is None else (scenario, ceiling))
     return ConditionResult(cond, drive, smooth_road=scenario.road_class is None)
 
 
@@ -235,33 +272,62 @@ def cards_identity(cards: ModelCards) -> tuple[tuple[str, str, str], ...]:
                  for label, path in cards)
 
 
-def score_condition(cond: Condition, scenario: Scenario, cards: ModelCards, stride: int
+def ridge_from_file(path: str | None) -> RidgeBaseline | None:
+    """The ridge baseline saved at ``path`` (None: none), read once per process."""
+    if path is None:
+        return None
+    if path not in _WORKER_RIDGE:
+        from hil.model.ridge import RidgeBaseline
+
+        _WORKER_RIDGE.clear()
+        _WORKER_RIDGE[path] = RidgeBaseline.load(path)
+    return _WORKER_RIDGE[path]
+
+
+_WORKER_RIDGE: dict[str, RidgeBaseline] = {}
+
+
+def _file_identity(path: str | None) -> str | None:
+    import hashlib
+    from pathlib import Path
+
+    return None if path is None else hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def score_condition(cond: Condition, scenario: Scenario, cards: ModelCards, stride: int,
+                    ridge_path: str | None = None, ceiling: CeilingConfig | None = None
                     ) -> ConditionResult:
     """One condition, wherever it runs (a :mod:`hil.fanout` task)."""
-    return evaluate_condition(cond, scenario, models_from_cards(cards)[0], stride)
+    return evaluate_condition(cond, scenario, models_from_cards(cards)[0], stride,
+                              ridge_from_file(ridge_path), ceiling)
 
 
-def score_pvs(folder: str, cards: ModelCards, stride: int) -> DrivePredictions:
+def score_pvs(folder: str, cards: ModelCards, stride: int, ridge_path: str | None = None
+              ) -> DrivePredictions:
     """A PVS folder's drive, wherever it runs (a :mod:`hil.fanout` task)."""
     from hil.pvs.loader import load_pvs
 
-    return evaluate_drive(load_pvs(folder), models_from_cards(cards)[0], stride=stride)
+    return evaluate_drive(load_pvs(folder), models_from_cards(cards)[0], stride=stride,
+                          ridge=ridge_from_file(ridge_path))
 
 
 def condition_task(cond: Condition, cards: ModelCards, stride: int,
-                   duration_s: float | None = None) -> Task:
+                   duration_s: float | None = None, ridge_path: str | None = None,
+                   ceiling: CeilingConfig | None = None) -> Task:
     scenario = condition_scenario(cond, duration_s)
     return Task(f"{cond.track} {cond.speed_kmh:g} km/h {cond.mass_kg:g} kg", score_condition,
-                (cond, scenario, cards, stride),
-                identity=repr((cond, scenario, cards_identity(cards), stride)))
+                (cond, scenario, cards, stride, ridge_path, ceiling),
+                identity=repr((cond, scenario, cards_identity(cards), stride,
+                               _file_identity(ridge_path), ceiling)))
 
 
-def pvs_task(folder: str, cards: ModelCards, stride: int, label: str | None = None) -> Task:
+def pvs_task(folder: str, cards: ModelCards, stride: int, label: str | None = None,
+             ridge_path: str | None = None) -> Task:
     from pathlib import Path
 
-    return Task(label or Path(folder).name, score_pvs, (str(folder), cards, stride),
+    return Task(label or Path(folder).name, score_pvs, (str(folder), cards, stride, ridge_path),
                 identity=repr((str(folder), files_fingerprint(folder), cards_identity(cards),
-                               stride)))
+                               stride, _file_identity(ridge_path))))
 
 
 def pearson_by_condition(results: Sequence[ConditionResult]) -> dict[str, np.ndarray]:

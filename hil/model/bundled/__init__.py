@@ -18,3 +18,12 @@ def default_model_card() -> Path:
     if not card.is_file():
         raise HilError(f"no bundled model at {card} (train one: hil train configs/pigcnn-cpu.toml)")
     return card
+
+
+def default_ridge() -> Path:
+    """The bundled ridge baseline (hil.model.ridge), fitted on development roads only."""
+    path = Path(str(resources.files("hil.model.bundled") / "ridge.json"))
+    if not path.is_file():
+        raise HilError(f"no bundled ridge baseline at {path} (fit one: hil eval --fit-ridge "
+                       "FILE)")
+    return path
