@@ -26,7 +26,19 @@ def test_track_tables_json_and_plots(capsys, tmp_path) -> None:
     data = json.loads(report.read_text())["track_b"]
     assert [c["speed_kmh"] for c in data["conditions"]] == [60.0]
     r = data["pearson_r"]
-    assert set(r) == {"PI-GCNN (bundled)", "real-time baseline", "persistence"}
+    assert set(r) == {"PI-GCNN (bundled)", "real-time baseline", "persistence",
+                      "ridge (wheelbase term)"}
+    # The stated spaces, with the causal ceiling and each fraction of it.
+    scores = data["scores"]
+    assert scores["ceiling"] == "causal ceiling" and len(scores["floor_si"]) == 3
+    for space in ("log_floor", "linear"):
+        s = scores[space]
+        assert set(s["pearson_r"]) == set(r) | {"causal ceiling"}
+        assert s["fraction_of_ceiling"]["causal ceiling"] == 1.0
+        assert set(s["by_speed"]["persistence"]) == {"60"}
+        assert s["pearson_r"]["persistence"][8:] == [None] * 4
+    best = scores["log_floor"]["mean_r"]
+    assert best["causal ceiling"] > max(v for k, v in best.items() if k != "causal ceiling")
     # The bundled model follows the truth on this run (0.75 in heave 0-3 Hz when written)
     # and is ahead of persistence on every heave and pitch band.
     assert r["PI-GCNN (bundled)"][0] > 0.6

@@ -9,7 +9,8 @@ wheels, positions and velocities) and predicts the body motion of the next
 * the vehicle (its parameters, mass, wheelbase L) and the run's speed profile ahead;
 * the body truth (the noise-free modes) up to and including t, and the state at t;
 * the road only where the **front axle has already been**: every wheel sees the true
-  road at positions up to the front axle's position at t, so the rear axle's road is
+  road profile (as the simulator stores it, enveloped over the tyre's contact length) up
+  to the last road sample at or behind the front axle's position at t, so the rear axle's road is
   known for the next L/v seconds; beyond that position the road is **held at its last
   known height** per wheel track (no obstacle, no roughness ahead: for an ISO 8608 road,
   whose displacement spectrum falls as n^-2 like a random walk's, holding the last value
@@ -144,9 +145,13 @@ def rerun_modes(setup: DriveSetup, model: RideModel, x0: np.ndarray, rows: np.nd
     k = setup.n_lead + rows[:, None] * n_sub + np.arange(n_future * n_sub + 2)
     distance, _, accel = setup.kinematics(k)
     front = setup.road_offset_m + distance
-    known = front[:, :1] + preview_m  # no road beyond the front axle's position at t
-    left_f, right_f = setup.road.height_m(np.minimum(front, known))
-    left_r, right_r = setup.road.height_m(np.minimum(front - setup.params.wheelbase_m, known))
+    # No road beyond the front axle's position at t: the last road sample at or behind it
+    # (interpolating towards the next one would already read the road ahead).
+    road = setup.road
+    known = road.x_m[0] + np.floor((front[:, :1] + preview_m - road.x_m[0]) / road.dx_m
+                                   ) * road.dx_m
+    left_f, right_f = road.height_m(np.minimum(front, known))
+    left_r, right_r = road.height_m(np.minimum(front - setup.params.wheelbase_m, known))
     zr = np.stack([left_f, right_f, left_r, right_r], axis=-1)  # (R, steps + 2, 4)
     moment = setup.pitch_moment_nm(accel)
     moving = bool(np.any(moment))
