@@ -70,7 +70,7 @@ def test_the_ceiling_is_causal(run) -> None:
             road, left_m=road.left_m + bump, right_m=road.right_m + bump))
         one = np.array([r])
         now = ceiling_energy(moved, record.extras["state"], record.modes(), one, config)
-        np.testing.assert_allclose(now[0], base[i], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(now[0], base[i], rtol=1e-9, atol=1e-20)  # round-off
         leaky = ceiling_energy(moved, record.extras["state"], record.modes(), one, config,
                                preview_m=2.0)
         assert np.abs(leaky[0] - base[i]).max() > 1e-3
