@@ -6,6 +6,7 @@ The floor is the sensor's noise level per channel: the band power that white IMU
 per sample at 500 Hz, plus the DBC's quantisation, LSB²/12) puts in each band, i.e.
 ``variance × band width / (fs/2)`` with the band clipped to the CWT's 0.5-20 Hz. Below it
 an IMU-fed predictor cannot tell energy from noise, so differences there should not count.
+White noise through the targets' CWT reads within 12 % of these values (band-edge overlap).
 """
 
 from __future__ import annotations
