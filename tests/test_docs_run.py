@@ -232,6 +232,10 @@ WORKFLOWS: dict[str, list[Step]] = {
               ("--json eval3.json", "--json eval3.json --tracks track_b --masses 5500 "
                "--duration-s 12"), files=("eval3.json",)),
         ours("hil export runs/pigcnn-cpu/model.json --out runs/x"),  # docs/daemon.md's model
+        # docs/evaluation.md: the causal ceiling and the ridge, by speed
+        short("hil eval --tracks track_b --masses 5500 --json eval-ceiling.json",
+              ("--json eval-ceiling.json", "--json eval-ceiling.json --speeds 30 "
+               "--duration-s 12"), files=("eval-ceiling.json",)),
     ],
     # README "Run the predictor daemon"; docs/daemon.md
     "daemon": [
