@@ -31,7 +31,6 @@ if TYPE_CHECKING:
     from hil.sim.scenario import Scenario
 
 RIDGE = "ridge (wheelbase term)"
-TEST_TRACKS = ("track_a", "track_b")
 DEV_ROADS = ("dev_rough", "dev_proving")
 DEV_SPEEDS_KMH = (15.0, 30.0, 60.0, 90.0, 120.0)
 DEV_MASSES_KG = (3000.0, 5500.0, 9000.0)
@@ -43,17 +42,12 @@ FIT_STRIDE = 25  # samples between fitted rows (50 ms)
 
 def check_development(scenarios: Sequence[Scenario]) -> None:
     """Refuse a test track: by name, by seed, or by its road and obstacles."""
-    from hil.sim.scenario import load_scenario
+    from hil.sim.scenario import which_test_track
 
-    tracks = [load_scenario(t) for t in TEST_TRACKS]
     for s in scenarios:
-        for t in tracks:
-            if s.name == t.name or s.seed == t.seed or (
-                    s.road_class, s.road_length_m, s.obstacles) == (
-                    t.road_class, t.road_length_m, t.obstacles):
-                raise HilError(f"ridge baseline: {s.name} (seed {s.seed}) is test track "
-                               f"{t.name} or shares its seed or road; fit on development "
-                               "roads only")
+        if (track := which_test_track(s)) is not None:
+            raise HilError(f"ridge baseline: {s.name} (seed {s.seed}) is test track {track} "
+                           "or shares its seed or road; fit on development roads only")
 
 
 def development_scenarios(duration_s: float | None = None) -> list[Scenario]:

@@ -93,6 +93,23 @@ class Scenario:
         return d
 
 
+#: The test tracks: no parameter, threshold, fit or checkpoint is chosen on them, on their
+#: seeds or on their roads (development roads are the ones to tune and fit on).
+TEST_TRACKS = ("track_a", "track_b")
+
+
+def which_test_track(scenario: Scenario) -> str | None:
+    """The test track ``scenario`` is, or shares its seed or its road and obstacles with;
+    None for a development road."""
+    for name in TEST_TRACKS:
+        t = load_scenario(name)
+        if scenario.name == t.name or scenario.seed == t.seed or (
+                scenario.road_class, scenario.road_length_m, scenario.obstacles) == (
+                t.road_class, t.road_length_m, t.obstacles):
+            return t.name
+    return None
+
+
 def builtin_scenarios() -> list[str]:
     return builtin_names("scenarios")
 

@@ -31,10 +31,9 @@ from hil.errors import HilError
 from hil.harness.loop.closed_loop import LoopCase, LoopResult
 from hil.harness.loop.sweep import TYRE_SLACK, dev_cases, ecu_config, score
 from hil.jsonsafe import json_safe
-from hil.sim.scenario import load_scenario
+from hil.sim.scenario import which_test_track
 from sim_ecu.control import ControlConfig
 
-TEST_TRACKS = ("track_a", "track_b")
 INFEASIBLE_PENALTY_PCT = 100.0
 STAGES = ("skyhook", "preview")
 PREDICTORS = ("oracle", "model")
@@ -53,15 +52,10 @@ PREVIEW_SPACE = {"event_on_db": (0.0, 9.0),
 
 def check_development(cases: Sequence[LoopCase]) -> None:
     """Refuse any case on a test track: by name, by seed, or by its road and obstacles."""
-    tracks = [load_scenario(t) for t in TEST_TRACKS]
     for case in cases:
-        s = case.scenario
-        for t in tracks:
-            if s.name == t.name or s.seed == t.seed or (
-                    s.road_class, s.road_length_m, s.obstacles) == (
-                    t.road_class, t.road_length_m, t.obstacles):
-                raise HilError(f"hil tune: {case.label} is test track {t.name} (or shares its "
-                               "seed or road); tuning runs on development roads only")
+        if (track := which_test_track(case.scenario)) is not None:
+            raise HilError(f"hil tune: {case.label} is test track {track} (or shares its "
+                           "seed or road); tuning runs on development roads only")
 
 
 def development_cases(duration_s: float | None = None) -> list[LoopCase]:
