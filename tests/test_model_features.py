@@ -314,3 +314,65 @@ def test_input_band_energy_by_hand():
             total = sum(p[c, s, col] for s in range(CFG.n_scales) if bands[s] == b
                         for col in cols) / len(cols)
             assert got[0, c, b] == pytest.approx(math.log1p(total), rel=1e-6)
+
+
+# ------------------------------------------------ the paper's buffer-and-crop (non-causal)
+BUFFERED = FeatureConfig(right_buffer_s=0.5)
+#: The causal config with the buffered one's kernels: the same future reach, as a delay.
+SAME_KERNELS = FeatureConfig(lookahead_s=0.5)
+
+
+def test_the_buffered_map_is_the_causal_one_computed_a_buffer_later_and_cropped():
+    """Column n of the buffered map is centred at n; the causal map with the same kernels
+    holds that very column d_s samples later (when its support has ended): the map at t
+    is what a causal transform gives at t + d_s <= t + buffer, cropped to end at t."""
+    for (k1, f1), (k2, f2) in zip(BUFFERED.kernels, SAME_KERNELS.kernels, strict=True):
+        assert f1 == f2 <= BUFFERED.future_samples == 250 and np.array_equal(k1, k2)
+    x = _multitone(4000, seed=3)
+    buffered, causal = power_map(x, BUFFERED), power_map(x, SAME_KERNELS)
+    n = x.shape[1]
+    for s, (_, d) in enumerate(BUFFERED.kernels):
+        assert np.array_equal(buffered[:, s, : n - d], causal[:, s, d:]), s
+    assert BUFFERED.delays_samples.tolist() == [0] * BUFFERED.n_scales
+    assert BUFFERED.history_samples == SAME_KERNELS.history_samples - 250
+
+
+def test_the_buffered_map_at_t_reads_data_up_to_t_plus_the_buffer_and_no_further():
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((3, 3000))
+    t = 2000
+    ts = np.array([t])
+    base, _ = feature_maps(power_map(x, BUFFERED), ts, BUFFERED)
+    later = x.copy()
+    later[:, t + BUFFERED.future_samples + 1:] += 5.0  # past the buffer: nothing changes
+    assert np.array_equal(feature_maps(power_map(later, BUFFERED), ts, BUFFERED)[0], base)
+    inside = x.copy()
+    inside[:, t + BUFFERED.future_samples] += 5.0  # the buffer's last sample: it does
+    assert not np.allclose(feature_maps(power_map(inside, BUFFERED), ts, BUFFERED)[0], base)
+    assert not BUFFERED.causal and FeatureConfig().causal
+    assert "non-causal 0.5 s right-hand buffer" in BUFFERED.non_causal_reason()
+    assert BUFFERED.causal_twin() == FeatureConfig() == FeatureConfig().with_buffer(0.0)
+
+
+def test_a_zero_buffer_is_todays_features_exactly():
+    import dataclasses
+    import hashlib
+    import json
+
+    from hil.model.data import feature_cache_key
+
+    today = FeatureConfig()
+    assert FeatureConfig(right_buffer_s=0.0) == today and today.future_samples == 0
+    # A card written before the buffer existed reads as the same config.
+    old = {k: v for k, v in today.as_dict().items() if k != "right_buffer_s"}
+    assert FeatureConfig.from_dict(old) == today
+    x = _multitone(3000, seed=1)
+    assert np.array_equal(power_map(x, FeatureConfig.from_dict(old)), power_map(x, today))
+    # ... and keeps its feature cache: the key has no buffer field at 0.
+    fields = {k: v for k, v in dataclasses.asdict(today).items()
+              if k in ("cwt", "lookahead_s", "support_sigmas", "history_s", "gravity_window_s")}
+    old_key = hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()
+                             ).hexdigest()[:12]
+    assert feature_cache_key(today) == old_key != feature_cache_key(BUFFERED)
+    with pytest.raises(ValueError, match="right_buffer_s"):
+        FeatureConfig(right_buffer_s=-0.1)

@@ -50,11 +50,15 @@ class Batch:
 
 #: The feature settings that shape the power map; the window (columns and their spacing)
 #: only slices it, so configs that differ only there share one cache.
-POWER_MAP_FIELDS = ("cwt", "lookahead_s", "support_sigmas", "history_s", "gravity_window_s")
+POWER_MAP_FIELDS = ("cwt", "lookahead_s", "support_sigmas", "history_s", "gravity_window_s",
+                    "right_buffer_s")
 
 
 def feature_cache_key(config: FeatureConfig) -> str:
-    fields = {k: v for k, v in config.as_dict().items() if k in POWER_MAP_FIELDS}
+    """The power map's cache key. A causal config (no buffer) keys as it did before the
+    buffer existed, so existing caches stay valid."""
+    fields = {k: v for k, v in config.as_dict().items() if k in POWER_MAP_FIELDS
+              and not (k == "right_buffer_s" and v == 0)}
     text = json.dumps(fields, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -71,6 +75,21 @@ def check_history(dataset: Dataset, rows: np.ndarray, needed_samples: int) -> No
             f"{dataset.path}: an input needs {needed_samples} samples of history but the "
             f"dataset keeps rows from {int(first.min())} samples into a run; shorten the "
             "window or history, or rebuild the dataset with wider edges")
+
+
+def check_future(dataset: Dataset, rows: np.ndarray, needed_samples: int) -> None:
+    """Refuse rows whose (non-causal, buffered) input would read past their own run's end:
+    it would silently read the next run's signals."""
+    rows = np.asarray(rows)
+    if len(rows) == 0 or needed_samples == 0:
+        return
+    run = dataset.run_of(rows)
+    left = dataset.run_offsets[run + 1] - 1 - rows
+    if int(left.min()) < needed_samples:
+        raise ValueError(
+            f"{dataset.path}: a buffered input needs {needed_samples} samples after t but "
+            f"the dataset keeps rows {int(left.min())} samples before a run's end; shorten "
+            "right_buffer_s or rebuild the dataset with wider edges")
 
 
 class FeatureStore:
@@ -157,4 +176,4 @@ class FeatureStore:
         )
 
 
-__all__ = ["Batch", "FeatureStore", "check_history", "feature_cache_key"]
+__all__ = ["Batch", "FeatureStore", "check_future", "check_history", "feature_cache_key"]

@@ -16,6 +16,15 @@ by construction instead of by padding:
   changes once its support is in the past: the daemon computes each one once (issue 5),
   and training computes whole runs with one FFT convolution per scale and slices windows.
 
+The seed's protocol is kept as an option for comparison only: ``right_buffer_s`` > 0 is
+its buffer-and-crop with a right-hand buffer. Each column is then centred on its own
+time (no delay) and its kernel reaches up to ``right_buffer_s`` past it, so the map at t
+reads samples up to t + right_buffer_s: the columns of a causal map (``lookahead_s`` =
+the buffer) taken ``d_s`` samples later, i.e. computed at t + buffer and cropped to end at
+t. Such a map is NON-CAUSAL (:attr:`FeatureConfig.causal`): it cannot run on a live bus,
+and the runner and ``hil export`` refuse a model trained on it (docs/model.md
+"Reproducing the paper").
+
 The feature map is log(1 + P) of the band-weighted power ``P = w_s·|W|²`` (weights as the
 targets', docs/energy.md) on ``n_columns`` columns spaced ``column_step`` samples apart,
 z-scored per channel over the map (instance-level, seed section 2.2). Heave is in m/s²
@@ -25,7 +34,7 @@ and the rates in deg/s so the three channels have comparable magnitudes.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -50,12 +59,35 @@ class FeatureConfig:
     history_s: float = 1.0
     #: Gravity is removed from the heave channel with the mean of this much past IMU z.
     gravity_window_s: float = 2.0
+    #: The seed's buffer-and-crop: > 0 centres every column on its own time and lets its
+    #: kernel read this far past it (in place of ``lookahead_s``). NON-CAUSAL; 0 = causal.
+    right_buffer_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_columns < 4 or self.column_step < 1:
             raise ValueError("need n_columns >= 4 and column_step >= 1")
         if self.lookahead_s < 0 or self.history_s <= 0 or self.support_sigmas <= 0:
             raise ValueError("lookahead_s >= 0, history_s > 0 and support_sigmas > 0 required")
+        if self.right_buffer_s < 0:
+            raise ValueError(f"right_buffer_s must be >= 0 (got {self.right_buffer_s})")
+
+    @property
+    def causal(self) -> bool:
+        """False with a right-hand buffer: the map at t then reads samples after t."""
+        return self.right_buffer_s == 0
+
+    @property
+    def future_samples(self) -> int:
+        """Samples after "now" the newest map reads (0 for a causal config)."""
+        return round(self.right_buffer_s * self.sample_rate_hz)
+
+    def non_causal_reason(self) -> str:
+        """Why a model on these features cannot serve (empty for a causal config)."""
+        if self.causal:
+            return ""
+        return (f"its features use the paper's non-causal {self.right_buffer_s:g} s "
+                "right-hand buffer (each map reads data after t); a non-causal model "
+                "cannot run on a live bus")
 
     @property
     def sample_rate_hz(self) -> float:
@@ -72,15 +104,16 @@ class FeatureConfig:
 
     @cached_property
     def kernels(self) -> tuple[tuple[np.ndarray, int], ...]:
-        """Per scale: (complex kernel over offsets -past..+future, its future length d_s)."""
+        """Per scale: (complex kernel over offsets -past..+future, its future length d_s;
+        with a right-hand buffer the future reaches up to the buffer instead)."""
         fs = self.sample_rate_hz
         b, c = self.cwt.bandwidth_b, self.cwt.center_c
+        reach_s = self.lookahead_s if self.causal else self.right_buffer_s
         out = []
         for a, f in zip(self.cwt.scales(), self.cwt.frequencies_hz(), strict=True):
             sigma_samples = self.cwt.envelope_std_s(f) * fs
             past = min(math.ceil(self.support_sigmas * sigma_samples), round(self.history_s * fs))
-            future = min(math.ceil(self.support_sigmas * sigma_samples),
-                         round(self.lookahead_s * fs))
+            future = min(math.ceil(self.support_sigmas * sigma_samples), round(reach_s * fs))
             m = np.arange(-past, future + 1)
             u = m / a
             envelope = np.exp(-(u**2) / b)
@@ -93,7 +126,10 @@ class FeatureConfig:
 
     @property
     def delays_samples(self) -> np.ndarray:
-        """d_s: how many samples before "now" each scale's newest column is centred."""
+        """d_s: how many samples before "now" each scale's newest column is centred (0
+        with a right-hand buffer: the column is centred on "now" and reads past it)."""
+        if not self.causal:
+            return np.zeros(self.n_scales, dtype=int)
         return np.array([future for _, future in self.kernels])
 
     @property
@@ -105,6 +141,14 @@ class FeatureConfig:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def causal_twin(self) -> FeatureConfig:
+        """The same features without the right-hand buffer."""
+        return replace(self, right_buffer_s=0.0)
+
+    def with_buffer(self, right_buffer_s: float) -> FeatureConfig:
+        """The same features with the paper's right-hand buffer."""
+        return replace(self, right_buffer_s=right_buffer_s)
 
     @classmethod
     def from_dict(cls, data: dict) -> FeatureConfig:
@@ -151,7 +195,9 @@ def power_map(modes: np.ndarray, config: FeatureConfig) -> np.ndarray:
 
     Column n at scale s is the transform centred at ``n - d_s``, i.e. it uses samples up to
     n only. The first ``history_samples`` columns lack part of their support (treated as
-    zero signal) and are not valid model inputs.
+    zero signal) and are not valid model inputs. With a right-hand buffer column n is
+    centred at n and reads up to n + d_s (``d_s`` <= ``future_samples``): the last
+    ``future_samples`` columns lack their future and are not valid either.
     """
     from scipy.signal import oaconvolve
 
@@ -159,10 +205,12 @@ def power_map(modes: np.ndarray, config: FeatureConfig) -> np.ndarray:
     n = modes.shape[-1]
     weights = config.cwt.scale_weights()
     out = np.empty((modes.shape[0], config.n_scales, n), dtype=np.float32)
-    for s, (kernel, _) in enumerate(config.kernels):
+    for s, (kernel, future) in enumerate(config.kernels):
         # Column n = sum_i x[n - K + 1 + i]·kernel[i]: the "full" convolution with the
         # reversed kernel, at index n (samples before the record count as zero).
-        w = oaconvolve(modes, kernel[None, ::-1], mode="full", axes=-1)[..., :n]
+        # With a right-hand buffer, column n is the one ending at n + d_s (the crop).
+        shift = 0 if config.causal else future
+        w = oaconvolve(modes, kernel[None, ::-1], mode="full", axes=-1)[..., shift:shift + n]
         out[:, s, :] = (weights[s] * (w.real**2 + w.imag**2)).astype(np.float32)
     return out
 

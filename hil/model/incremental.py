@@ -50,6 +50,8 @@ class IncrementalFeatures:
     """Push IMU samples as they arrive; read the newest feature map at any time."""
 
     def __init__(self, config: FeatureConfig) -> None:
+        if not config.causal:
+            raise ValueError("incremental features are causal: " + config.non_causal_reason())
         self.config = config
         self._longest = longest_kernel(config)
         self._span = (config.n_columns - 1) * config.column_step + 1

@@ -26,7 +26,7 @@ from torch import nn
 
 from hil.errors import InputFileError
 from hil.model.checkpoint import build_network
-from hil.model.data import Batch, FeatureStore, check_history
+from hil.model.data import Batch, FeatureStore, check_future, check_history
 from hil.model.features import FeatureConfig, raw_history_samples
 from hil.model.loss import LossConfig, pigcnn_loss
 from hil.model.network import NetworkConfig, parameter_count
@@ -199,6 +199,7 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
         needed = raw_history_samples(config.network.raw_samples, config.network.raw_step)
     for rows in (train_rows, val_rows):
         check_history(dataset, rows, needed)
+        check_future(dataset, rows, config.features.future_samples)
     store = FeatureStore(dataset, config.features)
     if config.val_samples and len(val_rows) > config.val_samples:
         val_rows = np.sort(np.random.default_rng([config.seed, 77]).choice(
@@ -304,6 +305,10 @@ def save_model(model: nn.Module, config: TrainConfig, out: Path, history: list[d
         "weights_sha256": digest,
         "parameters": parameter_count(model),
         "features": config.features.as_dict(),
+        # A model on the paper's buffered features reads data after t: eval only.
+        "causal": config.features.causal,
+        **({} if config.features.causal
+           else {"non_causal": config.features.non_causal_reason()}),
         "network": config.network.as_dict(),
         "loss": config.loss.as_dict(),
         "optim": dataclasses.asdict(config.optim),
