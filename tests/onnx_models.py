@@ -8,6 +8,7 @@ import copy
 import hashlib
 import json
 import pickle
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -68,3 +69,19 @@ class FileMaker:
 
 def pickle_payload(path: str) -> bytes:
     return pickle.dumps(FileMaker(path), protocol=2)
+
+
+def non_causal_copy(folder: Path, right_buffer_s: float = 0.5) -> Path:
+    """The bundled model (card, weights, graph) copied into ``folder``, its card saying
+    what ``hil train`` writes for the paper's buffered features: the card's path."""
+    import shutil
+
+    src = default_model_card()
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("model.pt", "model.onnx"):
+        shutil.copyfile(src.parent / name, folder / name)
+    card = copy.deepcopy(read_card(src))
+    card["features"]["right_buffer_s"] = right_buffer_s
+    card["causal"] = False
+    (folder / "model.json").write_text(json.dumps(card), encoding="utf-8")
+    return folder / "model.json"

@@ -67,6 +67,15 @@ def test_an_unknown_interface_and_a_missing_model_are_one_line(capsys, tmp_path)
     assert rc == 1 and "none.json" in err and err.count("\n") == 1
 
 
+def test_a_non_causal_model_is_refused_in_one_line(capsys, tmp_path):
+    from tests.onnx_models import non_causal_copy
+
+    card = non_causal_copy(tmp_path / "paper")
+    rc, out, err = run_cli(capsys, "run", "--interface", "virtual", "--model", str(card))
+    assert rc == 1 and not out and err.count("\n") == 1
+    assert str(card) in err and "NON-CAUSAL" in err and "live bus" in err
+
+
 def test_sigterm_stops_cleanly_with_a_summary(tmp_path):
     report = tmp_path / "run.json"
     proc = subprocess.Popen(

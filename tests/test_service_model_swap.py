@@ -127,6 +127,18 @@ def test_bad_uploads_are_refused_with_the_reason_and_the_old_model_stays(
     assert not (tmp_path / "owned").exists()
 
 
+def test_a_non_causal_upload_is_refused_by_the_runner_and_the_old_model_stays(runner,
+                                                                             tmp_path):
+    slot = _slot(runner, tmp_path)
+    graph = constant_model(2.0)
+    with pytest.raises(ModelRejected) as exc:
+        slot.install_upload(card_for(graph, right_buffer_s=0.5), graph)
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith("model.json: ") and "NON-CAUSAL" in msg
+    assert "live bus" in msg and str(tmp_path) not in msg  # the store's path stays hidden
+    assert slot.pending is None and slot.active.source == "start" and slot.rejected == 1
+
+
 def test_a_pickle_is_never_unpickled_even_behind_a_valid_looking_card(runner, tmp_path):
     """The payload creates a file when unpickled; the upload path never unpickles."""
     target = tmp_path / "created-by-pickle"

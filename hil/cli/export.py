@@ -26,9 +26,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.errors import HilError
+    from hil.model.card import read_card, refuse_non_causal
     from hil.model.checkpoint import load_model
     from hil.model.export import export_onnx, onnx_matches_torch
 
+    refuse_non_causal(read_card(args.card), args.card, "hil export")
     model, card = load_model(args.card)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

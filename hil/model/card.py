@@ -36,3 +36,18 @@ def checked_file(card_path: str | Path, name: str, sha256: str) -> Path:
     if digest != sha256:
         raise InputFileError(f"{path}: SHA-256 {digest[:12]}… does not match its card")
     return path
+
+
+def refuse_non_causal(card: dict[str, Any], card_path: str | Path, what: str) -> None:
+    """One-line error when the card's features read data after t (the paper's right-hand
+    buffer): such a model is for ``hil eval --protocol paper`` only, never a live bus.
+    ``what`` names the refusing step (e.g. "hil export")."""
+    from hil.model.features import FeatureConfig
+
+    try:
+        features = FeatureConfig.from_dict(card["features"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputFileError(f"{card_path}: the card's features do not read ({exc})") from None
+    if not features.causal or card.get("causal") is False:
+        reason = features.non_causal_reason() or "its card says it is not causal"
+        raise InputFileError(f"{card_path}: {what} refuses a NON-CAUSAL model: {reason}")

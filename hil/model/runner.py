@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hil.errors import InputFileError
-from hil.model.card import checked_file, read_card
+from hil.model.card import checked_file, read_card, refuse_non_causal
 from hil.model.features import FeatureConfig
 from hil.model.network_config import NetworkConfig
 
@@ -33,6 +33,9 @@ class ModelRunner:
         self.card_path = Path(card_path)
         self.backend = backend
         self.threads = threads
+        # Every serving path (hil run, the API's upload and swap, shadow, bench) builds a
+        # runner: the one place a non-causal card is refused, before any weights load.
+        refuse_non_causal(read_card(self.card_path), self.card_path, "the model runner")
         if backend == "torch":
             from hil.model.checkpoint import load_model
 
