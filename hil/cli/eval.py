@@ -86,6 +86,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "FILE and score it")
     p.add_argument("--no-ridge", dest="use_ridge", action="store_false",
                    help="leave the ridge baseline out")
+    p.add_argument("--protocol", choices=("causal", "paper"), default="causal",
+                   help="causal: every predictor sees nothing after t (a model whose card "
+                   "has a right-hand buffer is refused). paper: also the seed's NON-CAUSAL "
+                   "buffer-and-crop (docs/model.md \"Reproducing the paper\"): the baselines "
+                   "and a ridge on maps that read --buffer-s past t, and models whose card "
+                   "has the buffer; every table is titled NON-CAUSAL (default: %(default)s)")
+    p.add_argument("--buffer-s", type=positive_seconds, default=0.5,
+                   help="the paper protocol's right-hand buffer (default: %(default)s, the "
+                   "seed's)")
+    p.add_argument("--paper-ridge", metavar="FILE", default=None,
+                   help="with --protocol paper: the NON-CAUSAL ridge to score (default: the "
+                   "bundled one, fitted on development roads with a 0.5 s buffer)")
+    p.add_argument("--fit-paper-ridge", metavar="FILE", default=None,
+                   help="with --protocol paper: fit the NON-CAUSAL ridge on the development "
+                   "roads first (as --fit-ridge), write it to FILE and score it")
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
     p.add_argument("--json", metavar="FILE", help="also write every table as JSON")
     add_fanout_arguments(p, results_default=RESULTS_DIR, what="case")
@@ -113,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.model.evaluate import (
         Condition,
         ConditionResult,
+        PaperProtocol,
         condition_task,
         models_from_cards,
         pvs_task,
@@ -127,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     cards = tuple((label, str(Path(path).resolve())) for label, path in map(_label, specs))
     # Loaded here first: a bad card is one line before any work, and the tasks run in this
     # process reuse them. The tasks themselves carry only the cards' paths.
-    models_from_cards(cards)
+    cards = _protocol_labels(args, cards, models_from_cards(cards)[0])
     options = fanout_from_args(args, RESULTS_DIR)
     _check_inputs(args.pvs, args.trace)
     plots = Path(args.plots) if args.plots else None
@@ -137,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
         [] if args.pvs or args.trace else ["track_a", "track_b"])
     ridge_path = _ridge_path(args, models_from_cards(cards)[0]) if args.use_ridge else None
     ceiling = CeilingConfig(stride_s=args.ceiling_stride_s) if args.ceiling else None
+    paper = None
+    if args.protocol == "paper":
+        paper = PaperProtocol(args.buffer_s, _paper_ridge_path(args, models_from_cards(cards)[0])
+                              if args.use_ridge else None)
     # Every simulated condition, PVS folder and trace file is one task; the report is
     # made from their results in this order, as one after another would make it.
     tasks: list = []
@@ -153,15 +173,15 @@ def run(args: argparse.Namespace) -> int:
               + (f" + {args.lead_speed_kmh:g} km/h for the phase lead" if extra else ""),
               flush=True)
         first = len(tasks)
-        tasks += [condition_task(c, cards, args.stride, args.duration_s, ridge_path, ceiling)
-                  for c in grid + extra]
+        tasks += [condition_task(c, cards, args.stride, args.duration_s, ridge_path, ceiling,
+                                 paper) for c in grid + extra]
         sections.append(("track", track, range(first, len(tasks)), len(grid)))
         names.add(track)
     for folder in args.pvs:
         name = Path(folder).name
         sections.append(("pvs", name, len(tasks)))
         tasks.append(pvs_task(str(Path(folder).resolve()), cards, args.stride, name,
-                              ridge_path))
+                              ridge_path, paper))
         names.add(name)
     for path in args.trace:
         name = Path(path).name if Path(path).name not in names else str(path)
@@ -198,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
                          if abs(r.condition.speed_kmh - args.lead_speed_kmh) < 1e-6]
             rep, timings = track_report(results[:n_grid], [r.drive for r in lead_runs],
                                         args.lead_speed_kmh)
-            report[name] = rep
+            report[name] = _labelled(rep, paper)
             _print_track(name, rep)
             if plots:
                 _track_plots(plots, name, lead_runs, timings, args.lead_speed_kmh)
@@ -212,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
                                   smooth_road=False)
             rep, _ = track_report([res], [drive], None)
             rep["phase_lead"]["shocks"] = "the folder's speed-bump labels"
-            report[name] = rep
+            report[name] = _labelled(rep, paper)
             _print_track(f"{name} (PVS; the truth is its own IMU motion)", rep)
             if plots:
                 plot_prediction_run(drive, plots / f"{_slug(name)}-prediction.png",
@@ -240,6 +260,81 @@ def run(args: argparse.Namespace) -> int:
     return report_failures("hil eval", outcome.failures)
 
 
+def _protocol_labels(args: argparse.Namespace, cards: tuple, models: dict) -> tuple:
+    """The cards, a non-causal one labelled NON-CAUSAL under the paper protocol and
+    refused under the causal one (one line, before any work)."""
+    from hil.errors import HilError, InputFileError
+    from hil.model.evaluate import non_causal_name
+
+    if args.protocol == "paper" and args.trace:
+        raise HilError("hil eval: --protocol paper scores simulated tracks and PVS folders; "
+                         "a recorded bench run's daemon predictions are causal (drop --trace)")
+    if args.protocol == "causal" and (args.paper_ridge or args.fit_paper_ridge):
+        raise HilError("hil eval: --paper-ridge and --fit-paper-ridge need --protocol paper")
+    out = []
+    for label, path in cards:
+        features = models[label][1]
+        if not features.causal:
+            if args.protocol == "causal":
+                raise InputFileError(f"{path}: a NON-CAUSAL model ({features.right_buffer_s:g} "
+                                     "s right-hand buffer); score it with --protocol paper")
+            label = non_causal_name(label)
+        out.append((label, path))
+    return tuple(out)
+
+
+def _paper_ridge_path(args: argparse.Namespace, models: dict) -> str:
+    """The NON-CAUSAL ridge file: fitted now (--fit-paper-ridge; development roads only),
+    given (--paper-ridge) or bundled; its buffer must be the protocol's."""
+    from hil.errors import InputFileError
+    from hil.model.bundled import default_paper_ridge
+    from hil.model.ridge import RidgeBaseline, development_scenarios, fit_ridge
+
+    if args.fit_paper_ridge:
+        features = next(iter(models.values()))[1].with_buffer(args.buffer_s)
+        print("hil eval: fitting the NON-CAUSAL ridge on the development roads", flush=True)
+        fit_ridge(development_scenarios(), features).save(args.fit_paper_ridge)
+        print(f"hil eval: NON-CAUSAL ridge written to {args.fit_paper_ridge}", flush=True)
+        return str(Path(args.fit_paper_ridge).resolve())
+    path = Path(args.paper_ridge) if args.paper_ridge else default_paper_ridge()
+    if not path.is_file():
+        raise InputFileError(f"{path}: no such ridge baseline file")
+    buffer_s = RidgeBaseline.load(path).features.right_buffer_s
+    if abs(buffer_s - args.buffer_s) > 1e-9:
+        raise InputFileError(f"{path}: its features have a {buffer_s:g} s right-hand buffer, "
+                             f"the protocol {args.buffer_s:g} s (fit one: --fit-paper-ridge)")
+    return str(path.resolve())
+
+
+#: Printed under every stated-space table of the paper protocol.
+CEILING_NOTE = ("Note: the causal ceiling bounds causal predictors only; a NON-CAUSAL "
+                "predictor reads up to the buffer past t, so its 'of ceiling' may exceed "
+                "100 % and is no measure of what is possible on a live bus.")
+
+
+def _labelled(rep: dict, paper) -> dict:  # type: ignore[no-untyped-def]
+    """The report with its protocol: which predictors are NON-CAUSAL, and why."""
+    from hil.model.evaluate import NON_CAUSAL
+
+    if paper is None:
+        rep["protocol"] = {"name": "causal", "causal": True}
+        return rep
+    names = list(rep["pearson_r"])
+    rep["protocol"] = {
+        "name": "paper", "causal": False, "label": protocol_title(paper),
+        "right_buffer_s": paper.right_buffer_s,
+        "non_causal_predictors": [n for n in names if NON_CAUSAL in n],
+        "causal_predictors": [n for n in names if NON_CAUSAL not in n],
+        "ceiling_note": CEILING_NOTE,
+    }
+    return rep
+
+
+def protocol_title(paper) -> str:  # type: ignore[no-untyped-def]
+    return (f"NON-CAUSAL (the paper's buffer-and-crop: maps read {paper.right_buffer_s:g} s "
+            "past t; [NON-CAUSAL] rows beside the causal ones)")
+
+
 def _ridge_path(args: argparse.Namespace, models: dict) -> str | None:
     """The ridge file to score: fitted now (--fit-ridge), given (--ridge) or bundled."""
     from hil.errors import InputFileError
@@ -247,7 +342,7 @@ def _ridge_path(args: argparse.Namespace, models: dict) -> str | None:
     from hil.model.ridge import RidgeBaseline, development_scenarios, fit_ridge
 
     if args.fit_ridge:
-        features = next(iter(models.values()))[1]
+        features = next(iter(models.values()))[1].causal_twin()
         print("hil eval: fitting the ridge baseline on the development roads", flush=True)
         fit_ridge(development_scenarios(), features).save(args.fit_ridge)
         print(f"hil eval: ridge baseline written to {args.fit_ridge}", flush=True)
@@ -281,6 +376,11 @@ def _slug(name: str) -> str:
 def _print_track(title: str, rep: dict) -> None:
     from hil.model.report import flat_table, lead_table, r_table, scores_table, speed_table
 
+    protocol = rep.get("protocol") or {}
+    if not protocol.get("causal", True):
+        title = f"{protocol['label']} {title}"
+    note = "" if protocol.get("causal", True) else "\n" + textwrap.fill(CEILING_NOTE, 100)
+
     print(f"\n{title}: Pearson R per channel in log(1 + E), the models' output space (mean "
           "over conditions, every evaluated row)\n")
     print(r_table(rep["pearson_r"]))
@@ -290,10 +390,10 @@ def _print_track(title: str, rep: dict) -> None:
         space = scores[key]
         print(f"\n{title}: Pearson R in {space['space']} (mean over conditions, {rows}); "
               "of ceiling = mean R / the causal ceiling's\n")
-        print(scores_table(space))
+        print(scores_table(space) + note)
     print(f"\n{title}: mean R in {scores['log_floor']['space']} by speed (fraction of the "
           "ceiling)\n")
-    print(speed_table(scores["log_floor"]))
+    print(speed_table(scores["log_floor"]) + note)
     lead = rep["phase_lead"]
     where = f"at {lead['speed_kmh']:g} km/h" if lead.get("speed_kmh") else "at the labels"
     print(f"\n{title}: phase lead of the energy peak on shocks {where} "

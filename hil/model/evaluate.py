@@ -7,6 +7,13 @@ body truth (docs/energy.md). The baselines (the seed's real-time baseline: the p
 features, so no predictor sees past "now". Pearson R is computed per channel and condition in the
 model's output space, log(1 + E), then averaged over the conditions (the seed's
 cross-condition averaging, section 3.2).
+
+The seed's own protocol (:class:`PaperProtocol`, ``hil eval --protocol paper``) adds the
+same baselines and a ridge on the paper's buffer-and-crop features (a right-hand buffer:
+each map reads data up to t + buffer), each named with :data:`NON_CAUSAL`; models whose
+card has the buffer are scored on it. Those predictors see the future: they reproduce the
+paper's figures, they are no bar for a causal model, and the causal ceiling does not
+bound them.
 """
 
 from __future__ import annotations
@@ -38,6 +45,31 @@ if TYPE_CHECKING:
     from hil.model.ceiling import CeilingConfig
     from hil.model.ridge import RidgeBaseline
     from hil.sim.scenario import Scenario
+
+#: The mark of every predictor that reads data after t (the paper's right-hand buffer).
+NON_CAUSAL = "NON-CAUSAL"
+#: The seed's right-hand buffer (section 2.2.2).
+PAPER_BUFFER_S = 0.5
+
+
+def non_causal_name(name: str) -> str:
+    """A predictor's name with the :data:`NON_CAUSAL` mark (once)."""
+    return name if NON_CAUSAL in name else f"{name} [{NON_CAUSAL}]"
+
+
+@dataclass(frozen=True)
+class PaperProtocol:
+    """The seed's buffer-and-crop protocol, scored beside the causal one: the baselines on
+    features with ``right_buffer_s``, and the non-causal ridge saved at ``ridge_path``
+    (fitted on development roads only, like the causal one)."""
+
+    right_buffer_s: float = PAPER_BUFFER_S
+    ridge_path: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.right_buffer_s <= 0:
+            raise ValueError("the paper protocol needs a right-hand buffer > 0 s")
+
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
 REALTIME_WINDOW_S = 0.14
@@ -116,16 +148,25 @@ def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
 
 def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, FeatureConfig]],
                    stride: int = 5, ridge: RidgeBaseline | None = None,
-                   ceiling: tuple[Scenario, CeilingConfig] | None = None) -> DrivePredictions:
+                   ceiling: tuple[Scenario, CeilingConfig] | None = None,
+                   paper: PaperProtocol | None = None) -> DrivePredictions:
     """Every predictor on a drive; ``ceiling``: the scenario the record was simulated from
-    (with ``keep_state=True``) and how to compute its causal ceiling."""
+    (with ``keep_state=True``) and how to compute its causal ceiling; ``paper``: also the
+    non-causal predictors of the seed's protocol."""
     target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
     first = max(f.history_samples for _, f in models.values()) if models else 0
     if ceiling is not None:
         first = max(first, ceiling[1].samples(ceiling[1].past_s))
+    # A buffered map needs its buffer inside the record (the target's horizon already
+    # asks for 0.5 s after t; a longer buffer asks for more).
+    ahead = max([f.future_samples for _, f in models.values()]
+                + ([round(paper.right_buffer_s * record.sample_rate_hz)] if paper else [0]))
     valid = target.valid.copy()
     valid[:first] = False
-    result = evaluate_rows(record, models, np.nonzero(valid)[0][::stride], target, ridge)
+    if ahead:
+        valid[len(valid) - ahead:] = False
+    result = evaluate_rows(record, models, np.nonzero(valid)[0][::stride], target, ridge,
+                           paper)
     if ceiling is not None:
         from hil.model.ceiling import ceiling_energy, ceiling_rows
         from hil.sim.run import prepare
@@ -140,10 +181,12 @@ def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, Featu
 
 def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[nn.Module, FeatureConfig]],
                   rows: np.ndarray, target: TargetEnergy | None = None,
-                  ridge: RidgeBaseline | None = None) -> DrivePredictions:
+                  ridge: RidgeBaseline | None = None, paper: PaperProtocol | None = None
+                  ) -> DrivePredictions:
     """The target, the realised energy, every model and the baselines at ``rows``
     (``target``: the record's :func:`future_band_energy`, if already computed; the ridge
-    where given and the drive says its wheelbase)."""
+    where given and the drive says its wheelbase; ``paper``: the non-causal baselines and
+    ridge too, each named :func:`non_causal_name`)."""
     fs = record.sample_rate_hz
     target = target or future_band_energy(record.modes(), sample_rate_hz=fs)
     realised = current_band_power(record.modes(), sample_rate_hz=fs)
@@ -161,23 +204,51 @@ def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[nn.Module, Fea
             inputs[features] = DriveInputs.of(record, features)
         result.predictions[name] = predict(model, inputs[features], rows)
     # The baselines look at the same causal power map the model does (the first model's
-    # feature config), so none of them sees the future.
-    features = next(iter(models.values()))[1] if models else FeatureConfig()
-    base = inputs.get(features) or DriveInputs.of(record, features)
+    # feature config, less any buffer), so none of them sees the future.
+    first = next(iter(models.values()))[1] if models else FeatureConfig()
+    features = first.causal_twin()
+    _baselines(record, rows, result, inputs, features, "")
+    if ridge is not None:
+        _ridge(record, rows, result, inputs, ridge, "")
+    if paper is not None:
+        _baselines(record, rows, result, inputs, features.with_buffer(paper.right_buffer_s),
+                   f" [{NON_CAUSAL}]")
+        if paper.ridge_path is not None:
+            _ridge(record, rows, result, inputs, ridge_from_file(paper.ridge_path),
+                   f" [{NON_CAUSAL}]")
+    return result
+
+
+def _inputs(record: DriveRecord, inputs: dict[FeatureConfig, DriveInputs],
+            features: FeatureConfig) -> DriveInputs:
+    if features not in inputs:
+        inputs[features] = DriveInputs.of(record, features)
+    return inputs[features]
+
+
+def _baselines(record: DriveRecord, rows: np.ndarray, result: DrivePredictions,
+               inputs: dict[FeatureConfig, DriveInputs], features: FeatureConfig,
+               suffix: str) -> None:
+    """The real-time baseline and persistence on ``features``' power map."""
+    base = _inputs(record, inputs, features)
     for name, window_s in (("real-time baseline", REALTIME_WINDOW_S),
                            ("persistence", PERSISTENCE_WINDOW_S)):
-        energy = causal_band_energy(base.power, round(window_s * fs), features)
-        result.predictions[name] = energy[rows].reshape(len(rows), 12)
-    if ridge is not None and "vehicle" in record.meta:
-        from hil.model.ridge import RIDGE, wheelbase_of
+        energy = causal_band_energy(base.power, round(window_s * record.sample_rate_hz),
+                                    features)
+        result.predictions[name + suffix] = energy[rows].reshape(len(rows), 12)
 
-        if ridge.features not in inputs:
-            inputs[ridge.features] = (base if ridge.features == features
-                                      else DriveInputs.of(record, ridge.features))
-        ri = inputs[ridge.features]
-        result.predictions[RIDGE] = ridge.predict_model_space(ri.power, ri.speed_mps,
-                                                              wheelbase_of(record), rows)
-    return result
+
+def _ridge(record: DriveRecord, rows: np.ndarray, result: DrivePredictions,
+           inputs: dict[FeatureConfig, DriveInputs], ridge: RidgeBaseline | None,
+           suffix: str) -> None:
+    """The ridge on its own features, where the drive says its wheelbase."""
+    if ridge is None or "vehicle" not in record.meta:
+        return
+    from hil.model.ridge import RIDGE, wheelbase_of
+
+    ri = _inputs(record, inputs, ridge.features)
+    result.predictions[RIDGE + suffix] = ridge.predict_model_space(
+        ri.power, ri.speed_mps, wheelbase_of(record), rows)
 
 
 @dataclass
@@ -203,6 +274,7 @@ def evaluate_conditions(
     duration_s: float | None = None,
     ridge: RidgeBaseline | None = None,
     ceiling: CeilingConfig | None = None,
+    paper: PaperProtocol | None = None,
 ) -> list[ConditionResult]:
     """Simulate and predict every condition, one after another in this process;
     ``duration_s`` cuts each run short. (``hil eval`` fans them out instead:
@@ -210,7 +282,7 @@ def evaluate_conditions(
     out = []
     for cond in conditions:
         out.append(evaluate_condition(cond, condition_scenario(cond, duration_s), models,
-                                      stride, ridge, ceiling))
+                                      stride, ridge, ceiling, paper))
         if progress is not None:
             progress(cond)
     return out
@@ -227,12 +299,14 @@ def condition_scenario(cond: Condition, duration_s: float | None = None) -> Scen
 def evaluate_condition(cond: Condition, scenario: Scenario,
                        models: Mapping[str, tuple[nn.Module, FeatureConfig]], stride: int,
                        ridge: RidgeBaseline | None = None,
-                       ceiling: CeilingConfig | None = None) -> ConditionResult:
+                       ceiling: CeilingConfig | None = None,
+                       paper: PaperProtocol | None = None) -> ConditionResult:
     from hil.sim.run import simulate
 
     record = simulate(scenario, keep_state=ceiling is not None)
     drive = evaluate_drive(record, dict(models), stride=stride, ridge=ridge,
-                           ceiling=None if ceiling is None else (scenario, ceiling))
+                           ceiling=None if ceiling is None else (scenario, ceiling),
+                           paper=paper)
     return ConditionResult(cond, drive, smooth_road=scenario.road_class is None)
 
 
@@ -295,39 +369,48 @@ def _file_identity(path: str | None) -> str | None:
 
 
 def score_condition(cond: Condition, scenario: Scenario, cards: ModelCards, stride: int,
-                    ridge_path: str | None = None, ceiling: CeilingConfig | None = None
-                    ) -> ConditionResult:
+                    ridge_path: str | None = None, ceiling: CeilingConfig | None = None,
+                    paper: PaperProtocol | None = None) -> ConditionResult:
     """One condition, wherever it runs (a :mod:`hil.fanout` task)."""
     return evaluate_condition(cond, scenario, models_from_cards(cards)[0], stride,
-                              ridge_from_file(ridge_path), ceiling)
+                              ridge_from_file(ridge_path), ceiling, paper)
 
 
-def score_pvs(folder: str, cards: ModelCards, stride: int, ridge_path: str | None = None
-              ) -> DrivePredictions:
+def score_pvs(folder: str, cards: ModelCards, stride: int, ridge_path: str | None = None,
+              paper: PaperProtocol | None = None) -> DrivePredictions:
     """A PVS folder's drive, wherever it runs (a :mod:`hil.fanout` task)."""
     from hil.pvs.loader import load_pvs
 
     return evaluate_drive(load_pvs(folder), models_from_cards(cards)[0], stride=stride,
-                          ridge=ridge_from_file(ridge_path))
+                          ridge=ridge_from_file(ridge_path), paper=paper)
+
+
+def _paper_identity(paper: PaperProtocol | None) -> tuple | None:
+    return None if paper is None else (paper, _file_identity(paper.ridge_path))
 
 
 def condition_task(cond: Condition, cards: ModelCards, stride: int,
                    duration_s: float | None = None, ridge_path: str | None = None,
-                   ceiling: CeilingConfig | None = None) -> Task:
+                   ceiling: CeilingConfig | None = None, paper: PaperProtocol | None = None
+                   ) -> Task:
     scenario = condition_scenario(cond, duration_s)
+    # A causal case keeps the identity it had before the paper protocol existed.
+    extra = () if paper is None else (_paper_identity(paper),)
     return Task(f"{cond.track} {cond.speed_kmh:g} km/h {cond.mass_kg:g} kg", score_condition,
-                (cond, scenario, cards, stride, ridge_path, ceiling),
+                (cond, scenario, cards, stride, ridge_path, ceiling, paper),
                 identity=repr((cond, scenario, cards_identity(cards), stride,
-                               _file_identity(ridge_path), ceiling)))
+                               _file_identity(ridge_path), ceiling, *extra)))
 
 
 def pvs_task(folder: str, cards: ModelCards, stride: int, label: str | None = None,
-             ridge_path: str | None = None) -> Task:
+             ridge_path: str | None = None, paper: PaperProtocol | None = None) -> Task:
     from pathlib import Path
 
-    return Task(label or Path(folder).name, score_pvs, (str(folder), cards, stride, ridge_path),
+    extra = () if paper is None else (_paper_identity(paper),)
+    return Task(label or Path(folder).name, score_pvs,
+                (str(folder), cards, stride, ridge_path, paper),
                 identity=repr((str(folder), files_fingerprint(folder), cards_identity(cards),
-                               stride, _file_identity(ridge_path))))
+                               stride, _file_identity(ridge_path), *extra)))
 
 
 def pearson_by_condition(results: Sequence[ConditionResult]) -> dict[str, np.ndarray]:

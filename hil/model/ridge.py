@@ -8,7 +8,8 @@ the front axle met that the rear axle is about to meet. Plus speed. One ridge pe
 channel, in log(E + floor). It is fitted on development roads only (dev_rough and
 dev_proving over a grid of speeds and masses, :func:`development_scenarios`), never on a
 test track: :func:`check_development` refuses Track A, Track B and anything sharing
-their seed or road.
+their seed or road. Fitted on features with the paper's right-hand buffer it is the
+NON-CAUSAL ridge of ``hil eval --protocol paper`` (its inputs then read data after t).
 """
 
 from __future__ import annotations
@@ -140,6 +141,8 @@ def training_rows(record: DriveRecord, features: FeatureConfig
     target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
     valid = target.valid.copy()
     valid[:features.history_samples] = False
+    if features.future_samples:  # a buffered (non-causal) map needs its buffer recorded
+        valid[len(valid) - features.future_samples:] = False
     rows = np.nonzero(valid)[0][::FIT_STRIDE]
     inputs = DriveInputs.of(record, features)
     x = ridge_features(inputs.power, inputs.speed_mps, wheelbase_of(record), rows, features)

@@ -27,3 +27,13 @@ def default_ridge() -> Path:
         raise HilError(f"no bundled ridge baseline at {path} (fit one: hil eval --fit-ridge "
                        "FILE)")
     return path
+
+
+def default_paper_ridge() -> Path:
+    """The bundled NON-CAUSAL ridge of ``hil eval --protocol paper``: the ridge on the
+    paper's 0.5 s right-hand-buffer features, fitted on development roads only."""
+    path = Path(str(resources.files("hil.model.bundled") / "ridge-paper.json"))
+    if not path.is_file():
+        raise HilError(f"no bundled non-causal ridge at {path} (fit one: hil eval --protocol "
+                       "paper --fit-paper-ridge FILE)")
+    return path
