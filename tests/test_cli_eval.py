@@ -121,3 +121,45 @@ def test_conditions_and_a_pvs_folder_the_same_here_and_on_a_local_ray_and_kept(
     assert "3 cases taken from" in err
     assert again_numbers == numbers and again == here
     assert [(p.stat().st_ino, p.stat().st_mtime_ns) for p in kept] == stamps
+
+
+@pytest.mark.slow
+def test_the_paper_protocol_titles_every_table_non_causal_beside_the_causal_rows(
+        capsys, tmp_path) -> None:
+    from tests.onnx_models import non_causal_copy
+
+    card = non_causal_copy(tmp_path / "paper")  # the bundled weights on buffered maps
+    report = tmp_path / "eval.json"
+    rc, out, err = run_cli(capsys, "eval", "--protocol", "paper", "--model", f"paper={card}",
+                           "--tracks", "track_b", "--speeds", "60", "--masses", "5500",
+                           "--lead-speed-kmh", "60", "--duration-s", "12", "--stride", "10",
+                           "--json", str(report),
+                           "--jobs", "1", "--results-dir", str(tmp_path / "cases"))
+    assert rc == 0, err
+    titles = [line for line in out.splitlines()
+              if "track_b: " in line and not line.startswith("track_b: 1 conditions")]
+    assert len(titles) == 6  # log(1+E), log(E+floor), linear E, by speed, lead, flat road
+    assert all(t.startswith("NON-CAUSAL (the paper's buffer-and-crop") for t in titles)
+    assert out.count("the causal ceiling bounds causal predictors only") == 3
+    data = json.loads(report.read_text())["track_b"]
+    protocol = data["protocol"]
+    assert protocol["name"] == "paper" and protocol["causal"] is False
+    assert "NON-CAUSAL" in protocol["label"] and protocol["right_buffer_s"] == 0.5
+    nc = {"paper [NON-CAUSAL]", "real-time baseline [NON-CAUSAL]",
+          "persistence [NON-CAUSAL]", "ridge (wheelbase term) [NON-CAUSAL]"}
+    causal = {"real-time baseline", "persistence", "ridge (wheelbase term)"}
+    assert set(protocol["non_causal_predictors"]) == nc
+    assert set(protocol["causal_predictors"]) == causal
+    assert set(data["pearson_r"]) == nc | causal
+    mean = data["scores"]["log_floor"]["mean_r"]
+    # Seeing 0.5 s ahead is worth more than any causal window of the same map.
+    assert mean["real-time baseline [NON-CAUSAL]"] > mean["real-time baseline"]
+
+
+def test_the_causal_protocol_refuses_a_non_causal_model_in_one_line(capsys, tmp_path) -> None:
+    from tests.onnx_models import non_causal_copy
+
+    card = non_causal_copy(tmp_path / "paper")
+    rc, out, err = run_cli(capsys, "eval", "--model", str(card), "--tracks", "track_b")
+    assert rc == 1 and not out and err.count("\n") == 1
+    assert str(card) in err and "NON-CAUSAL" in err and "--protocol paper" in err
