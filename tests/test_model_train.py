@@ -137,3 +137,26 @@ def test_a_window_longer_than_the_dataset_edges_is_refused(small_dataset_path, t
                                  features=FeatureConfig(history_s=3.0))
     with pytest.raises(ValueError, match="samples of history"):
         train(config)
+
+
+def test_a_card_of_buffered_features_says_non_causal_and_a_causal_one_causal(tmp_path) -> None:
+    from hil.model.checkpoint import build_network
+    from hil.model.features import FeatureConfig
+    from hil.model.train import save_model
+
+    for buffer_s, causal in ((0.0, True), (0.5, False)):
+        config = dataclasses.replace(TrainConfig(), features=FeatureConfig(right_buffer_s=buffer_s))
+        out = tmp_path / str(buffer_s)
+        out.mkdir()
+        save_model(build_network(config.network), config, out, [], {})
+        card = json.loads((out / "model.json").read_text())
+        assert card["causal"] is causal and card["features"]["right_buffer_s"] == buffer_s
+        assert ("non_causal" in card) is not causal
+        if not causal:
+            assert "cannot run on a live bus" in card["non_causal"]
+
+
+def test_the_paper_protocol_config_is_buffered_and_the_cpu_one_causal() -> None:
+    paper = load_train_config(ROOT / "configs/paper-protocol.toml")
+    assert paper.features.right_buffer_s == 0.5 and not paper.features.causal
+    assert load_train_config(ROOT / "configs/pigcnn-cpu.toml").features.causal
