@@ -108,6 +108,10 @@ ECU_UP = r"hil ecu: "
 RECORD_UP = r"hil record: "
 TRAIN_SHORT = "--epochs 1 --samples 256 --val-samples 256"
 EVAL_SHORT = " --tracks track_b --speeds 60 --masses 5500 --duration-s 12"
+PAPER_EVAL = ('hil eval --protocol paper --model "PI-GCNN (bundled)=hil/model/bundled/model.json" '
+              "--model causal=runs/paper-causal/model.json --model "
+              '"paper protocol=runs/paper-protocol/model.json" --tracks track_b --masses 5500 '
+              "--json eval-paper.json")
 
 
 def train(doc: str, config: str) -> Step:
@@ -236,6 +240,11 @@ WORKFLOWS: dict[str, list[Step]] = {
         short("hil eval --tracks track_b --masses 5500 --json eval-ceiling.json",
               ("--json eval-ceiling.json", "--json eval-ceiling.json --speeds 30 "
                "--duration-s 12"), files=("eval-ceiling.json",)),
+        # docs/model.md "Reproducing the paper": the causal twin, the buffered model, both
+        train("hil train configs/paper-causal.toml", "configs/paper-causal.toml"),
+        train("hil train configs/paper-protocol.toml", "configs/paper-protocol.toml"),
+        short(PAPER_EVAL, ("--json eval-paper.json", "--json eval-paper.json --speeds 60 "
+                           "--lead-speed-kmh 60 --duration-s 12"), files=("eval-paper.json",)),
     ],
     # README "Run the predictor daemon"; docs/daemon.md
     "daemon": [
