@@ -114,3 +114,8 @@ def test_the_z_score_sums_equal_a_direct_recomputation_over_a_long_stream() -> N
     # The stream covered loud and quiet maps: the heave channel's mean log power spans
     # orders of magnitude, so a sum that kept a loud stretch's rounding would show.
     assert energies[:, 0].max() > 1e4 * energies[:, 0].min()
+
+
+def test_the_daemons_incremental_path_refuses_buffered_features():
+    with pytest.raises(ValueError, match=r"non-causal 0\.5 s right-hand buffer"):
+        IncrementalFeatures(FeatureConfig(right_buffer_s=0.5))
