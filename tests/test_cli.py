@@ -28,6 +28,18 @@ def test_the_console_entry_point_runs():
     assert out.startswith("hil ")
 
 
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    import os
+
+    read, write = os.pipe()
+    os.close(read)  # `hil dbc | head` with head already gone: every write is EPIPE
+    proc = subprocess.run([sys.executable, "-m", "hil", "dbc"], stdout=write,
+                          stderr=subprocess.PIPE, text=True, timeout=60)
+    os.close(write)
+    assert proc.returncode == 141  # 128 + SIGPIPE, as a Unix tool ends
+    assert proc.stderr == ""  # no traceback, no "Exception ignored"
+
+
 @pytest.mark.parametrize("argv", [
     ["--frobnicate"],
     ["demo", "--frobnicate"],

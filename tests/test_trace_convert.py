@@ -5,6 +5,7 @@ frames carry the drive (decoded values equal the drive to one LSB; counters and 
 from __future__ import annotations
 
 import itertools
+import sys
 
 import can
 import numpy as np
@@ -166,3 +167,12 @@ def test_a_bad_pvs_folder_is_one_clear_error(tmp_path):
     (tmp_path / "PVS 4").mkdir()
     with pytest.raises(InputFileError, match=r"dataset_gps_mpu_left\.csv"):
         load_pvs(tmp_path / "PVS 4")
+
+
+def test_an_mf4_without_asammdf_names_the_install_extra(monkeypatch, tmp_path):
+    from hil.trace.formats import TraceError, trace_format
+
+    monkeypatch.setitem(sys.modules, "asammdf", None)  # import asammdf raises ImportError
+    with pytest.raises(TraceError, match=r"drive\.mf4: .*asammdf \(pip install "
+                                         r"'pigcnn-hil\[mf4\]'\)"):
+        trace_format(tmp_path / "drive.mf4")

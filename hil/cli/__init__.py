@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -55,7 +56,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # a reader that went away shows here, not at the exit
+        return rc
+    except BrokenPipeError:
+        # `hil dbc | head`: the rest has nowhere to go. Stop quietly, as a Unix tool does
+        # (128 + SIGPIPE), with stdout on /dev/null so the exit's own flush cannot raise.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except HilError as exc:
         if args.debug:
             raise

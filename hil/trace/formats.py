@@ -26,13 +26,14 @@ class TraceFormat:
     #: The first frame's Unix timestamp comes back on reading (False: it reads as 0).
     keeps_absolute_time: bool
     needs: str | None = None  # the Python package a format needs beyond python-can
+    extra: str | None = None  # the install extra that brings it
 
 
 FORMATS: dict[str, TraceFormat] = {f.suffix: f for f in (
     TraceFormat(".blf", "Vector BLF (binary logging format)", True),
     TraceFormat(".asc", "Vector ASC (ASCII log)", False),
     TraceFormat(".log", "candump -L (can-utils)", True),
-    TraceFormat(".mf4", "ASAM MDF 4", True, needs="asammdf"),
+    TraceFormat(".mf4", "ASAM MDF 4", True, needs="asammdf", extra="mf4"),
     TraceFormat(".trc", "PEAK PCAN-View TRC", True),
     TraceFormat(".csv", "python-can CSV", True),
 )}
@@ -54,8 +55,9 @@ def trace_format(path: str | Path) -> TraceFormat:
         try:
             __import__(fmt.needs)
         except ImportError:
+            hint = f"'pigcnn-hil[{fmt.extra}]'" if fmt.extra else fmt.needs
             raise TraceError(f"{path}: {fmt.name} needs the Python package {fmt.needs} "
-                             f"(pip install {fmt.needs})") from None
+                             f"(pip install {hint})") from None
     return fmt
 
 
