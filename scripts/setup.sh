@@ -82,9 +82,10 @@ EXTRAS="train,mf4,ray,dev"
 STAMP="$VENV/.hil-installed-$EXTRAS"
 if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
   say "pip install -e .[$EXTRAS] (torch==2.13.0 is pinned; the first run takes minutes)"
-  # --no-compile: pip would byte-compile all ~16,000 files of the environment (torch, Ray,
-  # pandas...); Python compiles the modules that are imported, on their first import.
-  "$VENV/bin/python" -m pip install -q --no-compile --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
+  # pip byte-compiles what it installs: keep it (PYTHONDONTWRITEBYTECODE=1 on these machines
+  # stops Python from writing its own .pyc files, and without pip's every process compiles
+  # every module it imports, again; measured: the host tests 1.5-2x slower).
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
     >>"$LOG" 2>&1 || fail "pip install failed"
   touch "$STAMP"
 fi
