@@ -72,6 +72,16 @@ class LatencyHistogram:
         self.min_s = min(self.min_s, other.min_s)
         self.max_s = max(self.max_s, other.max_s)
 
+    def snapshot(self) -> LatencyHistogram:
+        """A copy for a reader in another thread (the API beside the cycle): its count is
+        its own bins' sum, so a record landing mid-copy cannot make the two disagree."""
+        snap = LatencyHistogram.__new__(LatencyHistogram)
+        snap.edges_s = self.edges_s
+        snap.counts = self.counts.copy()
+        snap.count = int(snap.counts.sum())
+        snap.total_s, snap.min_s, snap.max_s = self.total_s, self.min_s, self.max_s
+        return snap
+
     def nonzero_bins(self) -> list[tuple[float, float, int]]:
         """(low edge s, high edge s, count) of each bin with counts; the underflow bin
         spans 0..1 µs and the overflow bin 10 s..max."""

@@ -347,3 +347,16 @@ def test_the_output_tail_in_plain_python_equals_the_numpy_reference():
     assert not energy_db_of(ordinary[0].tolist())[1] and energy_db_of(edges[0].tolist())[1]
     got = energy_db_of(edges[0].tolist())[0]
     assert got[0] == got[1] == got[2] == DB_MIN and got[3] == got[4] == DB_MAX
+
+
+def test_a_histogram_snapshot_counts_what_its_bins_hold_even_mid_record():
+    hist = LatencyHistogram()
+    for s in (0.0004, 0.0011, 0.0011, 0.02):
+        hist.record(s)
+    hist.counts[int(np.searchsorted(hist.edges_s, 0.003, side="right"))] += 1  # a record
+    # caught between its bin and its count, as the API thread can see the cycle's
+    snap = hist.snapshot()
+    assert snap.count == sum(c for _, _, c in snap.nonzero_bins()) == 5
+    assert hist.count == 4  # the live histogram is left as it was
+    snap.record(0.5)
+    assert hist.count == 4 and snap.count == 6  # and is not shared

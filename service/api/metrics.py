@@ -76,7 +76,7 @@ class DaemonCollector:
                                     "per-stage latency of the cycle since start",
                                     labels=["stage"])
         for stage in STAGES:
-            hist = d.latency.stages[stage]
+            hist = d.latency.stages[stage].snapshot()  # count and bins of one moment
             bins = hist.nonzero_bins()
             buckets = [(f"{b:g}", float(sum(c for _, hi, c in bins if hi <= b)))
                        for b in BUCKETS_S]

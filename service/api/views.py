@@ -60,7 +60,7 @@ def health(daemon: Daemon) -> tuple[bool, dict[str, Any]]:
 def stage_summary(latencies: StageLatencies, histograms: bool) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in STAGES:
-        hist = latencies.stages[name]
+        hist = latencies.stages[name].snapshot()  # count and bins of one moment
         entry: dict[str, Any] = dict(hist.summary())  # NaN: made null at the JSON boundary
         if histograms:
             entry["histogram"] = [{"le_s": hi, "ge_s": lo, "count": c}
