@@ -24,7 +24,16 @@ def _config(**kw) -> BusDemoConfig:
 
 
 def test_every_injected_fault_is_detected_and_counted_once():
-    report = run_bus_demo(_config(duration_s=2.5))
+    # The replay's count (it and the genuine frame after it fail the counter check) holds
+    # only while the sender keeps its rate: a stall of a counter wrap (32 ms) around it
+    # restarts the check, as E2E profile 2 does, and the next frame passes. Such a run
+    # tests the machine, not the detection: it runs again (at most twice).
+    for _ in range(3):
+        report = run_bus_demo(_config(duration_s=2.5))
+        if not report.resyncs["ImuAccel"]:
+            break
+    else:
+        pytest.fail(f"three runs each had a sender stall of a counter wrap: {report.resyncs}")
     assert report.errors == []
     assert dict(report.rejects) == dict(report.injected)
     assert set(report.injected) == {RejectKind.BAD_CRC, RejectKind.WRONG_DLC,

@@ -131,5 +131,9 @@ class FrameReceiver:
     def stream_names(self) -> list[str]:
         return list(self._streams)
 
+    def resyncs(self, name: str) -> int:
+        """How often the stream's counter check started afresh after a silence of a wrap."""
+        return self._streams[name].resyncs
+
     def state_transitions(self, name: str) -> int:
         return self._streams[name].sm.transitions

@@ -241,6 +241,8 @@ class BusDemoReport:
     latency_ms: dict[str, float]
     missed_deadlines: int
     sensor_span_s: float = 0.0  # the sensor node's own run, first deadline to its stop
+    #: Per stream: counter checks restarted after a silence of a counter wrap (a stall).
+    resyncs: dict[str, int] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
     interrupted: bool = False
 
@@ -333,6 +335,7 @@ def run_bus_demo(config: BusDemoConfig, clock: Clock | None = None,
         injected=rogue.injected,
         stream_states={n: receiver.health(n, now_s).state.value for n in SENSOR_STREAMS},
         stream_transitions={n: receiver.state_transitions(n) for n in SENSOR_STREAMS},
+        resyncs={n: receiver.resyncs(n) for n in SENSOR_STREAMS},
         measured_load_pct=100.0 * monitor.bits / elapsed_s / contract.bitrate_bps,
         nominal_sensor_load_pct=sum(r.load_pct for r in nominal.rows if r.name in SENSOR_STREAMS),
         latency_ms={"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
