@@ -7,6 +7,7 @@ import argparse
 import json
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hil.cli.options import (
     add_fanout_arguments,
@@ -16,6 +17,9 @@ from hil.cli.options import (
     report_failures,
     report_resumed,
 )
+
+if TYPE_CHECKING:
+    from hil.model.features import FeatureConfig
 
 #: Where ``hil eval`` keeps each finished case.
 RESULTS_DIR = "runs/eval/cases"
@@ -286,23 +290,42 @@ def _protocol_labels(args: argparse.Namespace, cards: tuple, models: dict) -> tu
 def _paper_ridge_path(args: argparse.Namespace, models: dict) -> str:
     """The NON-CAUSAL ridge file: fitted now (--fit-paper-ridge; development roads only),
     given (--paper-ridge) or bundled; its buffer must be the protocol's."""
-    from hil.errors import InputFileError
     from hil.model.bundled import default_paper_ridge
+
+    features = next(iter(models.values()))[1].with_buffer(args.buffer_s)
+    return _ridge_file(args.fit_paper_ridge, args.paper_ridge, default_paper_ridge(),
+                       features, "NON-CAUSAL ridge", "--fit-paper-ridge")
+
+
+def _ridge_path(args: argparse.Namespace, models: dict) -> str:
+    """The ridge file to score: fitted now (--fit-ridge), given (--ridge) or bundled."""
+    from hil.model.bundled import default_ridge
+
+    features = next(iter(models.values()))[1].causal_twin()
+    return _ridge_file(args.fit_ridge, args.ridge, default_ridge(), features,
+                       "ridge baseline", "--fit-ridge")
+
+
+def _ridge_file(fit: str | None, given: str | None, bundled: Path, features: FeatureConfig,
+                what: str, fit_option: str) -> str:
+    """Fit a ridge on the development roads into ``fit``, or check the ``given`` (else the
+    bundled) file: it must read, and its buffer must be that of ``features``."""
+    from hil.errors import InputFileError
     from hil.model.ridge import RidgeBaseline, development_scenarios, fit_ridge
 
-    if args.fit_paper_ridge:
-        features = next(iter(models.values()))[1].with_buffer(args.buffer_s)
-        print("hil eval: fitting the NON-CAUSAL ridge on the development roads", flush=True)
-        fit_ridge(development_scenarios(), features).save(args.fit_paper_ridge)
-        print(f"hil eval: NON-CAUSAL ridge written to {args.fit_paper_ridge}", flush=True)
-        return str(Path(args.fit_paper_ridge).resolve())
-    path = Path(args.paper_ridge) if args.paper_ridge else default_paper_ridge()
+    if fit:
+        print(f"hil eval: fitting the {what} on the development roads", flush=True)
+        fit_ridge(development_scenarios(), features).save(fit)
+        print(f"hil eval: {what} written to {fit}", flush=True)
+        return str(Path(fit).resolve())
+    path = Path(given) if given else Path(bundled)
     if not path.is_file():
         raise InputFileError(f"{path}: no such ridge baseline file")
-    buffer_s = RidgeBaseline.load(path).features.right_buffer_s
-    if abs(buffer_s - args.buffer_s) > 1e-9:
+    buffer_s = RidgeBaseline.load(path).features.right_buffer_s  # a bad file: one line now
+    if abs(buffer_s - features.right_buffer_s) > 1e-9:
         raise InputFileError(f"{path}: its features have a {buffer_s:g} s right-hand buffer, "
-                             f"the protocol {args.buffer_s:g} s (fit one: --fit-paper-ridge)")
+                             f"the protocol {features.right_buffer_s:g} s (fit one: "
+                             f"{fit_option})")
     return str(path.resolve())
 
 
@@ -333,26 +356,6 @@ def _labelled(rep: dict, paper) -> dict:  # type: ignore[no-untyped-def]
 def protocol_title(paper) -> str:  # type: ignore[no-untyped-def]
     return (f"NON-CAUSAL (the paper's buffer-and-crop: maps read {paper.right_buffer_s:g} s "
             "past t; [NON-CAUSAL] rows beside the causal ones)")
-
-
-def _ridge_path(args: argparse.Namespace, models: dict) -> str | None:
-    """The ridge file to score: fitted now (--fit-ridge), given (--ridge) or bundled."""
-    from hil.errors import InputFileError
-    from hil.model.bundled import default_ridge
-    from hil.model.ridge import RidgeBaseline, development_scenarios, fit_ridge
-
-    if args.fit_ridge:
-        features = next(iter(models.values()))[1].causal_twin()
-        print("hil eval: fitting the ridge baseline on the development roads", flush=True)
-        fit_ridge(development_scenarios(), features).save(args.fit_ridge)
-        print(f"hil eval: ridge baseline written to {args.fit_ridge}", flush=True)
-        return str(Path(args.fit_ridge).resolve())
-    if args.ridge:
-        if not Path(args.ridge).is_file():
-            raise InputFileError(f"{args.ridge}: no such ridge baseline file")
-        RidgeBaseline.load(args.ridge)  # a bad file is one line before any work
-        return str(Path(args.ridge).resolve())
-    return str(default_ridge())
 
 
 def _check_inputs(folders: list[str], traces: list[str]) -> None:
