@@ -7,39 +7,72 @@ body truth (docs/energy.md). The baselines (the seed's real-time baseline: the p
 features, so no predictor sees past "now". Pearson R is computed per channel and condition in the
 model's output space, log(1 + E), then averaged over the conditions (the seed's
 cross-condition averaging, section 3.2).
+
+A drive is scored in blocks of samples (:data:`BLOCK_SAMPLES`): the truth's CWT, the causal
+power map, the model inputs and the baselines of one block at a time, each from a piece of
+the drive wide enough for every transform's reach, so that only the per-row results grow
+with the drive (the whole-drive maps of a PVS-9-length drive are gigabytes). A model card
+with an ONNX graph runs in ONNX Runtime in batches (:func:`models_from_cards`), about four
+times PyTorch eager's throughput here; :func:`evaluate_rows_reference` is the whole-drive
+computation the blocks are tested against.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
-import torch
-from torch import nn
 
 from hil.drive import DriveEvent, DriveRecord
 from hil.fanout import Task, files_fingerprint
+from hil.model.correlation import pearson_per_channel
 from hil.model.features import (
     FeatureConfig,
     band_sums,
     feature_maps,
     input_modes,
+    longest_kernel,
     power_map,
+    raw_history_samples,
     raw_windows,
     smoothed_modes,
     to_model_space,
 )
-from hil.model.train import pearson_per_channel
-from hil.spectral.targets import TargetEnergy, current_band_power, future_band_energy
+from hil.model.network_config import NetworkConfig
+from hil.model.runner import ModelRunner
+from hil.spectral.cwt import CwtConfig, signal_band_power
+from hil.spectral.targets import (
+    TargetEnergy,
+    current_band_power,
+    future_band_energy,
+    window_samples,
+    window_sums,
+    window_validity,
+)
 
 if TYPE_CHECKING:
+    from torch import nn
+
     from hil.sim.scenario import Scenario
+
+#: A network offline: a PyTorch module (a checkpoint) or a card's ONNX graph in ONNX Runtime
+#: (:class:`ModelRunner`). Without torch imported, the ONNX path costs 200 MB less memory.
+Network: TypeAlias = "nn.Module | ModelRunner"
 
 #: Window of the seed's real-time baseline (section 4.1) and of persistence.
 REALTIME_WINDOW_S = 0.14
 PERSISTENCE_WINDOW_S = 0.5
+#: The truth's future window (:func:`hil.spectral.targets.future_band_energy`'s default).
+TARGET_HORIZON_S = 0.5
+#: Samples scored at once (60 s at 500 Hz): with the CWT's reach on both sides (16 s at the
+#: lowest scale), a block's maps are about 60 MB whatever the drive's length.
+BLOCK_SAMPLES = 30_000
+#: Maps per ONNX Runtime call: past 64 the throughput here is flat, and the activations of
+#: a bigger batch only cost memory (a 1,024-map batch in PyTorch took 550 MB, measured).
+RUNNER_BATCH = 128
 
 
 @dataclass
@@ -72,27 +105,43 @@ class DriveInputs:
                    record.wheel_speed_mps.mean(axis=1).astype(np.float32))
 
 
-def predict(model: nn.Module, inputs: DriveInputs, rows: np.ndarray,
+def predict(model: Network, inputs: DriveInputs, rows: np.ndarray,
             batch_size: int = 1024) -> np.ndarray:
     """The model's (R, 12) model-space predictions at ``rows`` of a drive (any network of
-    :func:`hil.model.checkpoint.build_network`: CWT maps or raw windows, by its config)."""
-    net = model.config
+    :func:`hil.model.checkpoint.build_network`: CWT maps or raw windows, by its config;
+    a :class:`ModelRunner` in batches of at most :data:`RUNNER_BATCH`)."""
+    runner = isinstance(model, ModelRunner)
+    net = _net_config(model)
     raw = net.input_kind == "raw"
     smoothed = smoothed_modes(inputs.modes, net.raw_step) if raw else None
+    if runner:
+        run = model.predict
+        batch_size = min(batch_size, RUNNER_BATCH)
+    else:
+        run = _torch_predict(model)
     out = []
-    model.eval()
-    with torch.no_grad():
-        for i in range(0, len(rows), batch_size):
-            r = rows[i:i + batch_size]
-            if smoothed is not None:
-                x = raw_windows(smoothed, r, net.raw_samples, net.raw_step)
-                energy = np.zeros((len(r), 3), np.float32)  # raw networks have no gate
-            else:
-                x, energy = feature_maps(inputs.power, r, inputs.features)
-            pred = model(torch.from_numpy(x), torch.from_numpy(inputs.speed_mps[r]),
-                         torch.from_numpy(energy))
-            out.append(pred.numpy())
+    for i in range(0, len(rows), batch_size):
+        r = rows[i:i + batch_size]
+        if smoothed is not None:
+            x = raw_windows(smoothed, r, net.raw_samples, net.raw_step)
+            energy = np.zeros((len(r), 3), np.float32)  # raw networks have no gate
+        else:
+            x, energy = feature_maps(inputs.power, r, inputs.features)
+        out.append(run(x, inputs.speed_mps[r], energy))
     return np.concatenate(out) if out else np.zeros((0, 12), np.float32)
+
+
+def _torch_predict(model: nn.Module) -> Callable[[np.ndarray, np.ndarray, np.ndarray],
+                                                 np.ndarray]:
+    import torch
+
+    model.eval()
+
+    def run(x: np.ndarray, speed: np.ndarray, energy: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model(torch.from_numpy(x), torch.from_numpy(speed),
+                         torch.from_numpy(energy)).numpy()
+    return run
 
 
 def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
@@ -108,19 +157,129 @@ def causal_band_energy(power: np.ndarray, window: int, config: FeatureConfig
     return np.log1p(np.maximum(mean, 0.0)).astype(np.float32)
 
 
-def evaluate_drive(record: DriveRecord, models: dict[str, tuple[nn.Module, FeatureConfig]],
-                   stride: int = 5) -> DrivePredictions:
-    target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
+def evaluate_drive(record: DriveRecord, models: dict[str, tuple[Network, FeatureConfig]],
+                   stride: int = 5, progress: Callable[[int], None] | None = None
+                   ) -> DrivePredictions:
+    """Every ``stride``-th sample whose target is valid and whose models have their history,
+    scored in blocks (:func:`evaluate_rows`)."""
     first = max(f.history_samples for _, f in models.values()) if models else 0
-    valid = target.valid.copy()
+    valid = target_validity(record)
     valid[:first] = False
-    return evaluate_rows(record, models, np.nonzero(valid)[0][::stride], target)
+    return evaluate_rows(record, models, np.nonzero(valid)[0][::stride], progress=progress)
 
 
-def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[nn.Module, FeatureConfig]],
-                  rows: np.ndarray, target: TargetEnergy | None = None) -> DrivePredictions:
+def target_validity(record: DriveRecord) -> np.ndarray:
+    """(N,) bool: the samples whose future-energy target is valid (its window inside the
+    record and outside the CWT's cone of influence), without computing it."""
+    fs = record.sample_rate_hz
+    return window_validity(record.n_samples, start=1, length=window_samples(
+        TARGET_HORIZON_S, fs), config=CwtConfig(sample_rate_hz=fs))
+
+
+def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[Network, FeatureConfig]],
+                  rows: np.ndarray, *, block_samples: int = BLOCK_SAMPLES,
+                  progress: Callable[[int], None] | None = None) -> DrivePredictions:
     """The target, the realised energy, every model and the two baselines at ``rows``
-    (``target``: the record's :func:`future_band_energy`, if already computed)."""
+    (sample indices of the record), a block of :data:`BLOCK_SAMPLES` at a time: each block's
+    transforms run on a piece of the drive that reaches as far as they read, so the values
+    are the whole drive's (:func:`evaluate_rows_reference`) to float rounding, and the
+    memory is one block's. ``progress`` is told the rows each block scored."""
+    fs = record.sample_rate_hz
+    n = record.n_samples
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.size and (rows.min() < 0 or rows.max() >= n):
+        raise ValueError(f"rows must lie in 0..{n - 1}, got {rows.min()}..{rows.max()}")
+    if block_samples < 1:
+        raise ValueError(f"block_samples must be at least 1, got {block_samples}")
+    cwt = CwtConfig(sample_rate_hz=fs)
+    horizon = window_samples(TARGET_HORIZON_S, fs)
+    truth = record.modes()
+    if not np.isfinite(truth).all():
+        raise ValueError("modes contain NaN or inf")
+    truth -= truth.mean(axis=1, keepdims=True)  # as modes_band_power, over the whole record
+    reach = cwt.reach_samples()
+
+    base_features = next(iter(models.values()))[1] if models else FeatureConfig()
+    configs = list(dict.fromkeys([f for _, f in models.values()] + [base_features]))
+    modes = {f: input_modes(record.imu_accel_mps2, record.imu_rate_radps, f) for f in configs}
+    speed = record.wheel_speed_mps.mean(axis=1).astype(np.float32)
+    windows = {name: round(w * fs) for name, w in (("real-time baseline", REALTIME_WINDOW_S),
+                                                   ("persistence", PERSISTENCE_WINDOW_S))}
+    raw_nets = [n for n in (_net_config(m) for m, _ in models.values())
+                if n.input_kind == "raw"]
+    back = max([f.history_samples for f in configs]
+               + [max(windows.values()) + longest_kernel(base_features)]
+               + [raw_history_samples(n.raw_samples, n.raw_step) + n.raw_step
+                  for n in raw_nets]) + 1
+
+    names = [*models, *windows]
+    out = {name: np.zeros((len(rows), 12), np.float32) for name in names}
+    target = np.zeros((len(rows), 12))
+    realised = np.zeros((len(rows), 12))
+    order = np.argsort(rows, kind="stable")
+    starts = np.searchsorted(rows[order], np.arange(0, n + block_samples, block_samples))
+    for k in range(len(starts) - 1):
+        at = order[starts[k]:starts[k + 1]]
+        if not at.size:
+            continue
+        r = rows[at]
+        a, b = k * block_samples, min(n, (k + 1) * block_samples)
+        # The truth: its CWT (centred, non-causal) over the block and the future window.
+        lo, hi = max(0, a - reach), min(n, b + horizon + reach)
+        power = signal_band_power(truth[:, lo:hi], cwt)  # (3, 4, hi - lo)
+        first = r + 1
+        inside = first + horizon <= n
+        energy = np.full((3, 4, len(r)), np.nan)
+        sums = window_sums(power, horizon)
+        energy[..., inside] = sums[..., first[inside] - lo] / horizon
+        target[at] = to_model_space(np.moveaxis(energy, -1, 0).astype(np.float32)
+                                    ).reshape(len(r), 12)
+        realised[at] = to_model_space(np.moveaxis(power[..., r - lo], -1, 0).astype(
+            np.float32)).reshape(len(r), 12)
+        del power, sums
+        # The predictors: the causal power map of the block and the history before it.
+        s0 = max(0, a - back)
+        inputs = {f: DriveInputs(f, modes[f][:, s0:b], power_map(modes[f][:, s0:b], f),
+                                 speed[s0:b]) for f in configs}
+        for name, (model, features) in models.items():
+            out[name][at] = predict(model, inputs[features], r - s0)
+        for name, window in windows.items():
+            out[name][at] = _causal_energy_at(inputs[base_features].power, r - s0, window,
+                                              base_features).reshape(len(r), 12)
+        del inputs
+        if progress is not None:
+            progress(len(r))
+    result = DrivePredictions(
+        rows=rows, target=target, time_s=np.asarray(record.time_s)[rows], realised=realised,
+        events=list(record.events),
+        truth="body" if "truth_channels" in record.meta else "imu")
+    result.predictions = {name: out[name] for name in names}
+    return result
+
+
+def _net_config(model: Network) -> NetworkConfig:
+    return model.network if isinstance(model, ModelRunner) else model.config
+
+
+def _causal_energy_at(power: np.ndarray, rows: np.ndarray, window: int,
+                      config: FeatureConfig) -> np.ndarray:
+    """:func:`causal_band_energy` at ``rows`` only, (R, 3, 4): the mean band power of the
+    past ``window`` columns up to each row (fewer at the map's start), model space."""
+    band_power = band_sums(power.astype(np.float64), config)  # (N, C, 4)
+    csum = np.concatenate([np.zeros((1, *band_power.shape[1:])), np.cumsum(band_power, 0)])
+    end = rows + 1
+    lo = np.maximum(end - window, 0)
+    mean = (csum[end] - csum[lo]) / (end - lo)[:, None, None]
+    return np.log1p(np.maximum(mean, 0.0)).astype(np.float32)
+
+
+def evaluate_rows_reference(record: DriveRecord,
+                            models: Mapping[str, tuple[Network, FeatureConfig]],
+                            rows: np.ndarray, target: TargetEnergy | None = None
+                            ) -> DrivePredictions:
+    """:func:`evaluate_rows` from whole-drive maps (the truth's CWT and the causal power map
+    of every sample, (3, S, N) each): the plain computation the blocks are tested against.
+    Its memory grows with the drive (gigabytes for PVS 9's 915 s): short drives only."""
     fs = record.sample_rate_hz
     target = target or future_band_energy(record.modes(), sample_rate_hz=fs)
     realised = current_band_power(record.modes(), sample_rate_hz=fs)
@@ -165,7 +324,7 @@ class ConditionResult:
 
 def evaluate_conditions(
     conditions: Sequence[Condition],
-    models: dict[str, tuple[nn.Module, FeatureConfig]],
+    models: dict[str, tuple[Network, FeatureConfig]],
     stride: int = 5,
     progress: Callable[[Condition], None] | None = None,
     duration_s: float | None = None,
@@ -191,7 +350,7 @@ def condition_scenario(cond: Condition, duration_s: float | None = None) -> Scen
 
 
 def evaluate_condition(cond: Condition, scenario: Scenario,
-                       models: Mapping[str, tuple[nn.Module, FeatureConfig]], stride: int
+                       models: Mapping[str, tuple[Network, FeatureConfig]], stride: int
                        ) -> ConditionResult:
     from hil.sim.run import simulate
 
@@ -204,25 +363,44 @@ def evaluate_condition(cond: Condition, scenario: Scenario,
 #: the networks, and each process loads them once (:func:`models_from_cards`).
 ModelCards = tuple[tuple[str, str], ...]
 
-_WORKER_MODELS: dict[ModelCards, tuple[dict[str, tuple[nn.Module, FeatureConfig]],
+_WORKER_MODELS: dict[tuple[ModelCards, str], tuple[dict[str, tuple[Network, FeatureConfig]],
                                        dict[str, dict[str, Any]]]] = {}
 
 
-def models_from_cards(cards: ModelCards) -> tuple[dict[str, tuple[nn.Module, FeatureConfig]],
-                                                  dict[str, dict[str, Any]]]:
+def models_from_cards(cards: ModelCards, backend: str = "onnxruntime"
+                      ) -> tuple[dict[str, tuple[Network, FeatureConfig]],
+                                 dict[str, dict[str, Any]]]:
     """label -> (network, feature config), and label -> card: loaded the first time these
-    cards are asked for in this process, then kept (only the last set of cards)."""
-    if cards not in _WORKER_MODELS:
-        from hil.model.checkpoint import load_model
+    cards are asked for in this process, then kept (only the last set of cards). A card
+    with an ONNX graph runs in ONNX Runtime on every core of this process (``backend``
+    "torch": its PyTorch weights, as one without)."""
+    key = (cards, backend)
+    if key not in _WORKER_MODELS:
+        from hil.model.card import read_card
 
-        models, read = {}, {}
+        models: dict[str, tuple[Network, FeatureConfig]] = {}
+        read: dict[str, dict[str, Any]] = {}
         for label, card_path in cards:
+            if backend == "onnxruntime" and read_card(card_path).get("onnx"):
+                runner = ModelRunner(card_path, "onnxruntime", threads=_cores())
+                models[label], read[label] = (runner, runner.features), runner.card
+                continue
+            from hil.model.checkpoint import load_model
+
             model, card = load_model(card_path)
             models[label] = (model, FeatureConfig.from_dict(card["features"]))
             read[label] = card
         _WORKER_MODELS.clear()
-        _WORKER_MODELS[cards] = (models, read)
-    return _WORKER_MODELS[cards]
+        _WORKER_MODELS[key] = (models, read)
+    return _WORKER_MODELS[key]
+
+
+def _cores() -> int:
+    """The cores this process may run on (its affinity, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def cards_identity(cards: ModelCards) -> tuple[tuple[str, str, str], ...]:

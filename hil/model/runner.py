@@ -44,7 +44,8 @@ class ModelRunner:
             self._inputs = [i.name for i in self._session.get_inputs()]
             self._outputs = [o.name for o in self._session.get_outputs()]
         self.features = FeatureConfig.from_dict(self.card["features"])
-        self.input_kind = NetworkConfig.from_dict(self.card["network"]).input_kind
+        self.network = NetworkConfig.from_dict(self.card["network"])
+        self.input_kind = self.network.input_kind
 
     def _onnx_session(self) -> Any:
         import onnxruntime as ort

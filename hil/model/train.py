@@ -26,6 +26,7 @@ from torch import nn
 
 from hil.errors import InputFileError
 from hil.model.checkpoint import build_network
+from hil.model.correlation import pearson_per_channel
 from hil.model.data import Batch, FeatureStore, check_history
 from hil.model.features import FeatureConfig, raw_history_samples
 from hil.model.loss import LossConfig, pigcnn_loss
@@ -150,14 +151,6 @@ def _gains(rng: np.random.Generator, n: int, config: TrainConfig) -> np.ndarray 
         return None
     log_g = rng.uniform(np.log(config.augment_gain_min), 0.0, size=n)
     return np.where(rng.random(n) < config.augment_share, np.exp(log_g), 1.0)
-
-
-def pearson_per_channel(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Pearson R of each of the 12 channels (columns)."""
-    p = pred - pred.mean(axis=0)
-    t = target - target.mean(axis=0)
-    denom = np.sqrt((p**2).sum(axis=0) * (t**2).sum(axis=0))
-    return np.where(denom > 0, (p * t).sum(axis=0) / np.maximum(denom, 1e-30), np.nan)
 
 
 def evaluate(model: nn.Module, store: FeatureStore, rows: np.ndarray, config: TrainConfig,

@@ -131,6 +131,14 @@ class CwtConfig:
         """COI of the lowest scale in samples, rounded up: the edge strip to distrust."""
         return math.ceil(self.coi_s(self.f_min_hz) * self.sample_rate_hz)
 
+    def reach_samples(self) -> int:
+        """Samples on either side of a coefficient that :func:`cwt` reads: half the largest
+        scale's sampled wavelet (PyWavelets cuts it to the support), and one for the
+        difference it takes. A piece of a signal this much wider than the span wanted gives
+        that span the coefficients of the whole (to FFT rounding)."""
+        w = self.pywt_wavelet()
+        return math.ceil((w.upper_bound - w.lower_bound) * float(self.scales().max()) / 2) + 2
+
 
 @cache
 def wavelet_admissibility(bandwidth_b: float, center_c: float) -> float:

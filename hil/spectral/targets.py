@@ -32,6 +32,8 @@ __all__ = [
     "past_band_energy",
     "trusted_samples",
     "window_samples",
+    "window_sums",
+    "window_validity",
 ]
 
 
@@ -138,18 +140,29 @@ def _windowed(power: np.ndarray, *, start: int, length: int, config: CwtConfig) 
     inside = (first >= 0) & (first + length <= n)
     mean = np.full(power.shape, np.nan)
     if inside.any():
-        sums = _window_sums(power, length)  # sums[..., j] = Σ power[..., j:j+length]
+        sums = window_sums(power, length)  # sums[..., j] = Σ power[..., j:j+length]
         mean[..., inside] = sums[..., first[inside]] / length
-    trusted = trusted_samples(n, config)
-    # Whole window trusted <=> its first and last samples are (the trusted set is an interval).
-    valid = inside.copy()
-    valid[inside] = trusted[first[inside]] & trusted[first[inside] + length - 1]
+    valid = window_validity(n, start=start, length=length, config=config)
     energy = np.ascontiguousarray(np.moveaxis(mean, -1, 0), dtype=np.float32)
     assert energy.shape[1:] == (len(MODES), len(BANDS_HZ))
     return TargetEnergy(energy, valid, start, length, config)
 
 
-def _window_sums(x: np.ndarray, length: int) -> np.ndarray:
+def window_validity(n_samples: int, *, start: int, length: int, config: CwtConfig
+                    ) -> np.ndarray:
+    """(N,) bool: the rows of an N-sample record whose window (samples i+start ...
+    i+start+length-1) lies inside the record and outside the cone of influence. It needs
+    no transform, so a streamed evaluation knows which rows it can score up front."""
+    first = np.arange(n_samples) + start
+    inside = (first >= 0) & (first + length <= n_samples)
+    trusted = trusted_samples(n_samples, config)
+    # Whole window trusted <=> its first and last samples are (the trusted set is an interval).
+    valid = inside.copy()
+    valid[inside] = trusted[first[inside]] & trusted[first[inside] + length - 1]
+    return valid
+
+
+def window_sums(x: np.ndarray, length: int) -> np.ndarray:
     """``out[..., j] = Σ x[..., j:j+length]`` for j = 0 … N-length, vectorised.
 
     Prefix sums restart every ``length`` samples, so rounding error scales with the

@@ -21,9 +21,11 @@ A recording (``hil record``) holds the sensor frames and the daemon's output. Fr
 
 from __future__ import annotations
 
+import heapq
 import math
+from array import array
 from collections import Counter, deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -51,15 +53,18 @@ from hil.canbus.contract import load_contract
 from hil.canbus.e2e import COUNTER_MODULO
 from hil.drive import DriveRecord
 from hil.fanout import Task, files_fingerprint
-from hil.trace.formats import TraceError, load_trace
+from hil.trace.formats import TraceError, read_trace
 from hil.units import DEG_PER_RAD
 
 if TYPE_CHECKING:
     from torch import nn
 
-    from hil.model.evaluate import DrivePredictions, ModelCards
+    from hil.model.evaluate import DrivePredictions, ModelCards, Network
     from hil.model.features import FeatureConfig
-    from hil.spectral.targets import TargetEnergy
+
+#: Told what a long evaluation has done: ("frames", frames read) or ("rows", rows scored;
+#: a negative count first gives the total).
+Progress = Callable[[str, int], None]
 
 #: An ImuAccel and an ImuRate frame of one alive counter are one sample when their stamps
 #: are this close: half the counter's wrap (16 ms), as a live bus delivers them with jitter.
@@ -114,6 +119,184 @@ def decode_trace(frames: Iterable[can.Message], codec: Codec, name: str = "recor
     return out
 
 
+# ------------------------------------------------------------------------------ streaming
+#: Frames are put in time order through a buffer this long (a recording is in arrival
+#: order; a merged multi-channel log may interleave by a little): a frame older than one
+#: already passed on is counted (REORDER_REJECT) and left out.
+REORDER_S = 1.0
+REORDER_REJECT = "out_of_order"
+#: Frames read between two progress reports.
+PROGRESS_FRAMES = 50_000
+
+
+class _Rows:
+    """A growing (n, width) float64 table in one flat buffer: 8 bytes a value, not a Python
+    object each (a PVS-9-length drive's 457,500 samples are 29 MB here)."""
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self._data = array("d")
+
+    def add(self, values: Iterable[float]) -> None:
+        self._data.extend(values)
+
+    def __len__(self) -> int:
+        return len(self._data) // self.width
+
+    def table(self) -> np.ndarray:
+        return np.frombuffer(self._data, dtype=np.float64).reshape(-1, self.width).copy()
+
+
+class TraceDigest:
+    """What the scores need of a recording, kept as its decoded frames stream past in time
+    order (:meth:`add`): the IMU samples (ImuAccel and ImuRate paired), the wheel speeds,
+    the daemon's cycles and the counts; never the frames (a PVS-9-length recording is
+    1.4 M of them, gigabytes as objects)."""
+
+    def __init__(self, name: str = "recording") -> None:
+        self.name = name
+        self.frames = 0
+        self.rejected: Counter[str] = Counter()
+        self.by_message: Counter[str] = Counter()
+        self.imu_frames = 0
+        # IMU: (time, counter, accel x y z, rate x y z) per sample.
+        self._imu = _Rows(2 + len(ACCEL_SIGNALS) + len(RATE_SIGNALS))
+        self._imu_pending: dict[str, Decoded] = {}
+        self._unpaired = 0
+        self.unusable_frames = 0
+        self._wheels = _Rows(1 + len(WHEEL_SIGNALS))  # time, then NaN where absent
+        # Cycles: (time, valid, InputCounter, 12 dB values).
+        self._cycles = _Rows(3 + len(channel_signals()))
+        self._pred_pending: dict[str, Decoded] = {}
+        self.incomplete_cycles = 0
+        self.reasons: Counter[str] = Counter()
+        self.model_versions: Counter[int] = Counter()
+        self._signals = channel_signals()
+
+    def reject(self, kind: str) -> None:
+        self.frames += 1
+        self.rejected[kind] += 1
+
+    def add(self, d: Decoded) -> None:
+        self.frames += 1
+        self.by_message[d.name] += 1
+        if d.name in IMU_MESSAGES:
+            self.imu_frames += 1
+            self._add_imu(d)
+        elif d.name == WHEEL_MESSAGE:
+            self._wheels.add([d.timestamp, *(d.values.get(s, math.nan)
+                                             for s in WHEEL_SIGNALS)])
+        elif d.name in PREDICTION_MESSAGES:
+            self._pred_pending[d.name] = d
+        elif d.name == PRED_STATUS_MESSAGE:
+            self._add_status(d)
+
+    def _add_imu(self, d: Decoded) -> None:
+        if d.not_available:
+            self.unusable_frames += 1
+            return
+        pending = self._imu_pending
+        other = IMU_MESSAGES[1] if d.name == IMU_MESSAGES[0] else IMU_MESSAGES[0]
+        p = pending.pop(other, None)
+        same = p is not None and p.counter == d.counter
+        if p is not None and same and abs(p.timestamp - d.timestamp) <= PAIR_TOLERANCE_S:
+            accel, rate = (d, p) if d.name == IMU_MESSAGES[0] else (p, d)
+            self._imu.add([max(p.timestamp, d.timestamp), d.counter,
+                           *(accel.values[k] for k in ACCEL_SIGNALS),
+                           *(rate.values[k] for k in RATE_SIGNALS)])
+            return
+        self._unpaired += p is not None  # its partner is not coming: a newer frame is here
+        if d.name in pending:
+            self._unpaired += 1
+        pending[d.name] = d
+
+    def _add_status(self, d: Decoded) -> None:
+        mine = {n: p for n, p in self._pred_pending.items() if p.counter == d.counter}
+        self._pred_pending = {}  # a cycle's frames come right before its status
+        if len(mine) < len(PREDICTION_MESSAGES):
+            self.incomplete_cycles += 1
+            return
+        values = [mine[m].values.get(s, math.nan) for m, s in self._signals]
+        ok = d.values.get(PRED_VALID_SIGNAL) == 1 and not any(math.isnan(v) for v in values)
+        self._cycles.add([d.timestamp, float(ok), d.values.get(INPUT_COUNTER_SIGNAL, -1),
+                          *values])
+        self.reasons.update(r.value for r in Reason if d.values.get(r) == 1)
+        if ok and MODEL_VERSION_SIGNAL in d.values:
+            self.model_versions[int(d.values[MODEL_VERSION_SIGNAL])] += 1
+
+    @property
+    def unpaired_frames(self) -> int:
+        """IMU frames without a partner, those still waiting for one included."""
+        return self._unpaired + len(self._imu_pending)
+
+    def imu_samples(self) -> np.ndarray:
+        """(n, 8): time, alive counter, accel x y z (m/s²), rate x y z (deg/s)."""
+        return self._imu.table()
+
+    def wheel_points(self) -> np.ndarray:
+        """(n, 5): time, then each wheel's speed (NaN where its signal is absent)."""
+        return self._wheels.table()
+
+    def cycles(self) -> PredictionCycles:
+        c = self._cycles.table()
+        return PredictionCycles(c[:, 0].copy(), c[:, 1] > 0.5, c[:, 3:].copy(),
+                                self.incomplete_cycles, Counter(self.reasons),
+                                Counter(self.model_versions), c[:, 2].astype(np.int64))
+
+    def retained_bytes(self) -> int:
+        """Bytes of the tables kept (what grows with the recording: 8 per value)."""
+        return sum(t._data.itemsize * len(t._data) for t in (self._imu, self._wheels,
+                                                              self._cycles))
+
+    @classmethod
+    def of(cls, trace: DecodedTrace) -> TraceDigest:
+        """The digest of frames already decoded (their order kept)."""
+        out = cls(trace.name)
+        for d in trace.decoded:
+            out.add(d)
+        out.frames = trace.frames
+        out.rejected = Counter(trace.rejected)
+        return out
+
+
+def digest_trace(frames: Iterable[can.Message], codec: Codec, name: str = "recording",
+                 progress: Callable[[int], None] | None = None) -> TraceDigest:
+    """:func:`decode_trace` streamed: each frame decoded as it is read and kept only as
+    far as :class:`TraceDigest` needs it. Frames come out in the stable time order
+    decode_trace sorts them into, as long as none is more than :data:`REORDER_S` older
+    than one read before it (those are counted as rejected, kind ``out_of_order``).
+    ``progress`` is told every :data:`PROGRESS_FRAMES` frames read."""
+    out = TraceDigest(name)
+    heap: list[tuple[float, int, can.Message]] = []
+    last_s = -math.inf  # the newest timestamp passed on
+    seq = 0
+
+    def emit(msg: can.Message) -> None:
+        d = codec.decode(msg)
+        if isinstance(d, Rejected):
+            out.reject(d.kind.value)
+        else:
+            out.add(d)
+
+    for seq, msg in enumerate(frames, 1):
+        t = float(msg.timestamp)
+        if t < last_s:  # older than a frame already passed on: not in order any more
+            out.reject(REORDER_REJECT)
+            continue
+        heapq.heappush(heap, (t, seq, msg))
+        while heap[0][0] < t - REORDER_S:
+            last_s, _, first = heapq.heappop(heap)
+            emit(first)
+        if progress is not None and seq % PROGRESS_FRAMES == 0:
+            progress(PROGRESS_FRAMES)
+    while heap:
+        _, _, first = heapq.heappop(heap)
+        emit(first)
+    if progress is not None and seq % PROGRESS_FRAMES:
+        progress(seq % PROGRESS_FRAMES)
+    return out
+
+
 # ------------------------------------------------------------------------------ the drive
 @dataclass
 class RebuiltDrive:
@@ -131,29 +314,6 @@ class RebuiltDrive:
     #: The alive counter of grid sample 0 (sample g has (first_counter + g) % 16: the grid
     #: is placed by counter).
     first_counter: int = 0
-
-
-def _pair_imu(frames: list[Decoded]) -> tuple[list[tuple[float, int, Decoded, Decoded]], int, int]:
-    """(time, counter, accel, rate) per sample, unpaired and unusable frame counts."""
-    samples: list[tuple[float, int, Decoded, Decoded]] = []
-    pending: dict[str, Decoded] = {}
-    unpaired = unusable = 0
-    for d in frames:
-        if d.not_available:
-            unusable += 1
-            continue
-        other = IMU_MESSAGES[1] if d.name == IMU_MESSAGES[0] else IMU_MESSAGES[0]
-        p = pending.pop(other, None)
-        same = p is not None and p.counter == d.counter
-        if p is not None and same and abs(p.timestamp - d.timestamp) <= PAIR_TOLERANCE_S:
-            accel, rate = (d, p) if d.name == IMU_MESSAGES[0] else (p, d)
-            samples.append((max(p.timestamp, d.timestamp), d.counter, accel, rate))
-            continue
-        unpaired += p is not None  # its partner is not coming: a newer frame is here
-        if d.name in pending:
-            unpaired += 1
-        pending[d.name] = d
-    return samples, unpaired + len(pending), unusable
 
 
 def _grid_index(times: np.ndarray, counters: np.ndarray, period_s: float
@@ -203,27 +363,28 @@ def _grid_index(times: np.ndarray, counters: np.ndarray, period_s: float
     return idx, keep, repeated, mismatches
 
 
-def rebuild_drive(trace: DecodedTrace, codec: Codec) -> RebuiltDrive:
+def rebuild_drive(trace: DecodedTrace | TraceDigest, codec: Codec) -> RebuiltDrive:
     """The recording's IMU and wheel speeds as a DriveRecord on the IMU's 2 ms grid."""
     from scipy.ndimage import uniform_filter1d
 
     from hil.pvs.loader import GRAVITY_WINDOW_S
 
+    digest = trace if isinstance(trace, TraceDigest) else TraceDigest.of(trace)
     period_s = codec.contract.message(IMU_MESSAGES[0]).cycle_time_s
     fs = 1.0 / period_s
-    samples, unpaired, unusable = _pair_imu(trace.of(*IMU_MESSAGES))
-    if not samples:
-        raise RecordingError(f"{trace.name}: no IMU samples (no ImuAccel/ImuRate frame pair "
+    samples = digest.imu_samples()
+    if not len(samples):
+        raise RecordingError(f"{digest.name}: no IMU samples (no ImuAccel/ImuRate frame pair "
                              "decodes)")
-    times = np.array([s[0] for s in samples])
     idx, keep, repeated, mismatches = _grid_index(
-        times, np.array([s[1] for s in samples]), period_s)
-    samples = [s for s, k in zip(samples, keep, strict=True) if k]
-    times, idx = times[keep], idx[keep]
+        samples[:, 0], samples[:, 1].astype(np.int64), period_s)
+    samples = samples[keep]
+    times, idx = samples[:, 0], idx[keep]
+    first_counter = int(samples[0, 1])
     n = int(idx[-1]) + 1
     grid = np.arange(n)
-    accel_in = np.array([[s[2].values[k] for k in ACCEL_SIGNALS] for s in samples])
-    rate_in = np.array([[s[3].values[k] for k in RATE_SIGNALS] for s in samples])
+    accel_in, rate_in = samples[:, 2:5], samples[:, 5:8]
+    del samples
     accel = np.column_stack([np.interp(grid, idx, c) for c in accel_in.T])
     rate = np.column_stack([np.interp(grid, idx, c) for c in rate_in.T]) / DEG_PER_RAD
     sample_time = np.interp(grid, idx, times)
@@ -235,13 +396,13 @@ def rebuild_drive(trace: DecodedTrace, codec: Codec) -> RebuiltDrive:
         gap_mask[a + 1:b] = True
         gaps.append((float(sample_time[a + 1] - sample_time[0]), b - a - 1))
 
-    wheels = _wheel_speeds(trace, sample_time)
+    wheels = _wheel_speeds(digest, sample_time)
     window = 2 * round(GRAVITY_WINDOW_S * fs / 2) + 1
     gravity = uniform_filter1d(accel[:, 2], size=window, mode="nearest")
     t0 = float(sample_time[0])
     meta = {
         "source": "can_trace",
-        "file": trace.name,
+        "file": digest.name,
         "start_timestamp_s": t0,
         "imu_axes": "vehicle (ISO 8855), as the IMU frames carry them",
         "gravity": f"centred moving mean of the vertical specific force over {window / fs:g} s "
@@ -270,20 +431,21 @@ def rebuild_drive(trace: DecodedTrace, codec: Codec) -> RebuiltDrive:
                 "interpolated": np.isin(grid, idx, invert=True).astype(np.uint8)},
         meta=meta,
     )
-    return RebuiltDrive(record, sample_time, n - len(idx), gaps, gap_mask, unpaired,
-                        unusable, repeated, mismatches, int(samples[0][1]))
+    return RebuiltDrive(record, sample_time, n - len(idx), gaps, gap_mask,
+                        digest.unpaired_frames, digest.unusable_frames, repeated, mismatches,
+                        first_counter)
 
 
-def _wheel_speeds(trace: DecodedTrace, at_s: np.ndarray) -> np.ndarray:
-    frames = trace.of(WHEEL_MESSAGE)
+def _wheel_speeds(digest: TraceDigest, at_s: np.ndarray) -> np.ndarray:
+    points = digest.wheel_points()
     out = np.full((len(at_s), len(WHEEL_SIGNALS)), np.nan)
-    for w, sig in enumerate(WHEEL_SIGNALS):
-        pts = [(d.timestamp, d.values[sig]) for d in frames if sig in d.values]
-        if pts:
-            t, v = np.array(pts).T
-            out[:, w] = np.interp(at_s, t, v)
+    for w in range(len(WHEEL_SIGNALS)):
+        has = ~np.isnan(points[:, 1 + w])
+        if has.any():
+            out[:, w] = np.interp(at_s, points[has, 0], points[has, 1 + w])
     if np.isnan(out).all():
-        raise RecordingError(f"{trace.name}: no wheel speed (no WheelSpeeds frame with a value)")
+        raise RecordingError(f"{digest.name}: no wheel speed (no WheelSpeeds frame with a "
+                             "value)")
     missing = np.isnan(out)
     out[missing] = np.broadcast_to(np.nanmean(out, axis=1, keepdims=True), out.shape)[missing]
     return out
@@ -308,34 +470,9 @@ class PredictionCycles:
         return len(self.time_s)
 
 
-def prediction_cycles(trace: DecodedTrace) -> PredictionCycles:
-    times, valid, rows, counters = [], [], [], []
-    incomplete = 0
-    reasons: Counter[str] = Counter()
-    versions: Counter[int] = Counter()
-    pending: dict[str, Decoded] = {}
-    signals = channel_signals()
-    for d in trace.of(*PREDICTION_MESSAGES, PRED_STATUS_MESSAGE):
-        if d.name != PRED_STATUS_MESSAGE:
-            pending[d.name] = d
-            continue
-        mine = {n: p for n, p in pending.items() if p.counter == d.counter}
-        pending = {}  # a cycle's frames come right before its status
-        if len(mine) < len(PREDICTION_MESSAGES):
-            incomplete += 1
-            continue
-        values = [mine[m].values.get(s, math.nan) for m, s in signals]
-        ok = d.values.get(PRED_VALID_SIGNAL) == 1 and not any(math.isnan(v) for v in values)
-        times.append(d.timestamp)
-        valid.append(ok)
-        rows.append(values)
-        counters.append(int(d.values.get(INPUT_COUNTER_SIGNAL, -1)))
-        reasons.update(r.value for r in Reason if d.values.get(r) == 1)
-        if ok and MODEL_VERSION_SIGNAL in d.values:
-            versions[int(d.values[MODEL_VERSION_SIGNAL])] += 1
-    return PredictionCycles(np.array(times, dtype=np.float64), np.array(valid, dtype=bool),
-                            np.array(rows, dtype=np.float64).reshape(-1, 12), incomplete,
-                            reasons, versions, np.array(counters, dtype=np.int64))
+def prediction_cycles(trace: DecodedTrace | TraceDigest) -> PredictionCycles:
+    digest = trace if isinstance(trace, TraceDigest) else TraceDigest.of(trace)
+    return digest.cycles()
 
 
 def db_range(codec: Codec) -> tuple[float, float]:
@@ -446,35 +583,47 @@ def _counts(c: Mapping[str, int]) -> str:
 
 def evaluate_recording(
     source: str | Path | Iterable[can.Message],
-    models: Mapping[str, tuple[nn.Module, FeatureConfig]] | None = None,
+    models: Mapping[str, tuple[Network, FeatureConfig]] | None = None,
     *,
     stride: int = 1,
     cards: Mapping[str, Mapping[str, Any]] | None = None,
     name: str | None = None,
     codec: Codec | None = None,
+    progress: Progress | None = None,
 ) -> tuple[DrivePredictions, TraceInfo]:
     """Score the daemon's recorded predictions, the offline ``models`` (default: the
     bundled one) and the baselines at every ``stride``-th scored valid cycle of a recording
     (a trace file or its frames). ``cards`` (label -> model card) lets the agreement say
-    whether the recorded ModelVersion is the card's."""
-    from hil.model.evaluate import evaluate_rows
-    from hil.model.train import pearson_per_channel
-    from hil.spectral.targets import future_band_energy
+    whether the recorded ModelVersion is the card's.
+
+    The recording streams: its frames are read, decoded and digested one at a time
+    (:func:`digest_trace`), and the rows scored a block at a time
+    (:func:`hil.model.evaluate.evaluate_rows`), so the memory is the IMU samples' table
+    (about 13 float64 values a sample) and the per-row results, not the frames.
+    ``progress(stage, count)`` is told the frames read ("frames") and rows scored
+    ("rows", after one call with the total as ``-count``)."""
+    from hil.model.correlation import pearson_per_channel
+    from hil.model.evaluate import TARGET_HORIZON_S, evaluate_rows
+    from hil.spectral.cwt import CwtConfig
+    from hil.spectral.targets import window_samples, window_validity
 
     if stride < 1:
         raise ValueError(f"stride must be at least 1, got {stride}")
     if isinstance(source, str | Path):
         name = name or str(source)
-        frames: Iterable[can.Message] = load_trace(source)
+        frames: Iterable[can.Message] = read_trace(source)
     else:
         name, frames = name or "recording", source
     codec = codec or Codec(load_contract())
     if models is None:
         models, cards = _bundled()
-    trace = decode_trace(frames, codec, name)
-    if not trace.of(*IMU_MESSAGES):
+    trace = digest_trace(frames, codec, name, progress=progress and (
+        lambda k: progress("frames", k)))
+    if not trace.frames and isinstance(source, str | Path):
+        raise TraceError(f"{source}: no frames")
+    if not trace.imu_frames:
         raise RecordingError(f"{name}: no IMU frames (ImuAccel/ImuRate) in the recording")
-    cycles = prediction_cycles(trace)
+    cycles = trace.cycles()
     if not cycles.valid.any():
         raise RecordingError(f"{name}: no valid prediction cycle (PredHeave, PredPitch, "
                              f"PredRoll and PredStatus with PredValid = 1) in the recording; "
@@ -486,10 +635,15 @@ def evaluate_recording(
             raise RecordingError(f"{name}: model {label!r} runs at {features.sample_rate_hz:g} "
                                  f"Hz, the IMU frames at {record.sample_rate_hz:g} Hz")
 
-    target = future_band_energy(record.modes(), sample_rate_hz=record.sample_rate_hz)
-    rows, db, dropped = _scored_rows(drive, cycles, models, target)
+    cwt = CwtConfig(sample_rate_hz=record.sample_rate_hz)
+    horizon = window_samples(TARGET_HORIZON_S, record.sample_rate_hz)
+    valid = window_validity(record.n_samples, start=1, length=horizon, config=cwt)
+    rows, db, dropped = _scored_rows(drive, cycles, models, valid, horizon, cwt.coi_samples())
     rows, db = rows[::stride], db[::stride]
-    result = evaluate_rows(record, models, rows, target)
+    if progress is not None:
+        progress("rows", -len(rows))
+    result = evaluate_rows(record, models, rows, progress=progress and (
+        lambda k: progress("rows", k)))
     recorded = db_to_model_space(db)
     result.predictions = {DAEMON_LABEL: recorded, **result.predictions}
     agreement = {}
@@ -521,11 +675,28 @@ def evaluate_recording(
 def score_recording(path: str, cards: ModelCards, stride: int
                     ) -> tuple[DrivePredictions, TraceInfo]:
     """A trace file scored with the models ``cards`` name, wherever it runs (a
-    :mod:`hil.fanout` task; the models are loaded once per process)."""
+    :mod:`hil.fanout` task; the models are loaded once per process). Where stderr is a
+    terminal, a progress bar: frames read, then rows scored."""
+    import sys
+
+    from tqdm import tqdm
+
     from hil.model.evaluate import models_from_cards
 
     models, read = models_from_cards(cards)
-    return evaluate_recording(path, models, stride=stride, cards=read)
+    with tqdm(desc=f"{Path(path).name}: frames", unit=" frames", unit_scale=True,
+              disable=None, leave=False, file=sys.stderr) as bar:
+
+        def progress(stage: str, count: int) -> None:
+            if count < 0:  # the rows: a bar with a total
+                bar.reset(total=-count)
+                bar.set_description(f"{Path(path).name}: rows", refresh=False)
+                bar.unit = " rows"
+                return
+            bar.update(count)
+
+        return evaluate_recording(path, models, stride=stride, cards=read,
+                                  progress=progress)
 
 
 def recording_task(path: str, cards: ModelCards, stride: int, label: str) -> Task:
@@ -537,10 +708,12 @@ def recording_task(path: str, cards: ModelCards, stride: int, label: str) -> Tas
 
 
 def _scored_rows(drive: RebuiltDrive, cycles: PredictionCycles,
-                 models: Mapping[str, tuple[nn.Module, FeatureConfig]], target: TargetEnergy
-                 ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+                 models: Mapping[str, tuple[Network, FeatureConfig]], valid: np.ndarray,
+                 horizon: int, coi: int) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     """Rows (newest IMU sample at or before each valid cycle) that can be scored, their
-    recorded dB, and how many valid cycles were left out for which reason."""
+    recorded dB, and how many valid cycles were left out for which reason. ``valid``: the
+    rows whose target is (its ``horizon`` samples after the row, ``coi`` the CWT's reach
+    that may not touch a gap)."""
     n = drive.record.n_samples
     history = max((f.history_samples for _, f in models.values()), default=0)
     times, db = cycles.time_s[cycles.valid], cycles.energy_db[cycles.valid]
@@ -554,13 +727,12 @@ def _scored_rows(drive: RebuiltDrive, cycles: PredictionCycles,
         rows = np.where(known & (rows >= 0), rows - back, rows)
     before = rows < 0
     early = ~before & (rows < history)
-    no_target = ~before & ~early & ~target.valid[np.maximum(rows, 0)]
+    no_target = ~before & ~early & ~valid[np.maximum(rows, 0)]
     # Nor a row whose model history or target window (with the CWT's reach on both sides)
     # touches a gap: the filled samples there are not data.
-    coi = target.config.coi_samples()
     gap_csum = np.concatenate([[0], np.cumsum(drive.gap_mask)])
-    lo = np.clip(np.minimum(rows - history + 1, rows + target.window_start - coi), 0, n)
-    hi = np.clip(rows + target.window_start + target.window_samples + coi, 0, n)
+    lo = np.clip(np.minimum(rows - history + 1, rows + 1 - coi), 0, n)
+    hi = np.clip(rows + 1 + horizon + coi, 0, n)
     at_gap = ~before & ~early & ~no_target & (gap_csum[hi] - gap_csum[lo] > 0)
     keep = ~(before | early | no_target | at_gap)
     dropped = {"before_the_first_imu_sample": int(before.sum()),
@@ -580,7 +752,24 @@ def _bundled() -> tuple[dict[str, tuple[nn.Module, FeatureConfig]], dict[str, An
             {BUNDLED_LABEL: card})
 
 
-__all__ = ["DAEMON_LABEL", "Agreement", "DecodedTrace", "PredictionCycles", "RebuiltDrive",
-           "RecordingError", "TraceInfo", "card_model_version", "cycle_stride",
-           "db_to_model_space", "decode_trace", "evaluate_recording", "model_space_to_db",
-           "prediction_cycles", "rebuild_drive", "recording_task", "score_recording"]
+__all__ = [
+    "DAEMON_LABEL",
+    "Agreement",
+    "DecodedTrace",
+    "PredictionCycles",
+    "RebuiltDrive",
+    "RecordingError",
+    "TraceDigest",
+    "TraceInfo",
+    "card_model_version",
+    "cycle_stride",
+    "db_to_model_space",
+    "decode_trace",
+    "digest_trace",
+    "evaluate_recording",
+    "model_space_to_db",
+    "prediction_cycles",
+    "rebuild_drive",
+    "recording_task",
+    "score_recording",
+]
