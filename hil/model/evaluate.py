@@ -226,7 +226,9 @@ def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[Network, Featu
         a, b = k * block_samples, min(n, (k + 1) * block_samples)
         # The truth: its CWT (centred, non-causal) over the block and the future window.
         lo, hi = max(0, a - reach), min(n, b + horizon + reach)
-        power = signal_band_power(truth[:, lo:hi], cwt)  # (3, 4, hi - lo)
+        # Four scales at a time: PyWavelets holds each call's coefficients, (4, 3, L)
+        # complex128, 9 MB for a block here (16 would be 35 MB, and the same time).
+        power = signal_band_power(truth[:, lo:hi], cwt, scales_per_chunk=4)  # (3, 4, L)
         first = r + 1
         inside = first + horizon <= n
         energy = np.full((3, 4, len(r)), np.nan)

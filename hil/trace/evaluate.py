@@ -243,6 +243,12 @@ class TraceDigest:
                                 self.incomplete_cycles, Counter(self.reasons),
                                 Counter(self.model_versions), c[:, 2].astype(np.int64))
 
+    def release(self) -> None:
+        """Drop the tables (the counts stay): once the drive is rebuilt they are only
+        memory (a third of what a long recording keeps while its rows are scored)."""
+        for table in (self._imu, self._wheels, self._cycles):
+            table._data = array("d")
+
     def retained_bytes(self) -> int:
         """Bytes of the tables kept (what grows with the recording: 8 per value)."""
         return sum(t._data.itemsize * len(t._data) for t in (self._imu, self._wheels,
@@ -590,6 +596,7 @@ def evaluate_recording(
     name: str | None = None,
     codec: Codec | None = None,
     progress: Progress | None = None,
+    block_samples: int | None = None,
 ) -> tuple[DrivePredictions, TraceInfo]:
     """Score the daemon's recorded predictions, the offline ``models`` (default: the
     bundled one) and the baselines at every ``stride``-th scored valid cycle of a recording
@@ -601,9 +608,10 @@ def evaluate_recording(
     (:func:`hil.model.evaluate.evaluate_rows`), so the memory is the IMU samples' table
     (about 13 float64 values a sample) and the per-row results, not the frames.
     ``progress(stage, count)`` is told the frames read ("frames") and rows scored
-    ("rows", after one call with the total as ``-count``)."""
+    ("rows", after one call with the total as ``-count``). ``block_samples``: the rows'
+    blocks (default :data:`hil.model.evaluate.BLOCK_SAMPLES`)."""
     from hil.model.correlation import pearson_per_channel
-    from hil.model.evaluate import TARGET_HORIZON_S, evaluate_rows
+    from hil.model.evaluate import BLOCK_SAMPLES, TARGET_HORIZON_S, evaluate_rows
     from hil.spectral.cwt import CwtConfig
     from hil.spectral.targets import window_samples, window_validity
 
@@ -629,6 +637,7 @@ def evaluate_recording(
                              f"PredRoll and PredStatus with PredValid = 1) in the recording; "
                              f"{len(cycles)} cycle(s) in all")
     drive = rebuild_drive(trace, codec)
+    trace.release()
     record = drive.record
     for label, (_, features) in models.items():
         if not math.isclose(features.sample_rate_hz, record.sample_rate_hz):
@@ -642,8 +651,8 @@ def evaluate_recording(
     rows, db = rows[::stride], db[::stride]
     if progress is not None:
         progress("rows", -len(rows))
-    result = evaluate_rows(record, models, rows, progress=progress and (
-        lambda k: progress("rows", k)))
+    result = evaluate_rows(record, models, rows, block_samples=block_samples or BLOCK_SAMPLES,
+                           progress=progress and (lambda k: progress("rows", k)))
     recorded = db_to_model_space(db)
     result.predictions = {DAEMON_LABEL: recorded, **result.predictions}
     agreement = {}
