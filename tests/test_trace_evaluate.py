@@ -9,6 +9,7 @@ only valid 2.45 s (the lowest scale's cone of influence) from both ends of the r
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -226,6 +227,36 @@ def test_the_recorded_daemon_is_its_offline_model(bench, clean):
     assert np.ptp(drive.predictions[DAEMON_LABEL][:, 1]) > 0.5  # and varies with the road
     assert drive.truth == "imu"
     assert BUNDLED_LABEL in info.summary() and "valid" in info.summary()
+
+
+def test_the_streamed_scores_are_the_whole_recordings(bench, blf, clean):
+    """The streamed path (frames digested one at a time, rows in 30 s blocks, the card's
+    ONNX graph in batches) against the reference: every frame decoded into a list, the
+    whole-drive maps, PyTorch. Tolerances as in tests/test_trace_stream.py."""
+    from hil.model.checkpoint import load_model
+    from hil.model.evaluate import evaluate_rows_reference
+    from hil.model.features import FeatureConfig
+    from hil.model.runner import ModelRunner
+    from tests.test_trace_stream import ORT_TOLERANCE, assert_scores_close
+
+    drive, info = clean
+    model, card = load_model(bench.runner.card_path)
+    torch_models = {BUNDLED_LABEL: (model, FeatureConfig.from_dict(card["features"]))}
+    reference = evaluate_rows_reference(
+        rebuild_drive(decode_trace(load_trace(blf), CODEC), CODEC).record, torch_models,
+        drive.rows)
+    streamed = dataclasses.replace(drive, predictions={
+        k: v for k, v in drive.predictions.items() if k != DAEMON_LABEL})
+    assert_scores_close(streamed, reference, ORT_TOLERANCE, model=BUNDLED_LABEL)
+    # The daemon's dB agree with the ONNX batches as with PyTorch (0.025 dB: the bus step).
+    _, with_torch = evaluate_recording(blf, torch_models, cards={BUNDLED_LABEL: card})
+    a, b = info.agreement[BUNDLED_LABEL], with_torch.agreement[BUNDLED_LABEL]
+    assert abs(a.max_abs_db - b.max_abs_db) < 1e-3
+    assert abs(a.median_abs_db - b.median_abs_db) < 1e-3
+    assert with_torch.scored_rows == info.scored_rows
+    from hil.trace.evaluate import _bundled
+
+    assert isinstance(_bundled()[0][BUNDLED_LABEL][0], ModelRunner)
 
 
 @pytest.mark.slow

@@ -67,12 +67,13 @@ REALTIME_WINDOW_S = 0.14
 PERSISTENCE_WINDOW_S = 0.5
 #: The truth's future window (:func:`hil.spectral.targets.future_band_energy`'s default).
 TARGET_HORIZON_S = 0.5
-#: Samples scored at once (60 s at 500 Hz): with the CWT's reach on both sides (16 s at the
-#: lowest scale), a block's maps are about 60 MB whatever the drive's length.
-BLOCK_SAMPLES = 30_000
-#: Maps per ONNX Runtime call: past 64 the throughput here is flat, and the activations of
-#: a bigger batch only cost memory (a 1,024-map batch in PyTorch took 550 MB, measured).
-RUNNER_BATCH = 128
+#: Samples scored at once (30 s at 500 Hz): with the CWT's reach on both sides (16 s at the
+#: lowest scale), a block's transforms hold about 40 MB whatever the drive's length.
+BLOCK_SAMPLES = 15_000
+#: Maps per ONNX Runtime call. Its memory arena keeps the biggest call's activations: 25 MB
+#: at 32 maps, 97 MB at 128 (measured, RSS), for 25 % more throughput on this loaded
+#: 2-core machine (1,576 against 2,104 maps/s); a 1,024-map PyTorch batch took 550 MB.
+RUNNER_BATCH = 32
 
 
 @dataclass

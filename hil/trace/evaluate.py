@@ -57,8 +57,6 @@ from hil.trace.formats import TraceError, read_trace
 from hil.units import DEG_PER_RAD
 
 if TYPE_CHECKING:
-    from torch import nn
-
     from hil.model.evaluate import DrivePredictions, ModelCards, Network
     from hil.model.features import FeatureConfig
 
@@ -144,7 +142,9 @@ class _Rows:
         return len(self._data) // self.width
 
     def table(self) -> np.ndarray:
-        return np.frombuffer(self._data, dtype=np.float64).reshape(-1, self.width).copy()
+        """The rows so far, a view (no copy: a long drive's IMU table is tens of MB); the
+        buffer cannot grow while a view of it lives."""
+        return np.frombuffer(self._data, dtype=np.float64).reshape(-1, self.width)
 
 
 class TraceDigest:
@@ -384,16 +384,22 @@ def rebuild_drive(trace: DecodedTrace | TraceDigest, codec: Codec) -> RebuiltDri
                              "decodes)")
     idx, keep, repeated, mismatches = _grid_index(
         samples[:, 0], samples[:, 1].astype(np.int64), period_s)
-    samples = samples[keep]
-    times, idx = samples[:, 0], idx[keep]
+    if not keep.all():  # (a copy only where samples repeat)
+        samples, idx = samples[keep], idx[keep]
+    times = samples[:, 0]
     first_counter = int(samples[0, 1])
     n = int(idx[-1]) + 1
     grid = np.arange(n)
-    accel_in, rate_in = samples[:, 2:5], samples[:, 5:8]
-    del samples
-    accel = np.column_stack([np.interp(grid, idx, c) for c in accel_in.T])
-    rate = np.column_stack([np.interp(grid, idx, c) for c in rate_in.T]) / DEG_PER_RAD
+    # Column by column into the drive's arrays: no (N, 3) temporaries (a long drive's
+    # rebuild is its memory peak).
+    accel, rate = np.empty((n, len(ACCEL_SIGNALS))), np.empty((n, len(RATE_SIGNALS)))
+    for j in range(accel.shape[1]):
+        accel[:, j] = np.interp(grid, idx, samples[:, 2 + j])
+    for j in range(rate.shape[1]):
+        rate[:, j] = np.interp(grid, idx, samples[:, 5 + j])
+    rate /= DEG_PER_RAD
     sample_time = np.interp(grid, idx, times)
+    del samples, times
 
     gap_mask = np.zeros(n, dtype=bool)
     gaps = []
@@ -751,14 +757,13 @@ def _scored_rows(drive: RebuiltDrive, cycles: PredictionCycles,
     return rows[keep], db[keep], dropped
 
 
-def _bundled() -> tuple[dict[str, tuple[nn.Module, FeatureConfig]], dict[str, Any]]:
+def _bundled() -> tuple[dict[str, tuple[Network, FeatureConfig]], dict[str, Any]]:
+    """The bundled model as ``hil eval`` runs it: its ONNX graph in ONNX Runtime."""
     from hil.model.bundled import default_model_card
-    from hil.model.checkpoint import load_model
-    from hil.model.features import FeatureConfig
+    from hil.model.evaluate import models_from_cards
 
-    model, card = load_model(default_model_card())
-    return ({BUNDLED_LABEL: (model, FeatureConfig.from_dict(card["features"]))},
-            {BUNDLED_LABEL: card})
+    models, cards = models_from_cards(((BUNDLED_LABEL, str(default_model_card())),))
+    return dict(models), dict(cards)
 
 
 __all__ = [
