@@ -245,6 +245,11 @@ WORKFLOWS: dict[str, list[Step]] = {
         short("hil bench daemon --duration 600s", ("600s", "3s")),
         short("hil bench ingest --duration 60s", ("60s", "3s")),
         short("hil bench suite", ("suite", "suite --duration 3s --drive 20s")),
+        short("hil bench offline", ("offline", "offline --drive 20s"),  # docs/benchmarks.md
+              expect=r"x real time"),
+        short("hil bench trace --trace-file runs/pvs9-bench-915.blf",
+              ("--trace-file", "--drive 20s --trace-file"), files=("runs/pvs9-bench-915.blf",),
+              expect=r"MiB resident"),
         short("hil bench loop --duration 30s", ("30s", "3s"),  # docs/demo.md
               expect=r"CPU cores plant \(this process\) \d\.\d\d, hil run \d\.\d\d, hil ecu "
                      r"\d\.\d\d, total \d\.\d\d"),

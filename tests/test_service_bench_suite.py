@@ -40,10 +40,15 @@ def test_the_suite_measures_every_line_and_writes_json_and_markdown(tmp_path, mo
     assert r["ingest"]["generator_fps"] > 2 * r["daemon"]["generator_fps"]  # full load
     off = r["offline"]
     assert off["windows"] > 0 and off["times_real_time"] > 0
+    assert off["backend"] == "onnxruntime"
+    tr = r["trace"]
+    assert tr["recording"]["frames"] > 1000 and tr["eval_s"] > 0
+    assert tr["peak_rss_bytes"] > 50 * 2**20 and "frames read" in tr["first_line"]
     page = md.read_text()
     for anchor in ("pywt.cwt fft", "pywt.cwt conv", "seed's CWT on a RTX 4070 Laptop GPU",
                    "PyTorch eager", "seed's CNN", "seed's prediction", "seed 0.10 M",
-                   "Offline evaluation throughput", "peak resident memory"):
+                   "Offline evaluation throughput", "peak resident memory",
+                   "`hil eval --trace` of a 8 s bench recording"):
         assert anchor in page, anchor
     assert r["gpu"]["available"] and r["gpu"]["device"] == "cpu"
     for row in ("CWT of a whole window on cpu", "Inference, batch 1, PyTorch eager on cpu",

@@ -56,14 +56,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "whole loop in real time as hil demo runs it (the plant in this process, hil run and "
         "hil ecu as processes; no API, comparison or phase lead) for --duration of track: the "
         "CPU cores each node used (CPU seconds per second, from /proc) and their total, the "
-        "daemon's valid cycles and the plant's late ones.",
+        "daemon's valid cycles and the plant's late ones. offline: a --drive long simulated "
+        "drive scored as hil eval scores a condition (--backend: the card's ONNX graph in "
+        "batches, or torch), simulation timed apart. trace: a --drive long bench recording "
+        "(the daemon over a PVS-layout drive in lockstep) made, then hil eval --trace of it "
+        "as a child: wall time and its peak resident memory.",
         epilog="Examples: hil bench cwt | hil bench daemon --duration 600s --json d.json | "
         "hil bench ingest --duration 60s | hil bench replay --duration 60s --iface vcan0 | "
         "hil bench suite | hil bench faults --only stuck | hil bench ecu --duration 20s | "
-        "hil bench loop --duration 30s",
+        "hil bench loop --duration 30s | hil bench offline | hil bench trace --trace-file "
+        "runs/pvs9-bench.blf",
     )
     p.add_argument("case", choices=("cwt", "inference", "daemon", "ingest", "jitter", "replay",
-                                   "swap", "suite", "faults", "restart", "ecu", "loop"))
+                                   "swap", "suite", "faults", "restart", "ecu", "loop",
+                                   "offline", "trace"))
     p.add_argument("--duration", type=positive_seconds, default=60.0,
                    help="daemon/ingest run time (default: 60s; the target is stated for 600s)")
     p.add_argument("--cpu", type=non_negative_int, default=0,
@@ -80,7 +86,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="'swap': how much lower (OS nice) the API's threads run than the cycle "
                    "(default: 10, as hil run; 0: equal)")
     p.add_argument("--drive", type=positive_seconds, default=915.0,
-                   help="'suite': the offline drive's length (default: 915s, PVS 9's)")
+                   help="'suite', 'offline', 'trace': the offline drive's length (default: "
+                   "915s, PVS 9's)")
+    p.add_argument("--trace-file", metavar="FILE", default=None,
+                   help="'trace': score this bench recording, made there first if missing "
+                   "(default: made in a temporary folder)")
     p.add_argument("--device", default="auto", metavar="DEVICE",
                    help="'suite': the torch device of its accelerator section: auto (CUDA "
                    "when present, else none), none, or a device such as cuda:1 (cpu runs the "
@@ -135,6 +145,16 @@ def run(args: argparse.Namespace) -> int:
     elif args.case == "ecu":
         result = bench.bench_ecu(args.duration, cpu=args.cpu)
         print(bench.format_ecu(result))
+    elif args.case == "offline":
+        from hil.harness.bench_trace import bench_offline, format_offline
+
+        result = bench_offline(args.drive, backend=args.backend)
+        print(format_offline(result))
+    elif args.case == "trace":
+        from hil.harness.bench_trace import bench_trace, format_trace
+
+        result = bench_trace(args.drive, args.trace_file)
+        print(format_trace(result))
     elif args.case == "loop":
         # The nodes as processes: on a fresh host-local group unless a bus is named.
         interface, channel = ("udp_multicast", None) if args.channel is None \

@@ -131,30 +131,10 @@ def model_size() -> dict[str, Any]:
 def bench_offline(drive_s: float, progress: Callable[[str], None] | None = None
                   ) -> dict[str, Any]:
     """A simulated drive of ``drive_s`` (PVS 9's length by default) scored offline end to
-    end, as ``hil eval`` does: the causal CWT of the whole drive, the model on every 10 ms
-    cycle's window, the baselines and the targets. Simulation timed apart."""
-    from hil.model.bundled import default_model_card
-    from hil.model.checkpoint import load_model
-    from hil.model.evaluate import evaluate_drive
-    from hil.model.features import FeatureConfig
-    from hil.sim.run import simulate
-    from hil.sim.scenario import load_scenario
+    end, as ``hil eval`` does (:func:`hil.harness.bench_trace.bench_offline`)."""
+    from hil.harness.bench_trace import bench_offline as offline
 
-    t0 = time.perf_counter()
-    record = simulate(load_scenario("track_b").with_overrides(
-        speed_kmh=60.0, total_mass_kg=5500.0, duration_s=drive_s))
-    sim_s = time.perf_counter() - t0
-    if progress:
-        progress(f"simulated {drive_s:g} s in {sim_s:.1f} s")
-    model, card = load_model(default_model_card())
-    features = FeatureConfig.from_dict(card["features"])
-    t0 = time.perf_counter()
-    pred = evaluate_drive(record, {"pigcnn": (model, features)}, stride=5)
-    eval_s = time.perf_counter() - t0
-    windows = len(pred.rows)
-    return {"drive_s": drive_s, "simulate_s": sim_s, "evaluate_s": eval_s,
-            "windows": windows, "windows_per_s": windows / eval_s,
-            "times_real_time": drive_s / eval_s}
+    return offline(drive_s, progress=progress)
 
 
 def bench_daemon_subprocess(case: str, duration_s: float) -> dict[str, Any]:
@@ -187,6 +167,10 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
     out["ingest"] = _daemon_brief(bench_daemon_subprocess("ingest", config.daemon_s))
     say(f"offline: a {config.drive_s:g} s drive end to end")
     out["offline"] = bench_offline(config.drive_s, say)
+    say(f"trace: hil eval --trace of a {config.drive_s:g} s bench recording")
+    from hil.harness.bench_trace import bench_trace
+
+    out["trace"] = bench_trace(config.drive_s)
     out["gpu"] = _accelerator(config, say)
     return out
 
@@ -278,8 +262,18 @@ def markdown(r: dict[str, Any], command: str) -> str:
                  "—", "—"))
     rows.append((f"A {off['drive_s']:g} s drive scored end to end (PVS 9's length; its "
                  f"simulation, {off['simulate_s']:.0f} s, not counted)",
-                 f"{off['evaluate_s']:.1f} s, {off['times_real_time']:.1f}× real time",
+                 f"{off['evaluate_s']:.1f} s, {off['times_real_time']:.1f}× real time "
+                 f"({off.get('backend', 'torch')})",
                  "real time", f"{off['times_real_time']:.1f}×"))
+    tr = r.get("trace")
+    if tr:
+        peak = tr["peak_rss_bytes"]
+        rows.append((f"`hil eval --trace` of a {tr['drive_s']:g} s bench recording (the "
+                     "daemon's frames and the sensors'; made first, not counted): wall, "
+                     "peak resident memory",
+                     f"{tr['eval_s']:.1f} s, {tr['times_real_time']:.1f}× real time, "
+                     + (f"{peak / 2**20:.0f} MiB" if peak else "—"), "real time",
+                     f"{tr['times_real_time']:.1f}×"))
     rows.append(("Parameters", f"{m['parameters'] / 1e6:.3f} M",
                  f"seed {SEED_PARAMETERS / 1e6:.2f} M",
                  _ratio(SEED_PARAMETERS, m["parameters"])))

@@ -227,9 +227,10 @@ def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[Network, Featu
         a, b = k * block_samples, min(n, (k + 1) * block_samples)
         # The truth: its CWT (centred, non-causal) over the block and the future window.
         lo, hi = max(0, a - reach), min(n, b + horizon + reach)
-        # Four scales at a time: PyWavelets holds each call's coefficients, (4, 3, L)
-        # complex128, 9 MB for a block here (16 would be 35 MB, and the same time).
-        power = signal_band_power(truth[:, lo:hi], cwt, scales_per_chunk=4)  # (3, 4, L)
+        # Eight scales a call: PyWavelets holds a call's coefficients, (8, 3, L) complex128,
+        # 18 MB for a block here (16: 35 MB); and each call samples the wavelet again, 22 ms
+        # (4 a call cost 0.33 s a block in that, measured).
+        power = signal_band_power(truth[:, lo:hi], cwt, scales_per_chunk=8)  # (3, 4, L)
         first = r + 1
         inside = first + horizon <= n
         energy = np.full((3, 4, len(r)), np.nan)
