@@ -198,7 +198,7 @@ def test_a_frame_older_than_the_reorder_window_is_counted_not_fatal(ort_bundled)
     frames.insert(next(i for i, m in enumerate(frames) if m.timestamp > 58.0), late)
     bad = can.Message(timestamp=58.5, arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)
     frames.insert(next(i for i, m in enumerate(frames) if m.timestamp > 58.5), bad)
-    _, info = evaluate_recording(frames, ort_bundled)
+    _, info = evaluate_recording(iter(frames), ort_bundled)  # a stream, as from a file
     assert info.rejected == {REORDER_REJECT: 1, "unknown_id": 1}
     assert info.frames == len(frames)
     assert info.unpaired_imu_frames == 1  # its ImuRate partner waited for it in vain

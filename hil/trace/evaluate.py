@@ -25,7 +25,7 @@ import heapq
 import math
 from array import array
 from collections import Counter, deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -610,7 +610,9 @@ def evaluate_recording(
     whether the recorded ModelVersion is the card's.
 
     The recording streams: its frames are read, decoded and digested one at a time
-    (:func:`digest_trace`), and the rows scored a block at a time
+    (:func:`digest_trace`; a list of frames is sorted by time first, a file or an iterator
+    is put in order through :data:`REORDER_S` of buffer), and the rows scored a block at a
+    time
     (:func:`hil.model.evaluate.evaluate_rows`), so the memory is the IMU samples' table
     (about 13 float64 values a sample) and the per-row results, not the frames.
     ``progress(stage, count)`` is told the frames read ("frames") and rows scored
@@ -626,6 +628,8 @@ def evaluate_recording(
     if isinstance(source, str | Path):
         name = name or str(source)
         frames: Iterable[can.Message] = read_trace(source)
+    elif isinstance(source, Sequence):  # already all in memory: sorted as decode_trace does
+        name, frames = name or "recording", sorted(source, key=lambda m: float(m.timestamp))
     else:
         name, frames = name or "recording", source
     codec = codec or Codec(load_contract())
