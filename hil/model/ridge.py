@@ -38,6 +38,8 @@ DEV_MASSES_KG = (3000.0, 5500.0, 9000.0)
 RECENT_WINDOWS_S = (0.14, 0.5)
 HORIZON_S = 0.5
 SPEED_SCALE_MPS = 30.0
+#: Slower than this the wheelbase term reads as if at this speed (L/v stays finite).
+MIN_SPEED_MPS = 0.5
 FIT_STRIDE = 25  # samples between fitted rows (50 ms)
 
 
@@ -68,6 +70,13 @@ def _window_means(power_si: np.ndarray, start: np.ndarray, stop: np.ndarray) -> 
     return (csum[stop + 1] - csum[start]) / count
 
 
+def ridge_lag_samples(speed_mps: np.ndarray, wheelbase_m: float, fs: float) -> np.ndarray:
+    """The wheelbase term's delay L/v in samples at each speed (v at least
+    :data:`MIN_SPEED_MPS`): how far back the front axle met what the rear one meets now."""
+    v = np.maximum(np.asarray(speed_mps, dtype=np.float64), MIN_SPEED_MPS)
+    return np.round(wheelbase_m / v * fs).astype(int)
+
+
 def ridge_features(power: np.ndarray, speed_mps: np.ndarray, wheelbase_m: float,
                    rows: np.ndarray, features: FeatureConfig) -> np.ndarray:
     """(R, 37) inputs at ``rows`` from a causal power map (C, S, N) in feature units."""
@@ -76,9 +85,8 @@ def ridge_features(power: np.ndarray, speed_mps: np.ndarray, wheelbase_m: float,
     rows = np.asarray(rows, dtype=int)
     parts = [log_floor(_window_means(power_si, rows - round(w * fs) + 1, rows))
              for w in RECENT_WINDOWS_S]
-    v = np.maximum(speed_mps[rows].astype(np.float64), 0.5)
-    lag = np.round(wheelbase_m / v * fs).astype(int)
-    first = rows - lag
+    v = np.maximum(speed_mps[rows].astype(np.float64), MIN_SPEED_MPS)
+    first = rows - ridge_lag_samples(speed_mps[rows], wheelbase_m, fs)
     last = np.minimum(rows, first + round(HORIZON_S * fs) - 1)  # never past t
     parts.append(log_floor(_window_means(power_si, first, last)))
     flat = [p.reshape(len(rows), 12) for p in parts]
