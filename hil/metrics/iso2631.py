@@ -32,8 +32,8 @@ Both of our sample rates (500 Hz and 2 kHz) are fine for Wk/Wd ride comfort, who
 vehicle signals lies well below 40 Hz. Sample rates at or below 2 * f2 = 200 Hz are refused, and
 rates below ~500 Hz are not recommended.
 
-scipy is imported inside the functions that need it so that importing this module (and the CLI)
-does not load it.
+The filter design and the recursion are numpy (:mod:`hil.iir`): a short drive's ride metrics
+import no SciPy; a long signal's recursion runs in ``scipy.signal.sosfilt`` (the same result).
 """
 
 from __future__ import annotations
@@ -43,6 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from hil.iir import bilinear, sosfilt
 
 __all__ = [
     "WEIGHTINGS",
@@ -133,8 +135,6 @@ def weighting_response(name: str, f_hz: ArrayLike) -> complex | NDArray[np.compl
 
 
 def _sos(name: str, fs_hz: float) -> NDArray[np.float64]:
-    from scipy import signal  # lazy: keep scipy off the CLI start-up path
-
     p = _lookup(name)
     if not fs_hz > 2.0 * p.f2_hz:
         raise ValueError(f"fs_hz must exceed {2.0 * p.f2_hz:g} Hz (2 * f2), got {fs_hz!r}")
@@ -144,7 +144,7 @@ def _sos(name: str, fs_hz: float) -> NDArray[np.float64]:
         # bilinear() maps s = 2 K (z-1)/(z+1); choosing K so that the analog frequency wp lands
         # exactly on the digital frequency wp is the classic pre-warping.
         k = wp / (2.0 * math.tan(wp / (2.0 * fs_hz)))
-        bz, az = signal.bilinear(b, a, fs=k)
+        bz, az = bilinear(b, a, k)
         bz = np.concatenate([np.zeros(3 - len(bz)), bz]) if len(bz) < 3 else bz
         az = np.concatenate([np.zeros(3 - len(az)), az]) if len(az) < 3 else az
         rows.append(np.concatenate([bz / az[0], az / az[0]]))
@@ -157,8 +157,6 @@ def weight(signal: ArrayLike, fs_hz: float, name: str) -> NDArray[np.float64]:
     The filter starts at rest (zero initial state), so the first seconds carry the 0.4 Hz
     high-pass transient. Units are those of the input (m/s^2 in, m/s^2 out).
     """
-    from scipy.signal import sosfilt  # lazy
-
     x = np.asarray(signal, dtype=float)
     if x.ndim != 1:
         raise ValueError(f"signal must be 1-D, got shape {x.shape}")

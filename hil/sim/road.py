@@ -138,17 +138,33 @@ def iso8608_tracks(
 def _irfft_cosines(amp_m: np.ndarray, phase: np.ndarray, n_fft: int) -> np.ndarray:
     """sum_k amp_k * cos(2 pi k j / n_fft + phase_k) for j = 0..n_fft-1."""
     spectrum = 0.5 * n_fft * amp_m * np.exp(1j * phase)
-    from scipy import fft
-
-    return fft.irfft(spectrum, n=n_fft)
+    return np.fft.irfft(spectrum, n=n_fft)  # pocketfft, as scipy.fft: the same to the bit
 
 
 def _synthesis_length(n_points: int, dx_m: float, n_min_cpm: float) -> int:
     """Even FFT length >= the grid and >= one period of n_min, so short roads keep long waves."""
     need = max(n_points, math.ceil(1.0 / (n_min_cpm * dx_m)))
-    from scipy import fft
+    return 2 * next_5_smooth(math.ceil(need / 2))
 
-    return 2 * fft.next_fast_len(math.ceil(need / 2), real=True)
+
+def next_5_smooth(n: int) -> int:
+    """The smallest integer >= ``n`` with no prime factor above 5
+    (``scipy.fft.next_fast_len(n, real=True)``, without importing SciPy)."""
+    if n <= 1:
+        return 1
+    best = 1 << (n - 1).bit_length()  # a power of two is 5-smooth
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            # the smallest power of two taking p35 to n or beyond
+            q = p35
+            while q < n:
+                q *= 2
+            best = min(best, q)
+            p35 *= 3
+        p5 *= 5
+    return best
 
 
 def fit_iso8608(

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hil.iir import butter2_lowpass_sos, sosfilt, sosfilt_steps, sosfilt_zi
 from hil.units import DEG_PER_RAD, GRAVITY_MPS2
 
 if TYPE_CHECKING:
@@ -55,52 +56,32 @@ def imu_offset_from_cg_m(params: VehicleParams, imu_position_m: tuple[float, flo
     return np.array([x + params.cg_behind_front_axle_m, y, z - params.cg_height_m])
 
 
-#: Blocks this short are filtered by :meth:`StreamingLowpass._short` instead of sosfilt.
+#: Blocks this short are filtered sample by sample (:func:`hil.iir.sosfilt_steps`):
+#: sosfilt's set-up costs ten times the arithmetic of a real-time plant cycle.
 SHORT_BLOCK = 8
 
 
 class StreamingLowpass:
     """Causal 2nd-order Butterworth along axis 0, fed block by block (state carried over),
-    started at rest at the first sample's value. Bandwidth 0 passes the signal through."""
+    started at rest at the first sample's value. Bandwidth 0 passes the signal through.
+    Numpy alone (:mod:`hil.iir`): a real-time plant imports no SciPy."""
 
     def __init__(self, rate_hz: float, bandwidth_hz: float) -> None:
         if bandwidth_hz < 0 or bandwidth_hz >= rate_hz / 2:
             raise ValueError(f"bandwidth {bandwidth_hz:g} Hz must be 0 (off) or below half "
                              f"the {rate_hz:g} Hz rate it is applied at")
-        from scipy.signal import butter  # scipy.signal costs ~0.5 s to import: only when used
-
-        self._sos = butter(2, bandwidth_hz, fs=rate_hz, output="sos") if bandwidth_hz else None
+        self._sos = butter2_lowpass_sos(bandwidth_hz, rate_hz) if bandwidth_hz else None
         self._zi: np.ndarray | None = None
 
     def __call__(self, block: np.ndarray) -> np.ndarray:
         if self._sos is None or len(block) == 0:
             return block
-        from scipy.signal import sosfilt, sosfilt_zi
-
         if self._zi is None:
             base = sosfilt_zi(self._sos)  # (sections, 2)
             self._zi = base[:, :, None] * block[0][None, None, :]
         if len(block) <= SHORT_BLOCK:
-            return self._short(block)
-        out, self._zi = sosfilt(self._sos, block, axis=0, zi=self._zi)
-        return out
-
-    def _short(self, block: np.ndarray) -> np.ndarray:
-        """sosfilt's own recursion (transposed direct form II, in its order of operations,
-        so the result is the same to the bit) for the few samples of a real-time plant
-        cycle, where sosfilt's per-call set-up costs ten times the arithmetic."""
-        assert self._sos is not None and self._zi is not None
-        out = np.empty(block.shape, dtype=np.result_type(block, self._sos))
-        zi = self._zi
-        for n in range(len(block)):
-            x = block[n]
-            for s, (b0, b1, b2, _a0, a1, a2) in enumerate(self._sos):
-                z = zi[s]
-                y = b0 * x + z[0]
-                z[0] = b1 * x - a1 * y + z[1]
-                z[1] = b2 * x - a2 * y
-                x = y
-            out[n] = x
+            return sosfilt_steps(self._sos, block, self._zi)
+        out, self._zi = sosfilt(self._sos, block, zi=self._zi)
         return out
 
 

@@ -20,8 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
+from hil.sim.expm import expm
 from hil.sim.params import VehicleParams
 
 N_DOF = 7
