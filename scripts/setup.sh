@@ -89,6 +89,12 @@ if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
     >>"$LOG" 2>&1 || fail "pip install failed"
   touch "$STAMP"
 fi
+# The project's own modules too (an editable install leaves them to Python, which here
+# writes no .pyc): each hil process otherwise compiles what it imports, 0.2-0.4 s on this
+# host and seconds per process in the vcan suite's emulated VM. A module edited later is
+# recompiled in memory until this runs again (the stale .pyc is never used).
+"$VENV/bin/python" -m compileall -q -j 0 "$ROOT/hil" "$ROOT/service" "$ROOT/sim_ecu" \
+  "$ROOT/tests" "$ROOT/scripts" >>"$LOG" 2>&1 || say "warning: compileall failed (start-up stays slow)"
 
 # --- system packages for the vcan suite -------------------------------------------------
 if [[ $HOST_CAN -eq 1 ]]; then
