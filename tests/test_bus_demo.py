@@ -25,15 +25,18 @@ def _config(**kw) -> BusDemoConfig:
 
 def test_every_injected_fault_is_detected_and_counted_once():
     # The replay's count (it and the genuine frame after it fail the counter check) holds
-    # only while the sender keeps its rate: a stall of a counter wrap (32 ms) around it
-    # restarts the check, as E2E profile 2 does, and the next frame passes. Such a run
-    # tests the machine, not the detection: it runs again (at most twice).
+    # only while the sender keeps its rate: a stall of a counter wrap (32 ms) right after
+    # it restarts the check, as E2E profile 2 does, and the next frame passes. A stall
+    # anywhere else changes no count (a restarted check's first frame is good). So only a
+    # run whose counts differ and that had such a stall tests the machine, not the
+    # detection: it runs again (at most twice). On a loaded machine most runs stall.
     for _ in range(3):
         report = run_bus_demo(_config(duration_s=2.5))
-        if not report.resyncs["ImuAccel"]:
+        if dict(report.rejects) == dict(report.injected) or not report.resyncs["ImuAccel"]:
             break
     else:
-        pytest.fail(f"three runs each had a sender stall of a counter wrap: {report.resyncs}")
+        pytest.fail(f"three runs each lost a counted fault to a sender stall of a counter "
+                    f"wrap: rejects {dict(report.rejects)}, resyncs {report.resyncs}")
     assert report.errors == []
     assert dict(report.rejects) == dict(report.injected)
     assert set(report.injected) == {RejectKind.BAD_CRC, RejectKind.WRONG_DLC,
