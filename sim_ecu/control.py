@@ -55,7 +55,7 @@ from sim_ecu.modes import DamperMode
 N_CORNERS = 4
 HEAVE, PITCH, ROLL = 0, 1, 2
 BODY_BAND, MID_BAND, WHEEL_HOP_BAND = 0, 1, 2  # 0-3, 3-8 and 8-15 Hz
-PREVIEW_LAWS = ("floor", "schedule", "event")
+PREVIEW_LAWS = ("floor", "schedule", "event", "axle")
 
 
 @dataclass(frozen=True)
@@ -105,6 +105,42 @@ class ControlConfig:
     event_soften: float = 0.0
     #: ... and how much further from the stops (m) the stop guard starts at full level.
     event_guard_m: float = 0.04  # (sweep)
+    #: axle: the event law, plus a stop guard on each rear corner driven by the travel its
+    #: front corner had a wheelbase earlier (``sim_ecu.axle``): its margin (m; 0 = off) ...
+    axle_guard_m: float = 0.05
+    #: ... read this far ahead of the rear's own meeting time (s): the coil's lag ...
+    axle_lead_s: float = 0.035
+    #: ... over a window this long (s) ending then, the state nearest a stop taken ...
+    axle_window_s: float = 0.01
+    #: ... or, with a mass (kg) > 0, the force that stops that mass at that rate within
+    #: the margin left, ``m·v²/(2·margin)`` (the energy guard) in place of the linear one ...
+    axle_mass_kg: float = 0.0
+    #: ... the share of the rear corners' suspension rate that skyhook is given from the
+    #: previewed one (0 = their own, measured; 1 = their front corner's, ``lead`` ahead: the
+    #: rate the coil's current will meet when it has built up) ...
+    axle_rate_share: float = 0.0
+    #: ... whether the rear corners keep their own stop guard where a preview is (1) or
+    #: leave it to the previewed one (0) ...
+    axle_own_guard: float = 1.0
+    #: ... a current (A) on a rear corner while its previewed rate extends faster than
+    #: ``axle_extend_mps`` (a wheel dropping into a pit: held up, it meets the far edge
+    #: higher) ...
+    axle_extend_a: float = 0.0
+    axle_extend_mps: float = 0.5
+    #: ... and its previewed travel is extended beyond this (m; below static: into a pit) ...
+    axle_extend_m: float = -1.0
+    #: ... a rear corner's current let go (``current_min_a``) while its front corner, read
+    #: ``axle_release_lead_s`` ahead, extends faster than ``axle_extend_mps`` from a
+    #: compression deeper than this (m; 0 = off): the wheel falling off a bump's top, where
+    #: a coil still firm from the compression would pull the body down ...
+    axle_release_m: float = 0.0
+    axle_release_lead_s: float = 0.035
+    #: ... only while the event level is above this (0 ... 1; a negative value: always):
+    #: the prediction says an obstacle is coming, not the rough road's usual ...
+    axle_gate_level: float = -1.0
+    #: ... and each corner's own guard judged on the margin left this much later (s):
+    #: ``margin − |v_rel|·guard_lead_s`` (0 = the plain guard).
+    guard_lead_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.preview_law not in PREVIEW_LAWS:
@@ -131,10 +167,13 @@ class ControlConfig:
             raise ValueError("preview_body_gain must not be negative")
         if not 0 <= self.preview_harsh_soften <= 1:
             raise ValueError("preview_harsh_soften must lie within 0 ... 1")
-        for name in ("groundhook_share", "event_soften"):
+        for name in ("groundhook_share", "event_soften", "axle_rate_share", "axle_own_guard"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ValueError(f"{name} must lie within 0 ... 1")
-        for name in ("stop_guard_m", "event_hold_s", "event_sky_ns_per_m", "event_guard_m"):
+        for name in ("stop_guard_m", "event_hold_s", "event_sky_ns_per_m", "event_guard_m",
+                     "axle_guard_m", "axle_lead_s", "axle_window_s", "guard_lead_s",
+                     "axle_mass_kg", "axle_extend_a", "axle_extend_mps", "axle_release_m",
+                     "axle_release_lead_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must not be negative")
         if self.event_baseline_s <= 0:
@@ -171,10 +210,11 @@ class StopClearance:
 
 def stop_guard_currents(travel_m: np.ndarray, relative_velocity_mps: np.ndarray,
                         clearance: StopClearance, cfg: ControlConfig,
-                        guard_m: float | None = None) -> np.ndarray:
+                        guard_m: float | None = None, lead_s: float = 0.0) -> np.ndarray:
     """(4,) travel from static (extension positive) and its rate -> (4,) the currents the
     stop guard asks for: a damper moving toward a stop with less than ``guard_m`` (default
-    ``stop_guard_m``) left is firmed in proportion, to ``current_max_a`` at the stop."""
+    ``stop_guard_m``) left is firmed in proportion, to ``current_max_a`` at the stop. With
+    ``lead_s`` the margin is the one left ``lead_s`` later at today's rate."""
     guard_m = cfg.stop_guard_m if guard_m is None else guard_m
     if guard_m <= 0:
         return np.full(N_CORNERS, cfg.current_min_a)
@@ -182,6 +222,8 @@ def stop_guard_currents(travel_m: np.ndarray, relative_velocity_mps: np.ndarray,
     v = np.asarray(relative_velocity_mps, dtype=float)
     margin = np.where(v < 0, np.asarray(clearance.bump_m) + x,
                       np.asarray(clearance.rebound_m) - x)
+    if lead_s:
+        margin = margin - np.abs(v) * lead_s
     level = np.clip(1.0 - margin / guard_m, 0.0, 1.0) * (v != 0)
     return cfg.current_min_a + level * (cfg.current_max_a - cfg.current_min_a)
 
@@ -214,10 +256,13 @@ def currents_for(mode: DamperMode, cfg: ControlConfig, damper: MRDamperParams,
                  body_velocity_mps: np.ndarray, relative_velocity_mps: np.ndarray,
                  energy_db: np.ndarray | None, *, event_level: float | None = None,
                  travel_m: np.ndarray | None = None,
-                 clearance: StopClearance | None = None) -> np.ndarray:
+                 clearance: StopClearance | None = None,
+                 rear_view: tuple[np.ndarray, np.ndarray] | None = None,
+                 release_view: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The four coil currents of one control cycle. ``event_level`` is the event law's
     level (:class:`sim_ecu.events.EventLevel`); the stop guard needs ``travel_m`` and the
-    vehicle's ``clearance``."""
+    vehicle's ``clearance``; the axle law ``rear_view``, the front corners' travel and rate
+    a wheelbase earlier (:meth:`sim_ecu.axle.AxlePreview.rear_view`)."""
     if mode is DamperMode.HARD_FAULT:
         return np.zeros(N_CORNERS)
     if mode is DamperMode.FAILSAFE:
@@ -225,13 +270,21 @@ def currents_for(mode: DamperMode, cfg: ControlConfig, damper: MRDamperParams,
     if mode is DamperMode.PASSIVE:
         return np.full(N_CORNERS, cfg.passive_current_a)
     v_body, v_rel = body_velocity_mps, relative_velocity_mps
+    axle = (mode is DamperMode.PREVIEW and energy_db is not None
+            and cfg.preview_law == "axle" and rear_view is not None
+            and (event_level or 0.0) > cfg.axle_gate_level)
+    v_law = v_rel
+    if axle and cfg.axle_rate_share:
+        assert rear_view is not None
+        v_law = np.array(v_rel, dtype=float)
+        v_law[2:] += cfg.axle_rate_share * (np.nan_to_num(rear_view[1]) - v_law[2:])
     if mode is DamperMode.PREVIEW and energy_db is not None:
         if cfg.preview_law == "schedule":
             out = skyhook_currents(v_body, v_rel, cfg, damper,
                                    scheduled_sky_ns_per_m(energy_db, cfg))
-        elif cfg.preview_law == "event":
+        elif cfg.preview_law in ("event", "axle"):
             level = 0.0 if event_level is None else event_level
-            sky = skyhook_currents(v_body, v_rel, cfg, damper, cfg.event_sky_ns_per_m
+            sky = skyhook_currents(v_body, v_law, cfg, damper, cfg.event_sky_ns_per_m
                                    * (1.0 - cfg.event_soften * level))
             out = np.maximum(sky, cfg.current_min_a
                              + level * (cfg.event_current_a - cfg.current_min_a))
@@ -241,8 +294,46 @@ def currents_for(mode: DamperMode, cfg: ControlConfig, damper: MRDamperParams,
     else:
         out = skyhook_currents(v_body, v_rel, cfg, damper)
     guard_m = cfg.stop_guard_m
-    if mode is DamperMode.PREVIEW and cfg.preview_law == "event" and event_level:
+    preview = mode is DamperMode.PREVIEW and energy_db is not None
+    if preview and cfg.preview_law in ("event", "axle") and event_level:
         guard_m += event_level * cfg.event_guard_m
+    lead_s = cfg.guard_lead_s if preview and cfg.preview_law == "axle" else 0.0
     if travel_m is not None and clearance is not None and guard_m > 0:
-        out = np.maximum(out, stop_guard_currents(travel_m, v_rel, clearance, cfg, guard_m))
+        own = stop_guard_currents(travel_m, v_rel, clearance, cfg, guard_m, lead_s)
+        if axle and not cfg.axle_own_guard:
+            own[2:] = cfg.current_min_a
+        out = np.maximum(out, own)
+    if axle and clearance is not None and cfg.axle_guard_m > 0:
+        assert rear_view is not None
+        out = np.maximum(out, axle_guard_currents(rear_view, clearance, cfg, damper))
+    if axle and cfg.axle_extend_a > 0:
+        assert rear_view is not None
+        dropping = ((np.nan_to_num(rear_view[1]) > cfg.axle_extend_mps)
+                    & (np.nan_to_num(rear_view[0]) > cfg.axle_extend_m))
+        out[2:] = np.where(dropping, np.maximum(out[2:], cfg.axle_extend_a), out[2:])
+    if axle and cfg.axle_release_m > 0 and release_view is not None:
+        falling = ((np.nan_to_num(release_view[1]) > cfg.axle_extend_mps)
+                   & (np.nan_to_num(release_view[0]) < -cfg.axle_release_m))
+        out[2:] = np.where(falling, cfg.current_min_a, out[2:])
+    return out
+
+
+def axle_guard_currents(rear_view: tuple[np.ndarray, np.ndarray], clearance: StopClearance,
+                        cfg: ControlConfig, damper: MRDamperParams) -> np.ndarray:
+    """(4,) the currents the rear corners' guard asks for from what their front corners
+    met a wheelbase earlier (the front corners: ``current_min_a``)."""
+    travel = np.zeros(N_CORNERS)
+    rate = np.zeros(N_CORNERS)
+    travel[2:], rate[2:] = rear_view
+    travel = np.nan_to_num(travel)
+    if cfg.axle_mass_kg > 0:
+        margin = np.where(rate < 0, np.asarray(clearance.bump_m) + travel,
+                          np.asarray(clearance.rebound_m) - travel)
+        near = margin < cfg.axle_guard_m
+        force = cfg.axle_mass_kg * rate**2 / (2.0 * np.maximum(margin, 0.005))
+        out = damper.current_for_force_a(rate, -np.sign(rate) * force * near)
+        out = np.clip(out, cfg.current_min_a, cfg.current_max_a)
+    else:
+        out = stop_guard_currents(travel, rate, clearance, cfg, cfg.axle_guard_m)
+    out[:2] = cfg.current_min_a
     return out

@@ -17,6 +17,7 @@ import numpy as np
 from hil.canbus.bus_facts import FaultBit
 from hil.node.align import ImuAligner
 from hil.sim.mr_damper import MRDamperParams
+from sim_ecu.axle import AxlePreview
 from sim_ecu.control import N_CORNERS, ControlConfig, StopClearance, currents_for
 from sim_ecu.estimator import BodyVelocityEstimator, EstimatorConfig
 from sim_ecu.events import EventLevel
@@ -45,6 +46,8 @@ class EcuController:
         self.control = control
         self.clearance = clearance
         self.events = EventLevel(control)
+        # the wheelbase from the corners' positions (front x positive)
+        self.axle = AxlePreview(estimator.corner_x_m[0] - estimator.corner_x_m[2])
         self.travel_m: np.ndarray | None = None
         self.damper = damper
         self.modes = ModeManager(modes)
@@ -72,17 +75,28 @@ class EcuController:
                 self.relative_velocity_mps = np.where(np.isfinite(v), v, 0.0)
         if inputs.travel:
             self.travel_m = inputs.travel[-1].travel_m
+            wheel = inputs.imu.wheel_latest
+            speed = float(np.mean(wheel[1])) if wheel is not None else None
+            self.axle.push(inputs.travel[-1].received_s, self.travel_m,
+                           self.relative_velocity_mps, speed)
         decision = self.modes.step(now_s, inputs.health)
         energy = None
         level = None
         if decision.mode is DamperMode.PREVIEW and inputs.prediction is not None:
             energy = inputs.prediction.energy_db
-            if self.control.preview_law == "event":
+            if self.control.preview_law in ("event", "axle"):
                 level = self.events.update(now_s, energy)
+        rear_view = release_view = None
+        if energy is not None and self.control.preview_law == "axle":
+            rear_view = self.axle.rear_view(now_s, self.control.axle_lead_s,
+                                            self.control.axle_window_s)
+            if self.control.axle_release_m > 0:
+                release_view = self.axle.rear_view(now_s, self.control.axle_release_lead_s)
         currents = currents_for(decision.mode, self.control, self.damper,
                                 self.body_velocity_mps, self.relative_velocity_mps, energy,
                                 event_level=level, travel_m=self.travel_m,
-                                clearance=self.clearance)
+                                clearance=self.clearance, rear_view=rear_view,
+                                release_view=release_view)
         return EcuCycle(now_s, decision.mode, decision.faults, decision.changed, currents,
                         self.body_velocity_mps.copy(), self.relative_velocity_mps.copy(),
                         energy)
