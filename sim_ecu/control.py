@@ -15,7 +15,7 @@
 * **Stop guard** (skyhook and preview): a damper moving toward its bump or rebound stop with
   less than ``stop_guard_m`` of travel left is firmed in proportion, to the maximum current
   at the stop (``stop_guard_currents``); the clearances are the loaded vehicle's.
-* **Preview**, one of three laws (``preview_law``). In ``floor`` and ``schedule`` a
+* **Preview**, one of four laws (``preview_law``). In ``floor`` and ``schedule`` a
   predicted energy (dB) becomes a level from 0 at ``preview_on_db`` to 1 at
   ``preview_full_db``.
 
@@ -39,6 +39,14 @@
     (``event_current_a``), softens the sky coefficient (``event_soften``) and widens the stop
     guard (``event_guard_m``). A rough road reads as nothing new; pitch and roll count as
     much as heave.
+  - ``axle``: the event law, plus a wheelbase preview of the rear corners
+    (:mod:`sim_ecu.axle`): each rear corner is given the travel and rate its front corner
+    had ``L/v − axle_lead_s`` ago — what it will meet a coil lag from now — and from it a
+    stop guard (linear, or the energy guard: the force that stops ``axle_mass_kg`` within
+    the margin) and a pit hold (``axle_extend_a`` while the front wheel fell into a pit:
+    held up, the rear wheel meets the far edge higher). The preview reads the travel
+    sensors, not the prediction; it acts in Preview only, so every prediction fault still
+    drops it to skyhook.
 * **FailSafe**: ``failsafe_current_a`` on every corner; **HardFault**: 0 A.
 """
 
@@ -69,8 +77,8 @@ class ControlConfig:
     #: is the development-road sweep's choice (scripts/ecu_sweep.py, configs/ecu-sweep.json,
     #: docs/ecu.md); none is read from a test track.
     skyhook_ns_per_m: float = 10000.0
-    #: Preview: "floor" (a feed-forward current floor) or "schedule" (skyhook's coefficient
-    #: scheduled on the predicted spectrum); see the module docstring.
+    #: Preview: "event" (the development sweep's), "axle" (event plus the rear corners'
+    #: wheelbase preview), "floor" or "schedule"; see the module docstring.
     preview_law: str = "event"
     #: Predicted energy (dB) where the preview's level starts (0) and where it is full (1).
     preview_on_db: float = -10.0
@@ -107,14 +115,14 @@ class ControlConfig:
     event_guard_m: float = 0.04  # (sweep)
     #: axle: the event law, plus a stop guard on each rear corner driven by the travel its
     #: front corner had a wheelbase earlier (``sim_ecu.axle``): its margin (m; 0 = off) ...
-    axle_guard_m: float = 0.05
+    axle_guard_m: float = 0.08  # (sweep)
     #: ... read this far ahead of the rear's own meeting time (s): the coil's lag ...
-    axle_lead_s: float = 0.035
+    axle_lead_s: float = 0.08  # (sweep: fixed from exploratory development runs)
     #: ... over a window this long (s) ending then, the state nearest a stop taken ...
     axle_window_s: float = 0.01
     #: ... or, with a mass (kg) > 0, the force that stops that mass at that rate within
     #: the margin left, ``m·v²/(2·margin)`` (the energy guard) in place of the linear one ...
-    axle_mass_kg: float = 0.0
+    axle_mass_kg: float = 1200.0  # (sweep)
     #: ... the share of the rear corners' suspension rate that skyhook is given from the
     #: previewed one (0 = their own, measured; 1 = their front corner's, ``lead`` ahead: the
     #: rate the coil's current will meet when it has built up) ...
@@ -125,10 +133,10 @@ class ControlConfig:
     #: ... a current (A) on a rear corner while its previewed rate extends faster than
     #: ``axle_extend_mps`` (a wheel dropping into a pit: held up, it meets the far edge
     #: higher) ...
-    axle_extend_a: float = 0.0
-    axle_extend_mps: float = 0.5
+    axle_extend_a: float = 2.0  # (sweep)
+    axle_extend_mps: float = 0.8  # (sweep: fixed, as axle_lead_s)
     #: ... and its previewed travel is extended beyond this (m; below static: into a pit) ...
-    axle_extend_m: float = -1.0
+    axle_extend_m: float = 0.01  # (sweep: fixed, as axle_lead_s)
     #: ... a rear corner's current let go (``current_min_a``) while its front corner, read
     #: ``axle_release_lead_s`` ahead, extends faster than ``axle_extend_mps`` from a
     #: compression deeper than this (m; 0 = off): the wheel falling off a bump's top, where

@@ -32,11 +32,15 @@ def test_the_shipped_defaults_are_the_development_sweeps_winners():
     assert set(result["cases"]) == {c.label for c in sweep.dev_cases()}
     assert not any(t in label for label in result["cases"] for t in TEST_TRACKS)
     defaults = ControlConfig()
-    for stage in ("skyhook", "preview"):
+    stages = [s for s in ("skyhook", "preview", "axle") if s in result["chosen"]]
+    assert "axle" in stages  # the axle law's parameters come from the sweep too
+    for stage in stages:
         for key, value in result["chosen"][stage].items():
+            if stage == "axle" and key == "preview_law":
+                continue  # the axle law is selectable; the default law is stage 2's
             assert getattr(defaults, key) == value, (stage, key)
     # and each winner is the best feasible candidate the file lists
-    for stage in ("skyhook", "preview"):
+    for stage in stages:
         rows = result[stage]
         feasible = [r for r in rows if r["feasible"]] or rows
         top = min(feasible, key=lambda r: r["wk_change_pct"])
@@ -56,3 +60,19 @@ def test_the_choice_takes_the_lowest_wk_that_keeps_tyre_load_and_stop_hits():
     assert not comfy_but_loose.feasible and not hits_more.feasible and better.feasible
     assert better.wk_change_pct == pytest.approx(-10.0)
     assert sweep.best([comfy_but_loose, better, hits_more]) is better
+
+
+def test_the_axle_stage_builds_on_the_recorded_winners_and_keeps_them():
+    result = json.loads(RESULT.read_text(encoding="utf-8"))
+    earlier = {k: v for k, v in result.items() if k != "axle"}
+    earlier["chosen"] = {k: v for k, v in result["chosen"].items() if k != "axle"}
+    merged = sweep.with_axle(earlier, {"axle": result["axle"],
+                                       "chosen_axle": result["chosen"]["axle"]})
+    assert merged == result
+    axle = result["chosen"]["axle"]
+    assert axle["preview_law"] == "axle"
+    for stage in ("skyhook", "preview"):  # on top of stages 1 and 2's winners, unchanged
+        for key, value in result["chosen"][stage].items():
+            if key != "preview_law":
+                assert axle[key] == value, (stage, key)
+    assert "| axle_guard_m |" in sweep.markdown(result)

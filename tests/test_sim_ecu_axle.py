@@ -56,7 +56,7 @@ def test_no_view_without_speed_or_history_that_old():
 def axle_cfg(**kw) -> ControlConfig:
     base = {"preview_law": "axle", "skyhook_ns_per_m": 0.0, "event_sky_ns_per_m": 0.0,
             "stop_guard_m": 0.0, "event_guard_m": 0.0, "axle_guard_m": 0.05,
-            "groundhook_share": 0.0}
+            "groundhook_share": 0.0, "axle_mass_kg": 0.0, "axle_extend_a": 0.0}
     return ControlConfig(**{**base, **kw})
 
 

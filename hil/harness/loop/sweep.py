@@ -7,7 +7,10 @@ the development cases (:data:`DEV_ROADS` x :data:`DEV_SPEEDS_KMH`, one load, one
    against the shipped skyhook of before this sweep (:data:`REFERENCE`);
 2. **preview**, the event law fed by the ``oracle`` (the true future energies of the stage's
    winning skyhook run of the same case): what a perfect prediction adds on top of that
-   skyhook.
+   skyhook;
+3. **axle** (run on its own, :func:`axle_sweep`, on top of the first two stages' winners as
+   recorded): the axle law — the event law plus the wheelbase preview of the rear corners
+   (:mod:`sim_ecu.axle`) — fed by the oracle, against the same skyhook.
 
 Each stage keeps the candidate with the lowest mean Wk-RMS change whose dynamic tyre load
 (the mean of the cases' worst corners) is no more than 2 % above its reference and whose
@@ -49,6 +52,13 @@ PREVIEW_GRID = {"event_current_a": (0.0, 0.5),
                 "event_guard_m": (0.0, 0.04, 0.08),
                 "event_on_db": (3.0, 6.0)}
 EVENT_SPAN_DB = 12.0  # event_full_db = event_on_db + this
+#: Stage 3, the axle law on top of stages 1 and 2's winners: the rear guard from the front's
+#: travel (linear, or the energy guard with a mass) and the pit hold.
+AXLE_GRID = {"axle_guard_m": (0.05, 0.08),
+             "axle_mass_kg": (0.0, 1200.0),
+             "axle_extend_a": (0.0, 2.0)}
+#: ... at these (exploratory development runs, docs/ecu.md).
+AXLE_FIXED = {"axle_lead_s": 0.08, "axle_extend_m": 0.01, "axle_extend_mps": 0.8}
 
 
 def dev_cases() -> list[LoopCase]:
@@ -151,11 +161,41 @@ def sweep(jobs: int = 1, progress: Callable[[int], None] | None = None) -> dict[
             "chosen": {"skyhook": sky.control, "preview": pv.control}}
 
 
+def axle_sweep(chosen: dict[str, dict[str, Any]], jobs: int = 1,
+               progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Stage 3 on top of ``chosen`` (stages 1 and 2's winners): the chosen skyhook's runs
+    again (the oracle's future and the reference), then each axle candidate with the
+    oracle. Returns the stage's rows and winner (``axle``, ``chosen_axle``)."""
+    cases = dev_cases()
+    sky_runs = run_all([(c, ecu_config(chosen["skyhook"]), None) for c in cases], jobs,
+                       progress)
+    sky_rows = [r.row() for r in sky_runs]
+    base = {**chosen["skyhook"], **chosen["preview"], "preview_law": "axle", **AXLE_FIXED}
+    ax_grid = [{**base, **g} for g in grid(AXLE_GRID)]
+    work = [(dataclasses.replace(c, controller="oracle"), ecu_config(g), r.record)
+            for g in ax_grid for c, r in zip(cases, sky_runs, strict=True)]
+    results = run_all(work, jobs, progress)
+    n = len(cases)
+    stage3 = [score(g, [r.row() for r in results[n * k:n * (k + 1)]], sky_rows)
+              for k, g in enumerate(ax_grid)]
+    return {"axle": [s.as_dict() for s in stage3], "chosen_axle": best(stage3).control}
+
+
+def with_axle(result: dict[str, Any], axle: dict[str, Any]) -> dict[str, Any]:
+    """``result`` (stages 1 and 2) with stage 3 added."""
+    return {**result, "axle": axle["axle"],
+            "chosen": {**result["chosen"], "axle": axle["chosen_axle"]}}
+
+
 def markdown(result: dict[str, Any]) -> str:
     lines = []
-    for stage, against in (("skyhook", "the skyhook before this sweep"),
-                           ("preview", "the chosen skyhook")):
+    stages = [("skyhook", "the skyhook before this sweep"), ("preview", "the chosen skyhook")]
+    if "axle" in result:
+        stages.append(("axle", "the chosen skyhook"))
+    for stage, against in stages:
         keys = [k for k in result[stage][0]["control"] if k not in ("preview_law",)]
+        if stage == "axle":  # only what the stage varies
+            keys = [k for k in keys if k in AXLE_GRID]
         lines += [f"Stage {stage} (changes against {against}; mean over the "
                   f"{len(result['cases'])} development cases):", "",
                   "| " + " | ".join(keys) + " | Wk RMS | tyre load | stop hits | ok |",
