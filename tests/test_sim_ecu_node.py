@@ -91,8 +91,10 @@ def test_skyhook_currents_follow_the_body_where_the_dampers_can_push():
     (dict(corrupt_at_s=1.0), "FaultPredE2E"),
     (dict(invalid_from_s=1.0), "FaultPredInvalid"),
 ])
-def test_a_prediction_fault_shows_in_the_frames_of_the_cycle_that_sees_it(fault, bit):
-    node, cmds, status = run_node(traffic(2.0, energy_db=LOUD, motion=True, **fault), 2.0)
+@pytest.mark.parametrize("law", ["floor", "axle"])
+def test_a_prediction_fault_shows_in_the_frames_of_the_cycle_that_sees_it(fault, bit, law):
+    node, cmds, status = run_node(traffic(2.0, energy_db=LOUD, motion=True, **fault), 2.0,
+                                  **{"control.preview_law": law})
     change = next(t for t, d in status if t > 0.9 and d["DamperMode"] == 1)
     seen = 1.041 if bit == "FaultPredStale" else 1.001  # the last set + 50 ms, or the bad one
     assert seen <= change <= seen + 0.005 + 1e-9
