@@ -96,7 +96,10 @@ def simulate_run(spec: RunSpec, plan: DatasetPlan) -> RunResult:
         plan.transient_window_s, plan.transient_excess_db,
     )
     rng = np.random.default_rng([spec.scenario.seed, 0xBA1])
-    kept = valid & (transient | (rng.random(record.n_samples) < plan.steady_keep))
+    from hil.dataset.plan import QUIET
+
+    steady = plan.quiet_steady_keep if spec.category == QUIET else plan.steady_keep
+    kept = valid & (transient | (rng.random(record.n_samples) < steady))
     signals = np.column_stack(
         [record.imu_accel_mps2, record.imu_rate_radps, record.wheel_speed_mps]
     ).astype(np.float32)

@@ -23,6 +23,9 @@ from hil.sim.speed import SpeedProfile
 from hil.units import KMH_PER_MPS
 
 CATEGORIES = ("random_road", "symmetric_bumps", "single_sided_bumps")
+#: The optional fourth category (``DatasetPlan.quiet_runs``): smooth and class A roads
+#: without obstacles, where nothing is coming and a predictor must stay at the floor.
+QUIET = "quiet_road"
 
 
 @dataclass(frozen=True)
@@ -47,8 +50,16 @@ class DatasetPlan:
     #: ...or any target channel exceeds its run median by this much.
     transient_excess_db: float = 6.0
     validation_share: float = 0.2
+    #: Extra runs on smooth or class A roads without obstacles (none in the seed's plan),
+    #: appended after the ``runs``: those keep the roads, seeds and splits they have
+    #: without them. Their steady samples are kept at ``quiet_steady_keep``.
+    quiet_runs: int = 0
+    quiet_classes: tuple[str, ...] = ("smooth", "A")
+    quiet_steady_keep: float = 0.3
 
     def __post_init__(self) -> None:
+        if self.quiet_runs < 0 or not 0.0 < self.quiet_steady_keep <= 1.0:
+            raise ValueError("quiet_runs >= 0 and quiet_steady_keep in (0, 1] required")
         if self.runs < len(CATEGORIES) * 2:
             raise ValueError(f"need at least {len(CATEGORIES) * 2} runs (got {self.runs})")
         if not 0.0 < self.steady_keep <= 1.0:
@@ -84,6 +95,14 @@ def plan_runs(plan: DatasetPlan) -> list[RunSpec]:
     for i, (category, split) in enumerate(zip(categories, splits, strict=True)):
         run_seed = int(rng.integers(0, 2**31 - 1))
         specs.append(RunSpec(i, category, split, _scenario(plan, i, category, run_seed, rng)))
+    quiet_split = np.random.default_rng([plan.seed, 0x9013])
+    n_val = round(plan.quiet_runs * plan.validation_share) if plan.quiet_runs > 1 else 0
+    val = set(quiet_split.choice(plan.quiet_runs, size=n_val, replace=False).tolist())
+    for j in range(plan.quiet_runs):
+        i = plan.runs + j
+        run_seed = int(rng.integers(0, 2**31 - 1))
+        specs.append(RunSpec(i, QUIET, "val" if j in val else "train",
+                             _scenario(plan, i, QUIET, run_seed, rng)))
     return specs
 
 
@@ -119,7 +138,11 @@ def _scenario(
     mass = round(float(rng.uniform(*plan.total_mass_kg)), 1)
     distance_m = float(speed.distance_m(np.array([plan.run_duration_s]))[0])
     obstacles: list[Obstacle] = []
-    if category == "random_road":
+    road_class: str | None
+    if category == QUIET:
+        road_class = plan.quiet_classes[index % len(plan.quiet_classes)]
+        road_class = None if road_class == "smooth" else road_class
+    elif category == "random_road":
         road_class = str(rng.choice(plan.random_classes))
     else:
         road_class = str(rng.choice(plan.bump_background_classes))
@@ -137,7 +160,8 @@ def _scenario(
             position += float(rng.uniform(*plan.bump_spacing_m))
     return Scenario(
         name=f"train_{index:03d}_{category}",
-        description=f"training run {index}: {category} on class {road_class}",
+        description=f"training run {index}: {category} on "
+                    + (f"class {road_class}" if road_class else "a smooth road"),
         vehicle=plan.vehicle,
         speed=speed,
         seed=seed,

@@ -38,9 +38,11 @@ from hil.fanout import Task, files_fingerprint
 from hil.model.correlation import pearson_per_channel
 from hil.model.features import (
     FeatureConfig,
+    band_power_cumsum,
     band_sums,
     feature_maps,
     input_modes,
+    level_features,
     longest_kernel,
     power_map,
     raw_history_samples,
@@ -153,6 +155,9 @@ def predict(model: Network, inputs: DriveInputs, rows: np.ndarray,
     net = _net_config(model)
     raw = net.input_kind == "raw"
     smoothed = smoothed_modes(inputs.modes, net.raw_step) if raw else None
+    levels = None if raw or not inputs.features.level_inputs else level_features(
+        band_power_cumsum(inputs.power, inputs.features), rows, inputs.speed_mps[rows],
+        inputs.features)
     if runner:
         run = model.predict
         batch_size = min(batch_size, RUNNER_BATCH)
@@ -166,6 +171,7 @@ def predict(model: Network, inputs: DriveInputs, rows: np.ndarray,
             energy = np.zeros((len(r), 3), np.float32)  # raw networks have no gate
         else:
             x, energy = feature_maps(inputs.power, r, inputs.features)
+            energy = energy if levels is None else levels[i:i + batch_size]
         out.append(run(x, inputs.speed_mps[r], energy))
     return np.concatenate(out) if out else np.zeros((0, 12), np.float32)
 

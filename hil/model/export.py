@@ -28,8 +28,7 @@ class _WithGate(nn.Module):
 
     def forward(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        g, y = self.model.parts(maps, speed_mps, energy)
-        return g * y, g
+        return self.model.gated(maps, speed_mps, energy)
 
 
 def input_names(model: nn.Module) -> tuple[str, str, str]:
@@ -40,7 +39,7 @@ def input_names(model: nn.Module) -> tuple[str, str, str]:
 def example_inputs(model: nn.Module, n_scales: int, n_columns: int, batch: int = 2,
                    seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    c = model.config.in_channels
+    c = model.config.level_features or model.config.in_channels
     return (torch.randn(batch, *input_shape(model.config, n_scales, n_columns), generator=g),
             torch.rand(batch, generator=g) * 33.0,
             torch.rand(batch, c, generator=g))

@@ -62,6 +62,18 @@ class FeatureConfig:
     #: The seed's buffer-and-crop: > 0 centres every column on its own time and lets its
     #: kernel read this far past it (in place of ``lookahead_s``). NON-CAUSAL; 0 = causal.
     right_buffer_s: float = 0.0
+    #: The level path (off by default, as the bundled model was trained): band levels
+    #: log(P_band + floor) per mode and band, the mean band power over each window of
+    #: ``level_windows_s`` ending at t, are the network's ``energy`` input in place of
+    #: the maps' three mean log powers (the instance z-score removes the level).
+    level_inputs: bool = False
+    level_windows_s: tuple[float, ...] = (0.14, 0.5)
+    #: > 0 adds the wheelbase term to the levels: the band level over
+    #: [t - L/v, min(t, t - L/v + 0.5 s)], what the front axle met that the rear axle is
+    #: about to meet (L = this wheelbase, v the measured speed, L/v at most
+    #: ``wheelbase_max_lag_s``).
+    wheelbase_m: float = 0.0
+    wheelbase_max_lag_s: float = 1.2
 
     def __post_init__(self) -> None:
         if self.n_columns < 4 or self.column_step < 1:
@@ -70,6 +82,29 @@ class FeatureConfig:
             raise ValueError("lookahead_s >= 0, history_s > 0 and support_sigmas > 0 required")
         if self.right_buffer_s < 0:
             raise ValueError(f"right_buffer_s must be >= 0 (got {self.right_buffer_s})")
+        if self.level_inputs and (not self.level_windows_s
+                                  or min(self.level_windows_s) <= 0):
+            raise ValueError("the level path needs level_windows_s, each > 0 s")
+        if self.wheelbase_m < 0 or self.wheelbase_max_lag_s <= 0:
+            raise ValueError("wheelbase_m >= 0 and wheelbase_max_lag_s > 0 required")
+
+    @property
+    def level_count(self) -> int:
+        """Length of the level path's ``energy`` input (0 without the level path)."""
+        if not self.level_inputs:
+            return 0
+        return 12 * (len(self.level_windows_s) + (1 if self.wheelbase_m > 0 else 0))
+
+    @property
+    def level_history_samples(self) -> int:
+        """Samples before "now" the level inputs reach back (their oldest column)."""
+        if not self.level_inputs:
+            return 0
+        fs = self.sample_rate_hz
+        oldest = max(round(w * fs) for w in self.level_windows_s)
+        if self.wheelbase_m > 0:
+            oldest = max(oldest, round(self.wheelbase_max_lag_s * fs))
+        return oldest
 
     @property
     def causal(self) -> bool:
@@ -136,7 +171,7 @@ class FeatureConfig:
     def history_samples(self) -> int:
         """Samples before "now" the newest feature map needs (window plus kernel support)."""
         longest_past = max(len(k) - 1 - future for k, future in self.kernels)
-        span = (self.n_columns - 1) * self.column_step
+        span = max((self.n_columns - 1) * self.column_step, self.level_history_samples)
         return int(span + self.delays_samples.max() + longest_past + 1)
 
     def as_dict(self) -> dict:
@@ -152,8 +187,10 @@ class FeatureConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> FeatureConfig:
-        """The inverse of :meth:`as_dict` (e.g. a model card's ``features``)."""
-        return cls(**{**data, "cwt": CwtConfig(**data["cwt"])})
+        """The inverse of :meth:`as_dict` (e.g. a model card's ``features``; JSON lists
+        back to tuples)."""
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**{**fields, "cwt": CwtConfig(**data["cwt"])})
 
 
 def gravity_window_samples(config: FeatureConfig) -> int:
@@ -339,3 +376,51 @@ def normalise_maps(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     std = maps.std(axis=(2, 3), keepdims=True)
     z = (maps - energy[:, :, None, None]) / np.maximum(std, 1e-6)
     return z.astype(np.float32), energy.astype(np.float32)
+
+
+def floor_feature_units() -> np.ndarray:
+    """(12,) the sensor floor (:data:`hil.model.scores.FLOOR_SI`) in feature units²: the
+    eps of every log(E + eps) of the level path."""
+    from hil.model.scores import FLOOR_SI
+
+    return (FLOOR_SI * (MODE_FEATURE_SCALE**2)[:, None]).reshape(12)
+
+
+def band_power_cumsum(power: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """(N + 1, 12) float64 running sum of the band power (feature units²) of a power map
+    (C, S, N), a leading zero row: any window's mean band power in two lookups."""
+    band = band_sums(np.asarray(power, dtype=np.float64), config).reshape(-1, 12)
+    return np.concatenate([np.zeros((1, 12)), np.cumsum(band, axis=0)])
+
+
+def level_windows(t_index: np.ndarray, speed_mps: np.ndarray, config: FeatureConfig
+                  ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The level path's windows at samples ``t_index``: (first, last) sample, inclusive,
+    per level group (each of ``level_windows_s`` ending at t, then the wheelbase term)."""
+    fs = config.sample_rate_hz
+    t = np.asarray(t_index, dtype=np.int64)
+    out = [(t - round(w * fs) + 1, t) for w in config.level_windows_s]
+    if config.wheelbase_m > 0:
+        v = np.maximum(np.asarray(speed_mps, dtype=np.float64), 0.5)
+        lag_s = np.minimum(config.wheelbase_m / v, config.wheelbase_max_lag_s)
+        first = t - np.round(lag_s * fs).astype(np.int64)
+        out.append((first, np.minimum(t, first + round(0.5 * fs) - 1)))
+    return out
+
+
+def window_mean(csum: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """(B, 12) mean of the summed series over samples [first, last] (inclusive)."""
+    first = np.maximum(first, 0)
+    last = np.maximum(last, first)
+    return (csum[last + 1] - csum[first]) / (last - first + 1)[:, None]
+
+
+def level_features(csum: np.ndarray, t_index: np.ndarray, speed_mps: np.ndarray,
+                   config: FeatureConfig) -> np.ndarray:
+    """(B, level_count) float32 band levels log(P + floor) at samples ``t_index`` from a
+    :func:`band_power_cumsum` (``speed_mps`` at those samples, for the wheelbase term).
+    Every window ends at or before t: causal."""
+    eps = floor_feature_units()
+    parts = [np.log(np.maximum(window_mean(csum, a, b), 0.0) + eps)
+             for a, b in level_windows(t_index, speed_mps, config)]
+    return np.concatenate(parts, axis=1).astype(np.float32)

@@ -15,6 +15,13 @@ class LossConfig:
     lambda_sparse: float = 0.05
     lambda_phys: float = 0.1
     gamma: float = 0.6
+    #: Level path only (a network with ``level_features``): the data term in
+    #: log(E + floor), the sparsity on the headroom above the floor, the physics term
+    #: on energies (log(γ·E_in + floor)), and a gate term: binary cross-entropy of each
+    #: band's gate against "the truth is above ``gate_open_floors`` × the floor", so
+    #: the gate learns to close where nothing is coming.
+    lambda_gate: float = 0.1
+    gate_open_floors: float = 10.0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -35,4 +42,22 @@ def pigcnn_loss(pred: torch.Tensor, target: torch.Tensor, input_energy: torch.Te
     sparse = pred.abs().mean()
     phys = F.relu(config.gamma * input_energy - pred).mean()
     total = data + config.lambda_sparse * sparse + config.lambda_phys * phys
+    return LossTerms(total, data, sparse, phys)
+
+
+def level_loss(out_log: torch.Tensor, gate: torch.Tensor, target_log: torch.Tensor,
+               input_energy: torch.Tensor, floor: torch.Tensor, config: LossConfig
+               ) -> LossTerms:
+    """The level path's loss. ``out_log``, ``target_log`` (B, 12) in log(E + floor),
+    ``gate`` (B, 12), ``input_energy`` (B, 12) E_in in log(1 + E), ``floor`` (12,), all
+    energies in feature units²."""
+    log_floor = floor.log()
+    data = F.huber_loss(out_log, target_log, delta=config.huber_delta)
+    sparse = (out_log - log_floor).mean()
+    e_in = torch.expm1(input_energy.clamp(min=0.0))
+    phys = F.relu(torch.log(config.gamma * e_in + floor) - out_log).mean()
+    is_open = (target_log > torch.log(floor * (1.0 + config.gate_open_floors))).float()
+    gate_term = F.binary_cross_entropy(gate.clamp(1e-6, 1 - 1e-6), is_open)
+    total = (data + config.lambda_sparse * sparse + config.lambda_phys * phys
+             + config.lambda_gate * gate_term)
     return LossTerms(total, data, sparse, phys)

@@ -57,9 +57,67 @@ class PIGCNN(nn.Module):
             nn.Linear(config.gate_hidden, 1),
         )
         nn.init.constant_(self.gate[-1].bias, config.gate_bias)
+        if config.level_features:
+            self._build_level_path(config)
+
+    def _build_level_path(self, config: NetworkConfig) -> None:
+        """Regressor and gate of the level path (see ``NetworkConfig.level_features``)."""
+        from hil.model.features import floor_feature_units
+
+        n = config.level_features
+        if n % 12:
+            raise ValueError(f"level_features must be a multiple of 12 (got {n})")
+        self.regressor = nn.Sequential(
+            nn.Linear(config.widths[-1] + 1 + n, config.regressor_hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.regressor_hidden, N_OUTPUTS),
+        )
+        self.level_skip = nn.Linear(n, N_OUTPUTS)
+        self.gate = nn.Sequential(
+            nn.Linear(n + 1, config.gate_hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.gate_hidden, N_OUTPUTS),
+        )
+        nn.init.constant_(self.gate[-1].bias, config.level_gate_bias)
+        eps = torch.tensor(floor_feature_units(), dtype=torch.float32)
+        # Not in the state dict: a constant of the sensor, not a weight.
+        self.register_buffer("floor", eps, persistent=False)
+        self.register_buffer("log_floor", eps.log(), persistent=False)
+        self.register_buffer("level_offset", eps.log().repeat(n // 12), persistent=False)
+
+    def level_parts(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Level path: (per-band gate g (B, 12), headroom h (B, 12) >= 0 in log units);
+        the output is log(E + floor) = log(floor) + g·h."""
+        features = self.pool(self.backbone(maps)).flatten(1)
+        speed = (speed_mps / self.config.speed_scale_mps).reshape(-1, 1)
+        levels = (energy - self.level_offset) / self.config.level_scale
+        u = self.regressor(torch.cat([features, speed, levels], dim=1)) + self.level_skip(levels)
+        g = torch.sigmoid(self.gate(torch.cat([levels, speed], dim=1)))
+        return g, nn.functional.softplus(u)
+
+    def log_output(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Level path: (log(E + floor) (B, 12), the per-band gate (B, 12))."""
+        g, h = self.level_parts(maps, speed_mps, energy)
+        return self.log_floor + g * h, g
+
+    def gated(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the output in log(1 + E) (B, 12), the gate (B, 1)); on the level path the gate
+        is the mean of the per-band gates."""
+        if not self.config.level_features:
+            g, y = self.parts(maps, speed_mps, energy)
+            return g * y, g
+        g, h = self.level_parts(maps, speed_mps, energy)
+        # E = floor·(exp(g·h) - 1) >= 0, so log(1 + E) needs no clamp.
+        return torch.log1p(self.floor * (torch.exp(g * h) - 1.0)), g.mean(dim=1, keepdim=True)
 
     def parts(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
               ) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.config.level_features:  # g·y is still the output; g the mean band gate
+            out, g = self.gated(maps, speed_mps, energy)
+            return g, out / g
         features = self.pool(self.backbone(maps)).flatten(1)
         speed = (speed_mps / self.config.speed_scale_mps).reshape(-1, 1)
         joined = [features, speed]
@@ -71,10 +129,13 @@ class PIGCNN(nn.Module):
         g = torch.sigmoid(self.gate(energy))
         return g, y
 
-    def forward(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor
-                ) -> torch.Tensor:
-        g, y = self.parts(maps, speed_mps, energy)
-        return g * y
+    def forward(self, maps: torch.Tensor, speed_mps: torch.Tensor, energy: torch.Tensor,
+                log_space: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """log(1 + E) (B, 12); ``log_space`` (level path, training): the
+        :meth:`log_output` pair instead."""
+        if log_space:
+            return self.log_output(maps, speed_mps, energy)
+        return self.gated(maps, speed_mps, energy)[0]
 
 
 def input_shape(config: NetworkConfig, n_scales: int, n_columns: int) -> tuple[int, ...]:

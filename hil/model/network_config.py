@@ -26,6 +26,18 @@ class NetworkConfig:
     #: Not in the seed: also join the gate's input energy (the maps' levels, which the
     #: instance z-score removes) to the regressor's input.
     energy_to_regressor: bool = False
+    #: The level path (0: off, the seed's scalar gate on the maps' mean log powers): the
+    #: ``energy`` input is this many band levels log(P + floor)
+    #: (:attr:`hil.model.features.FeatureConfig.level_count`), joined to the regressor
+    #: (with a linear skip to the outputs) and fed, with speed, to a per-band gate. The
+    #: output is log(E + floor) = log(floor) + g·h, h >= 0 the regressed headroom above
+    #: the floor: a closed band (g -> 0) says exactly the floor. ``forward`` returns it
+    #: in the shared output space log(1 + E), like every other model.
+    level_features: int = 0
+    #: The per-band gate's initial output bias (sigmoid(2) = 0.88: starts open).
+    level_gate_bias: float = 2.0
+    #: Levels enter the network as (level - log floor) / this.
+    level_scale: float = 5.0
     #: Vehicle speed is divided by this before it joins the features.
     speed_scale_mps: float = 30.0
     #: Baselines only: the raw window is ``raw_samples`` points, one per ``raw_step``
@@ -40,6 +52,8 @@ class NetworkConfig:
         if self.kind not in INPUT_KINDS:
             raise ValueError(f"unknown network kind {self.kind!r} "
                              f"(choose from {', '.join(INPUT_KINDS)})")
+        if self.level_features < 0 or (self.level_features and self.kind != "pigcnn"):
+            raise ValueError("level_features is a PI-GCNN option, and >= 0")
         if self.raw_samples < 8 or self.raw_step < 1:
             raise ValueError("need raw_samples >= 8 and raw_step >= 1")
 

@@ -97,8 +97,8 @@ class ModelRunner:
             import torch
 
             with torch.no_grad():
-                g, y = self._model.parts(*map(torch.from_numpy, inputs))
-            return (g * y).numpy(), g.numpy().reshape(-1)
+                y, g = self._model.gated(*map(torch.from_numpy, inputs))
+            return y.numpy(), g.numpy().reshape(-1)
         y, g = self._session.run(["band_energy", "gate"], self._feeds(inputs))
         return y, g.reshape(-1)
 

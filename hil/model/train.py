@@ -29,7 +29,7 @@ from hil.model.checkpoint import build_network
 from hil.model.correlation import pearson_per_channel
 from hil.model.data import Batch, FeatureStore, check_future, check_history
 from hil.model.features import FeatureConfig, raw_history_samples
-from hil.model.loss import LossConfig, pigcnn_loss
+from hil.model.loss import LossConfig, LossTerms, level_loss, pigcnn_loss
 from hil.model.network import NetworkConfig, parameter_count
 from hil.spectral.cwt import CwtConfig
 from hil.tomlfile import read_toml
@@ -57,6 +57,12 @@ class TrainConfig:
     #: so the network sees roads smoother than any in the dataset. 0 turns it off.
     augment_share: float = 0.0
     augment_gain_min: float = 0.05
+    #: With the augmentation: put the sensor noise back at its fixed level after the
+    #: gain (``FeatureStore.batch``), instead of scaling it with the road.
+    augment_noise: bool = False
+    #: The feature cache's dtype: "float16" (as the bundled model was trained) or
+    #: "float32" (quiet maps are float16 subnormals).
+    cache_dtype: str = "float16"
     device: str = "auto"
     features: FeatureConfig = field(default_factory=FeatureConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -68,6 +74,12 @@ class TrainConfig:
             raise ValueError(f"augment_share must be in [0, 1] (got {self.augment_share})")
         if not 0.0 < self.augment_gain_min <= 1.0:
             raise ValueError(f"augment_gain_min must be in (0, 1] (got {self.augment_gain_min})")
+
+        if self.network.level_features != self.features.level_count:
+            raise ValueError(
+                f"network.level_features = {self.network.level_features} but the features "
+                f"give {self.features.level_count} levels (features.level_inputs, "
+                "level_windows_s, wheelbase_m)")
 
     def as_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
@@ -140,10 +152,26 @@ def _raw_spec(network: NetworkConfig) -> tuple[int, int] | None:
 
 def _tensors(batch: Batch, network: NetworkConfig, device: torch.device
              ) -> tuple[torch.Tensor, ...]:
-    """(x, speed, gate energy, E_in, target) on ``device``; x as the network consumes it."""
+    """(x, speed, gate energy, E_in, target) on ``device``; x as the network consumes it;
+    on the level path the target is in log(E + floor)."""
+    target = batch.target_log if network.level_features else batch.target
     return tuple(torch.from_numpy(a).to(device) for a in
                  (batch.model_input(network.input_kind), batch.speed_mps, batch.energy,
-                  batch.input_energy, batch.target))
+                  batch.input_energy, target))
+
+
+def _loss(module: nn.Module, model: nn.Module, tensors: tuple[torch.Tensor, ...],
+          config: TrainConfig) -> tuple[LossTerms, torch.Tensor]:
+    """The loss terms and the prediction in log(1 + E) (detached on the level path)."""
+    x, speed, energy, e_in, target = tensors
+    if not config.network.level_features:
+        pred = module(x, speed, energy)
+        return pigcnn_loss(pred, target, e_in, config.loss), pred
+    out_log, gate = module(x, speed, energy, log_space=True)
+    terms = level_loss(out_log, gate, target, e_in, model.floor, config.loss)
+    with torch.no_grad():
+        pred = torch.log1p(model.floor * (torch.exp(out_log - model.log_floor) - 1.0))
+    return terms, pred
 
 
 def _gains(rng: np.random.Generator, n: int, config: TrainConfig) -> np.ndarray | None:
@@ -160,9 +188,8 @@ def evaluate(model: nn.Module, store: FeatureStore, rows: np.ndarray, config: Tr
     with torch.no_grad():
         for i in range(0, len(rows), batch_size):
             b = store.batch(rows[i:i + batch_size], raw=_raw_spec(config.network))
-            x, speed, energy, e_in, target = _tensors(b, config.network, device)
-            pred = model(x, speed, energy)
-            losses.append(float(pigcnn_loss(pred, target, e_in, config.loss).total) * len(b.rows))
+            terms, pred = _loss(model, model, _tensors(b, config.network, device), config)
+            losses.append(float(terms.total) * len(b.rows))
             preds.append(pred.cpu().numpy())
             targets.append(b.target)
     pred, target = np.concatenate(preds), np.concatenate(targets)
@@ -190,10 +217,18 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
     needed = config.features.history_samples
     if config.network.input_kind == "raw":
         needed = raw_history_samples(config.network.raw_samples, config.network.raw_step)
+    if config.features.level_inputs:
+        # The levels reach further back than the maps: rows too early in their run to have
+        # that history are left out, not refused (they would read the previous run).
+        def early(rows: np.ndarray) -> np.ndarray:
+            return rows - dataset.run_offsets[dataset.run_of(rows)] < needed
+
+        train_rows, val_rows = train_rows[~early(train_rows)], val_rows[~early(val_rows)]
     for rows in (train_rows, val_rows):
         check_history(dataset, rows, needed)
         check_future(dataset, rows, config.features.future_samples)
-    store = FeatureStore(dataset, config.features)
+    store = FeatureStore(dataset, config.features, cache_dtype=config.cache_dtype,
+                         noise_seed=config.seed if config.augment_noise else None)
     if config.val_samples and len(val_rows) > config.val_samples:
         val_rows = np.sort(np.random.default_rng([config.seed, 77]).choice(
             val_rows, config.val_samples, replace=False))
@@ -229,10 +264,9 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
         totals = np.zeros(4)
         for step in range(steps):
             b = store.batch(train_rows[np.sort(order[step])], raw=_raw_spec(config.network),
-                            gain=_gains(rng, opt.batch_size, config))
-            x, speed, energy, e_in, target = _tensors(b, config.network, device)
-            pred = module(x, speed, energy)
-            terms = pigcnn_loss(pred, target, e_in, config.loss)
+                            gain=_gains(rng, opt.batch_size, config),
+                            noise_rng=rng if config.augment_noise else None)
+            terms, _ = _loss(module, model, _tensors(b, config.network, device), config)
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             optimizer.step()
@@ -312,11 +346,15 @@ def save_model(model: nn.Module, config: TrainConfig, out: Path, history: list[d
             "kept_samples": manifest.get("kept_samples"),
             "train_samples_per_epoch": config.train_samples_per_epoch,
             "augmentation": {"share": config.augment_share,
-                             "gain_min": config.augment_gain_min},
+                             "gain_min": config.augment_gain_min,
+                             **({"fixed_noise": True} if config.augment_noise else {})},
+            **({} if config.cache_dtype == "float16" else {"cache_dtype": config.cache_dtype}),
         },
         "epochs_trained": len(history),
         "best_epoch": min(history, key=lambda h: h["val_loss"])["epoch"] if history else None,
         "metrics": history[-1] if history else {},
+        **({"level_path": "trained in log(E + sensor floor); served in log(1 + E)"}
+           if config.network.level_features else {}),
         "output_space": "log(1 + E), E in heave m²/s⁴ and pitch/roll deg²/s², 12 channels "
         "mode-major (heave 0-3, 3-8, 8-15, 15-20 Hz, pitch ..., roll ...)",
     }

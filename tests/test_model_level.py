@@ -1,0 +1,122 @@
+"""The level path: band levels in, log(E + floor) out, a per-band gate that can close."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hil.model.features import (
+    FeatureConfig,
+    band_power_cumsum,
+    floor_feature_units,
+    level_features,
+    power_map,
+)
+from hil.model.network import PIGCNN, NetworkConfig
+
+LEVELS = FeatureConfig(level_inputs=True, wheelbase_m=5.0)
+
+
+def _net(**kw: object) -> PIGCNN:
+    torch.manual_seed(0)
+    return PIGCNN(NetworkConfig(level_features=LEVELS.level_count, **kw)).eval()
+
+
+def _inputs(batch: int = 3) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    levels = torch.log(torch.tensor(floor_feature_units(), dtype=torch.float32)).repeat(3)
+    return (torch.randn(batch, 3, 60, 32, generator=g), torch.full((batch,), 8.0),
+            levels + 5.0 * torch.rand(batch, LEVELS.level_count, generator=g))
+
+
+def test_level_count_and_history_grow_only_with_the_level_path():
+    plain = FeatureConfig()
+    assert plain.level_count == 0 and plain.level_history_samples == 0
+    assert LEVELS.level_count == 36
+    assert FeatureConfig(level_inputs=True).level_count == 24
+    assert LEVELS.history_samples > plain.history_samples
+    # A card's JSON lists come back as the tuple the config hashes with.
+    assert FeatureConfig.from_dict(
+        {**LEVELS.as_dict(), "level_windows_s": [0.14, 0.5]}) == LEVELS
+
+
+def test_levels_at_t_ignore_every_sample_after_t():
+    rng = np.random.default_rng(0)
+    modes = rng.normal(size=(3, 3000))
+    speed = np.full(3000, 6.0)
+    t = np.array([2400, 2600])
+    base = level_features(band_power_cumsum(power_map(modes, LEVELS), LEVELS), t, speed[t],
+                          LEVELS)
+    later = modes.copy()
+    later[:, 2601:] += 50.0 * rng.normal(size=(3, 3000 - 2601))
+    moved = level_features(band_power_cumsum(power_map(later, LEVELS), LEVELS), t, speed[t],
+                           LEVELS)
+    np.testing.assert_array_equal(base[1], moved[1])
+
+
+def test_the_wheelbase_term_sees_what_the_front_axle_met():
+    """A burst L/v before t is far louder in the wheelbase term than in the 0.5 s level
+    (which holds only the causal kernels' tail of it)."""
+    fs = LEVELS.sample_rate_hz
+    modes = np.zeros((3, 4000))
+    modes[0, 2000:2050] = np.sin(np.arange(50) * 2 * np.pi * 5 / fs) * 5.0
+    t = np.array([2000 + round(5.0 / 4.2 * fs)])  # 1.19 s later at 4.2 m/s (15 km/h)
+    lv = level_features(band_power_cumsum(power_map(modes, LEVELS), LEVELS), t,
+                        np.array([4.2]), LEVELS).reshape(3, 3, 4)
+    floor = np.log(floor_feature_units().reshape(3, 4))
+    assert lv[2, 0, 1] - floor[0, 1] > 8.0  # the wheelbase term: heave 3-8 Hz is up
+    assert lv[2, 0, 1] - lv[1, 0, 1] > 4.0  # e^4 = 55 times the last 0.5 s
+
+
+def test_a_closed_gate_says_exactly_the_floor():
+    net = _net(level_gate_bias=-60.0)
+    x, speed, levels = _inputs()
+    with torch.no_grad():
+        out_log, g = net(x, speed, levels, log_space=True)
+        served = net(x, speed, levels)
+    assert float(g.max()) < 1e-20
+    torch.testing.assert_close(out_log, net.log_floor.expand_as(out_log))
+    assert float(served.abs().max()) == 0.0  # log(1 + 0): nothing coming
+
+
+def test_the_served_output_is_the_log_output_in_log1p():
+    net = _net()
+    x, speed, levels = _inputs()
+    with torch.no_grad():
+        out_log, _ = net(x, speed, levels, log_space=True)
+        served = net(x, speed, levels)
+        gated, gate = net.gated(x, speed, levels)
+        g, y = net.parts(x, speed, levels)
+    want = torch.log1p(torch.clamp(torch.exp(out_log) - net.floor, min=0.0))
+    torch.testing.assert_close(served, want, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(gated, served)
+    torch.testing.assert_close(g * y, served)
+    assert gate.shape == (3, 1)
+
+
+def test_the_level_network_keeps_no_constant_in_its_weights():
+    assert not any(k in _net().state_dict() for k in ("floor", "log_floor", "level_offset"))
+
+
+def test_the_level_model_exports_and_onnx_runtime_agrees(tmp_path):
+    pytest.importorskip("onnxruntime")
+    import onnxruntime as ort
+
+    from hil.model.export import export_onnx
+
+    net = _net()
+    path = export_onnx(net, tmp_path / "m.onnx", 60, 32)
+    x, speed, levels = _inputs(4)
+    with torch.no_grad():
+        want, gate = net.gated(x, speed, levels)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    y, g = sess.run(["band_energy", "gate"], {"maps": x.numpy(), "speed_mps": speed.numpy(),
+                                               "energy": levels.numpy()})
+    np.testing.assert_allclose(y, want.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(g, gate.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_a_level_network_refuses_a_level_count_it_cannot_split_by_channel():
+    with pytest.raises(ValueError, match="multiple of 12"):
+        PIGCNN(NetworkConfig(level_features=30))
