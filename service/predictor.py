@@ -322,7 +322,7 @@ class Predictor:
             self.counters.samples_filled += samples.filled
 
     def _predict(self, speed_mps: float) -> tuple[np.ndarray, float | None, bool]:
-        maps, energy = self.features.maps()
+        maps, energy = self.features.maps(speed_mps)
         speed = np.array([speed_mps], dtype=np.float32)
         gate = None
         self.last_inputs = (maps, speed, energy)  # for a shadow model, off the critical path

@@ -120,3 +120,35 @@ def test_the_level_model_exports_and_onnx_runtime_agrees(tmp_path):
 def test_a_level_network_refuses_a_level_count_it_cannot_split_by_channel():
     with pytest.raises(ValueError, match="multiple of 12"):
         PIGCNN(NetworkConfig(level_features=30))
+
+
+def test_the_daemons_incremental_levels_equal_the_offline_ones():
+    """Pushed in random chunks (one longer than the level ring), at a varying speed, the
+    incremental levels match :func:`level_features` of the offline map to 1e-5."""
+    from hil.model.features import input_modes
+    from hil.model.incremental import IncrementalFeatures
+    from hil.units import GRAVITY_MPS2
+
+    n = 5000
+    rng = np.random.default_rng(3)
+    t = np.arange(n) / 500.0
+    accel = np.column_stack([0.3 * rng.normal(size=n), 0.3 * rng.normal(size=n),
+                             GRAVITY_MPS2 + 0.8 * np.sin(2 * np.pi * 4 * t)
+                             + 0.05 * rng.normal(size=n)])
+    accel[2500:2600, 2] += 15.0 * np.hanning(100)
+    rate = 0.01 * rng.normal(size=(n, 3))
+    rate[3000:3800] = 0.0  # a dead-quiet stretch: levels near the floor
+    speed = 4.0 + 20.0 * t / t[-1]
+    csum = band_power_cumsum(power_map(input_modes(accel, rate, LEVELS), LEVELS), LEVELS)
+    inc = IncrementalFeatures(LEVELS)
+    i, checked = 0, 0
+    while i < n:
+        k = 1500 if i == 0 else int(rng.integers(1, 23))
+        inc.push(accel[i:i + k], rate[i:i + k])
+        i = min(i + k, n)
+        if inc.ready:
+            _, got = inc.maps(float(speed[i - 1]))
+            want = level_features(csum, np.array([i - 1]), speed[i - 1:i], LEVELS)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+            checked += 1
+    assert checked > 200

@@ -16,6 +16,11 @@ leaving: such a total, even in float64, carries a loud stretch's rounding into t
 after it (on the drift test's stream its z-scores missed a direct recomputation by 1.2e-5,
 its test's tolerance being 1e-5; measured).
 
+On the level path (``FeatureConfig.level_inputs``) each new column's band power is also
+kept, per channel and band in float64, in a ring as long as the levels reach back
+(``level_history_samples``); the levels are summed afresh from it every cycle, like the
+z-score statistics, so no running total carries rounding from one cycle to the next.
+
 The product runs in float32 (the offline map is float32 too): about a third of the float64
 time here (OpenBLAS), each power value within 3e-6 of the float64 product's. The heave
 channel's gravity removal (the causal mean of the past ``gravity_window_s``) keeps the last
@@ -30,6 +35,7 @@ import numpy as np
 from hil.model.features import (
     FeatureConfig,
     band_sums,
+    floor_feature_units,
     gravity_window_samples,
     heave_from_imu,
     kernel_matrix,
@@ -66,6 +72,9 @@ class IncrementalFeatures:
         self._history = config.history_samples
         self._gravity_n = gravity_window_samples(config)
         self._window_buffers: dict[int, np.ndarray] = {}
+        # Level path: band power (12,) of each of the last ``level_history_samples`` columns.
+        self._level_span = config.level_history_samples + 1 if config.level_inputs else 0
+        self._bands = np.zeros((max(self._level_span, 1), 12))
         self._clear()
 
     def _clear(self) -> None:
@@ -97,8 +106,16 @@ class IncrementalFeatures:
         buf[:, :self._longest - 1] = self._modes
         buf[:, self._longest - 1:] = stack_modes(heave, rate)
         self._modes = buf[:, n:]
-        keep = min(n, self._span)  # older columns of a long push are never read
-        power = self._newest_power(buf, keep)  # (C, keep, S)
+        # Older columns of a long push are never read.
+        keep_levels = min(n, self._level_span)
+        keep = min(n, self._span)
+        power = self._newest_power(buf, max(keep, keep_levels))  # (C, columns, S)
+        if keep_levels:
+            band = np.einsum("bs,cns->ncb", self.config.band_indicator,
+                             power[:, power.shape[1] - keep_levels:].astype(np.float64))
+            rows = (self.samples + n - keep_levels + np.arange(keep_levels)) % self._level_span
+            self._bands[rows] = band.reshape(keep_levels, 12)
+        power = power[:, power.shape[1] - keep:]
         log_power = np.log1p(power)
         log64 = log_power.astype(np.float64)
         first = (self.samples + n - keep) % self._span
@@ -183,10 +200,27 @@ class IncrementalFeatures:
     def span_samples(self) -> int:
         return self._span
 
-    def maps(self) -> tuple[np.ndarray, np.ndarray]:
+    def levels(self, speed_mps: float) -> np.ndarray:
+        """(1, level_count) float32 band levels for "now" at this speed, as
+        :func:`hil.model.features.level_features` gives them offline."""
+        from hil.model.features import level_windows
+
+        if not self.ready:
+            raise RuntimeError(f"need {self.config.history_samples} samples, have "
+                               f"{self.samples}")
+        now = self.samples - 1
+        eps = floor_feature_units()
+        parts = []
+        for first, last in level_windows(np.array([now]), np.array([speed_mps]), self.config):
+            rows = np.arange(int(first[0]), int(last[0]) + 1) % self._level_span
+            parts.append(np.log(np.maximum(self._bands[rows].mean(axis=0), 0.0) + eps))
+        return np.concatenate(parts)[None].astype(np.float32)
+
+    def maps(self, speed_mps: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The model inputs for "now": (maps (1, C, S, T), energy (1, C)) float32, as
         :func:`hil.model.features.feature_maps` gives them: log(1 + P) z-scored per channel
-        over the map, and its per-channel mean."""
+        over the map, and its per-channel mean. On the level path ``energy`` is
+        :meth:`levels` at ``speed_mps`` instead (the wheelbase term needs the speed)."""
         slots = self._window_slots()
         log_power = self._log_power[:, :, slots]  # (C, S, T)
         count = log_power.shape[1] * log_power.shape[2]
@@ -196,6 +230,10 @@ class IncrementalFeatures:
         mean32 = mean.astype(np.float32)
         z = log_power - mean32[:, None, None]
         z *= scale.astype(np.float32)[:, None, None]
+        if self.config.level_inputs:
+            if speed_mps is None and self.config.wheelbase_m > 0:
+                raise ValueError("the wheelbase term needs the speed: maps(speed_mps)")
+            return z[None], self.levels(0.0 if speed_mps is None else speed_mps)
         return z[None], mean32[None]
 
 
