@@ -46,6 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="plan seed (default: %(default)s)")
     p.add_argument("--steady-keep", type=positive_float, default=0.10, metavar="SHARE",
                    help="share of steady-state samples kept (default: %(default)s)")
+    p.add_argument("--quiet-runs", type=int, default=0, metavar="N",
+                   help="extra runs on smooth and class A roads without obstacles, after "
+                   "the others (default: %(default)s, as in the seed)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
     p.add_argument("--json", action="store_true", help="print the manifest summary as JSON")
     add_fanout_arguments(p, results_default="OUT.cases beside OUT; its files are removed "
@@ -68,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         raise HilError("give --out DIR to build, or --info DIR to describe a dataset")
     try:
         plan = DatasetPlan(runs=args.runs, run_duration_s=args.duration_s, seed=args.seed,
-                           steady_keep=args.steady_keep)
+                           steady_keep=args.steady_keep, quiet_runs=args.quiet_runs)
     except ValueError as exc:
         raise HilError(str(exc)) from None
     from tqdm import tqdm
