@@ -72,7 +72,16 @@ class PIGCNN(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(config.regressor_hidden, N_OUTPUTS),
         )
+        # The skip starts as persistence in log space: each output's headroom is that of
+        # its own channel's level in the second window group (the past 0.5 s by default),
+        # so training starts from a fair baseline and learns what to change.
         self.level_skip = nn.Linear(n, N_OUTPUTS)
+        with torch.no_grad():
+            self.level_skip.weight.zero_()
+            self.level_skip.bias.zero_()
+            group = 1 if n >= 24 else 0
+            for c in range(N_OUTPUTS):
+                self.level_skip.weight[c, 12 * group + c] = config.level_scale
         self.gate = nn.Sequential(
             nn.Linear(n + 1, config.gate_hidden),
             nn.ReLU(inplace=True),
