@@ -152,3 +152,27 @@ def test_the_daemons_incremental_levels_equal_the_offline_ones():
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
             checked += 1
     assert checked > 200
+
+
+def test_fixed_level_noise_keeps_a_smoothed_road_at_the_sensor_floor(small_dataset_path):
+    """Scaled by g = 0.01 the road's levels would fall 40 dB below the noise; with the
+    noise put back they stay near the sensor floor, as a smooth road's would."""
+    from hil.dataset.store import Dataset
+    from hil.model.data import FeatureStore
+
+    config = FeatureConfig(level_inputs=True)
+    dataset = Dataset.open(small_dataset_path)
+    store = FeatureStore(dataset, config, cache_dtype="float32", noise_seed=0)
+    rows = dataset.train_index[dataset.train_index - dataset.run_offsets[
+        dataset.run_of(dataset.train_index)] >= config.history_samples][:64]
+    gain = np.full(len(rows), 0.01)
+    plain = store.batch(rows, gain=gain)
+    noisy = store.batch(rows, gain=gain, noise_rng=np.random.default_rng(0))
+    floor = np.log(floor_feature_units())
+    # Heave and pitch, 0.5 s level: the noise window reads within a factor 3 of the floor.
+    lv = noisy.energy[:, 12:20] - floor[:8]
+    assert np.all(np.abs(np.median(lv, axis=0)) < np.log(3.0))
+    assert np.all(plain.energy[:, 12:20] < noisy.energy[:, 12:20])
+    assert store.log_power.dtype == np.float32
+    # The targets are the road's, scaled: noise is not energy to predict.
+    np.testing.assert_allclose(plain.target_log, noisy.target_log)
