@@ -176,3 +176,51 @@ def test_fixed_level_noise_keeps_a_smoothed_road_at_the_sensor_floor(small_datas
     assert store.log_power.dtype == np.float32
     # The targets are the road's, scaled: noise is not energy to predict.
     np.testing.assert_allclose(plain.target_log, noisy.target_log)
+
+
+def test_a_level_model_trains_and_its_card_round_trips_through_export(small_dataset_path,
+                                                                      tmp_path):
+    """Trained, exported and served: the card's features and network come back as they
+    were, ONNX Runtime and PyTorch agree on the level inputs, and the config file form
+    (lists for tuples) loads."""
+    pytest.importorskip("onnxruntime")
+    import json
+
+    from hil.model.export import export_onnx
+    from hil.model.runner import ModelRunner
+    from hil.model.train import OptimConfig, TrainConfig, load_train_config, train
+
+    config = TrainConfig(dataset=str(small_dataset_path), out=str(tmp_path / "run"), seed=3,
+                         train_samples_per_epoch=128, val_samples=128, augment_share=0.5,
+                         augment_noise=True, cache_dtype="float32", features=LEVELS,
+                         network=NetworkConfig(level_features=LEVELS.level_count),
+                         optim=OptimConfig(epochs=1, batch_size=32))
+    result = train(config)
+    assert np.isfinite(result["best_val_loss"])
+    out = tmp_path / "run"
+    card = json.loads((out / "model.json").read_text())
+    assert FeatureConfig.from_dict(card["features"]) == LEVELS
+    assert NetworkConfig.from_dict(card["network"]).level_features == 36
+    torch_runner = ModelRunner(out / "model.json", backend="torch")
+    onnx = export_onnx(torch_runner._model, out / "model.onnx", 60, 32)
+    import hashlib
+
+    card["onnx"] = {"file": onnx.name, "sha256": hashlib.sha256(onnx.read_bytes()).hexdigest()}
+    (out / "model.json").write_text(json.dumps(card))
+    ort_runner = ModelRunner(out / "model.json")
+    x, speed, levels = _inputs(2)
+    a, ga = ort_runner.predict_with_gate(x.numpy(), speed.numpy(), levels.numpy())
+    b, gb = torch_runner.predict_with_gate(x.numpy(), speed.numpy(), levels.numpy())
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(ga, gb, rtol=1e-5, atol=1e-6)
+    toml = tmp_path / "level.toml"
+    toml.write_text("[features]\nlevel_inputs = true\nlevel_windows_s = [0.14, 0.5]\n"
+                    "wheelbase_m = 5.0\n[network]\nlevel_features = 36\n")
+    assert load_train_config(toml).features == LEVELS
+
+
+def test_a_network_whose_level_count_differs_from_the_features_is_refused():
+    from hil.model.train import TrainConfig
+
+    with pytest.raises(ValueError, match="level_features"):
+        TrainConfig(features=LEVELS, network=NetworkConfig(level_features=24))
