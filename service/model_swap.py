@@ -100,7 +100,7 @@ def validate_candidate(card_path: Path, active: ModelRunner, *, threads: int = 1
     rng = np.random.default_rng(0)
     x = rng.standard_normal(want).astype(np.float32)
     speed = np.array([15.0], dtype=np.float32)
-    energy = np.abs(rng.standard_normal((1, 3))).astype(np.float32)
+    energy = np.abs(rng.standard_normal((1, runner.energy_width))).astype(np.float32)
     times = []
     try:
         for _ in range(SMOKE_RUNS):

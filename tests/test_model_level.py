@@ -213,6 +213,16 @@ def test_a_level_model_trains_and_its_card_round_trips_through_export(small_data
     b, gb = torch_runner.predict_with_gate(x.numpy(), speed.numpy(), levels.numpy())
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(ga, gb, rtol=1e-5, atol=1e-6)
+    # What feeds a card a smoke input sizes its levels from the card: the API's swap check
+    # (against a running level model) and hil bench inference.
+    from hil.harness.bench import bench_inference
+    from service.model_swap import validate_candidate
+
+    assert ort_runner.energy_width == 36
+    _, smoke_p99_s = validate_candidate(out / "model.json", ort_runner)
+    assert 0 < smoke_p99_s < 1.0
+    timed = bench_inference(calls=5, card=str(out / "model.json"))
+    assert 0 < timed["hot_p50_s"] < 1.0 and timed["card"].endswith("model.json")
     toml = tmp_path / "level.toml"
     toml.write_text("[features]\nlevel_inputs = true\nlevel_windows_s = [0.14, 0.5]\n"
                     "wheelbase_m = 5.0\n[network]\nlevel_features = 36\n")

@@ -77,6 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ingest-fps", type=positive_float, default=4000.0,
                    help="total frames/s on the bus for 'ingest' (default: 4000)")
     p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
+    p.add_argument("--model", metavar="CARD", default=None,
+                   help="'inference': the model card to time (default: the bundled model)")
     p.add_argument("--swap-every", type=positive_seconds, default=1.0,
                    help="'swap': one model swap this often (default: 1s)")
     p.add_argument("--flood", action="store_true",
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         print(bench.format_cwt(result))
     elif args.case == "inference":
         bench.pin_to_cpu(args.cpu)
-        result = bench.bench_inference(backend=args.backend)
+        result = bench.bench_inference(backend=args.backend, card=args.model)
         print(bench.format_inference(result))
     elif args.case == "jitter":
         result = bench.bench_jitter(args.duration, cpu=args.cpu)

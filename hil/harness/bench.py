@@ -140,16 +140,19 @@ def format_jitter(r: dict[str, Any]) -> str:
             f"over 5 ms, {r['over_8ms']} over 8 ms")
 
 
-def bench_inference(calls: int = 300, backend: str = "onnxruntime") -> dict[str, Any]:
-    """The bundled model on one map: called back to back (hot), and once per 10 ms cycle
-    with the core idle in between (as the daemon calls it)."""
+def bench_inference(calls: int = 300, backend: str = "onnxruntime",
+                    card: str | None = None) -> dict[str, Any]:
+    """A model on one map (``card``; default the bundled one): called back to back (hot),
+    and once per 10 ms cycle with the core idle in between (as the daemon calls it)."""
     from hil.model.bundled import default_model_card
     from hil.model.runner import ModelRunner
 
-    runner = ModelRunner(default_model_card(), backend=backend)
+    runner = ModelRunner(card or default_model_card(), backend=backend)
+    f = runner.features
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(1, 3, 60, 32)).astype(np.float32)
-    speed, energy = np.array([15.0], np.float32), np.ones((1, 3), np.float32)
+    x = rng.normal(size=(1, 3, f.n_scales, f.n_columns)).astype(np.float32)
+    speed = np.array([15.0], np.float32)
+    energy = np.ones((1, runner.energy_width), np.float32)
 
     def timed(idle_s: float) -> list[float]:
         out = []
@@ -164,6 +167,7 @@ def bench_inference(calls: int = 300, backend: str = "onnxruntime") -> dict[str,
     timed(0.0)  # warm up
     hot, idle = np.array(timed(0.0)), np.array(timed(0.0095))
     return {"bench": "inference", "backend": backend, "calls": calls,
+            "card": str(runner.card_path),
             "hot_p50_s": float(np.median(hot)), "hot_p99_s": float(np.percentile(hot, 99)),
             "idle_p50_s": float(np.median(idle)),
             "idle_p99_s": float(np.percentile(idle, 99))}

@@ -49,6 +49,9 @@ class ModelRunner:
         self.features = FeatureConfig.from_dict(self.card["features"])
         self.network = NetworkConfig.from_dict(self.card["network"])
         self.input_kind = self.network.input_kind
+        #: Width of the ``energy`` input: the band levels of the level path, else the
+        #: seed gate's one mean log power per channel.
+        self.energy_width = self.network.level_features or self.network.in_channels
 
     def _onnx_session(self) -> Any:
         import onnxruntime as ort
