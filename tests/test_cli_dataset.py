@@ -45,6 +45,7 @@ def _contents(folder) -> tuple[dict[str, bytes], dict]:
     return arrays, manifest
 
 
+@pytest.mark.slow  # starts a local Ray: the fast loop leaves it to the suite
 def test_in_this_process_and_on_a_local_ray_the_same_dataset_byte_for_byte(tmp_path, capsys):
     built = {}
     for jobs in ("1", "2"):

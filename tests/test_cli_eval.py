@@ -90,6 +90,7 @@ def test_a_card_that_is_not_json_names_the_file(capsys, tmp_path) -> None:
     assert rc != 0 and str(card) in err and "not a model card" in err
 
 
+@pytest.mark.slow  # starts a local Ray: the fast loop leaves it to the suite
 def test_conditions_and_a_pvs_folder_the_same_here_and_on_a_local_ray_and_kept(
         capsys, tmp_path) -> None:
     """Each condition (the phase-lead run too) and the PVS folder is a task: in this

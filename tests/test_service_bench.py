@@ -46,6 +46,7 @@ def test_ecu_bench_times_every_cycle_of_the_loop():
     assert "p50" in format_ecu(r) and f"{r['cycles']} cycles" in format_ecu(r)
 
 
+@pytest.mark.slow  # starts a local Ray: the fast loop leaves it to the suite
 def test_the_fault_table_is_the_same_here_and_on_a_local_ray_and_a_rerun_runs_no_case(
         capsys, tmp_path):
     """``hil bench faults``: each case a task; two cases in this process and on a local Ray

@@ -136,6 +136,7 @@ def test_blocks_give_the_whole_drives_scores(torch_bundled):
     assert_scores_close(whole, want, BLOCK_TOLERANCE)
 
 
+@pytest.mark.slow  # tens of seconds: the fast loop leaves it to the suite
 def test_blocks_give_the_whole_drives_ridge_and_paper_baselines(torch_bundled):
     """A simulated drive (it has a wheelbase, so the ridges score), slow enough that the
     wheelbase term reaches 0.8 s before a block, with the paper's buffered baselines and
@@ -243,6 +244,7 @@ def traced_peak_bytes(frames: list[can.Message], models) -> tuple[int, int]:
     return peak, info.scored_rows
 
 
+@pytest.mark.slow  # tens of seconds: the fast loop leaves it to the suite
 def test_the_memory_of_a_long_recording_does_not_grow_with_its_length(ort_bundled):
     """A 4× longer recording: the peak grows by the rebuilt drive's per-sample columns
     (about 20 float64 values a sample) and the per-row results, not by the frames (3 a
