@@ -254,29 +254,37 @@ class _Baselines:
     suffix: str
 
 
+#: One entry of a drive's predictor plan: the two baselines on a power map, or a named ridge.
+_Planned: TypeAlias = "_Baselines | tuple[str, RidgeBaseline]"
+
+
 def _predictor_plan(record: DriveRecord, models: Mapping[str, tuple[Network, FeatureConfig]],
                     ridge: RidgeBaseline | None, paper: PaperProtocol | None
-                    ) -> tuple[list[_Baselines], list[tuple[str, RidgeBaseline]]]:
-    """The baselines and ridges a drive is scored with. The baselines look at the same
-    causal power map the model does (the first model's feature config, less any buffer),
-    so none of them sees the future; the paper's add the buffer. A ridge needs the drive's
-    wheelbase."""
+                    ) -> list[_Planned]:
+    """The baselines and ridges a drive is scored with, in the order they are reported:
+    the causal ones, then the paper's. The baselines look at the same causal power map the
+    model does (the first model's feature config, less any buffer), so none of them sees
+    the future; the paper's add the buffer. A ridge needs the drive's wheelbase."""
     first = next(iter(models.values()))[1] if models else FeatureConfig()
     features = first.causal_twin()
     marked = f" [{NON_CAUSAL}]"
-    baselines = [_Baselines(features, "")]
-    ridges: list[tuple[str, RidgeBaseline]] = []
-    if paper is not None:
-        baselines.append(_Baselines(features.with_buffer(paper.right_buffer_s), marked))
-    if "vehicle" in record.meta:
-        from hil.model.ridge import RIDGE
+    has_wheelbase = "vehicle" in record.meta
+    from hil.model.ridge import RIDGE
 
-        if ridge is not None:
-            ridges.append((RIDGE, ridge))
-        paper_ridge = ridge_from_file(paper.ridge_path) if paper is not None else None
-        if paper_ridge is not None:
-            ridges.append((RIDGE + marked, paper_ridge))
-    return baselines, ridges
+    plan: list[_Planned] = [_Baselines(features, "")]
+    if has_wheelbase and ridge is not None:
+        plan.append((RIDGE, ridge))
+    if paper is not None:
+        plan.append(_Baselines(features.with_buffer(paper.right_buffer_s), marked))
+        paper_ridge = ridge_from_file(paper.ridge_path)
+        if has_wheelbase and paper_ridge is not None:
+            plan.append((RIDGE + marked, paper_ridge))
+    return plan
+
+
+def _plan_names(item: _Planned, windows: Mapping[str, int]) -> list[str]:
+    return ([w + item.suffix for w in windows] if isinstance(item, _Baselines)
+            else [item[0]])
 
 
 def _baseline_windows(fs: float) -> dict[str, int]:
@@ -311,7 +319,9 @@ def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[Network, Featu
     truth -= truth.mean(axis=1, keepdims=True)  # as modes_band_power, over the whole record
     reach = cwt.reach_samples()
 
-    baselines, ridges = _predictor_plan(record, models, ridge, paper)
+    plan = _predictor_plan(record, models, ridge, paper)
+    baselines = [item for item in plan if isinstance(item, _Baselines)]
+    ridges = [item for item in plan if not isinstance(item, _Baselines)]
     configs = list(dict.fromkeys([f for _, f in models.values()]
                                  + [b.features for b in baselines]
                                  + [r.features for _, r in ridges]))
@@ -333,10 +343,7 @@ def evaluate_rows(record: DriveRecord, models: Mapping[str, tuple[Network, Featu
         ridge_past = round(max(RECENT_WINDOWS_S) * fs) + max(
             r.features.history_samples for _, r in ridges) + 1
 
-    names = [*models, *[w + b.suffix for b in baselines[:1] for w in windows],
-             *[name for name, _ in ridges if NON_CAUSAL not in name],
-             *[w + b.suffix for b in baselines[1:] for w in windows],
-             *[name for name, _ in ridges if NON_CAUSAL in name]]
+    names = [*models, *(name for item in plan for name in _plan_names(item, windows))]
     out = {name: np.zeros((len(rows), 12), np.float32) for name in names}
     target = np.zeros((len(rows), 12))
     realised = np.zeros((len(rows), 12))
@@ -433,12 +440,8 @@ def evaluate_rows_reference(record: DriveRecord,
     inputs: dict[FeatureConfig, DriveInputs] = {}  # one power map per feature config
     for name, (model, features) in models.items():
         result.predictions[name] = predict(model, _inputs(record, inputs, features), rows)
-    baselines, ridges = _predictor_plan(record, models, ridge, paper)
-    order = [("b", baselines[0]), *[("r", x) for x in ridges if NON_CAUSAL not in x[0]],
-             *[("b", x) for x in baselines[1:]], *[("r", x) for x in ridges
-                                                   if NON_CAUSAL in x[0]]]
-    for kind, item in order:
-        if kind == "b":
+    for item in _predictor_plan(record, models, ridge, paper):
+        if isinstance(item, _Baselines):
             base = _inputs(record, inputs, item.features)
             for name, window in _baseline_windows(fs).items():
                 energy = causal_band_energy(base.power, window, item.features)
