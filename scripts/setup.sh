@@ -77,16 +77,56 @@ if [[ ! -x "$VENV/bin/python" ]]; then
 fi
 
 # --- the package ------------------------------------------------------------------------
+# pip's configured sources and constraints (its config files and PIP_* variables, as `pip
+# config list` merges them) as uv options, one a line: uv reads neither.
+uv_source_args() {
+  "$VENV/bin/python" -m pip config list 2>/dev/null | "$VENV/bin/python" -c '
+import os, re, sys
+keys = ("index-url", "extra-index-url", "find-links", "constraint")
+seen = {}
+for line in sys.stdin:
+    m = re.fullmatch(r"(?:global|install|:env:)\.([\w-]+)=(.*)", line.strip())
+    if m and m[1] in keys:
+        seen[m[1]] = m[2].strip("\x27\x22")
+for key in keys:
+    for item in seen.get(key, "").split():
+        local = "://" not in item
+        if local and not os.path.exists(item):
+            continue
+        print(f"--{key}")
+        print(item)
+'
+}
+install_with_uv() {
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check uv >>"$LOG" 2>&1 || return 1
+  [[ -x "$VENV/bin/uv" ]] || return 1
+  local args=()
+  mapfile -t args < <(uv_source_args)
+  "$VENV/bin/uv" pip install --python "$VENV/bin/python" --compile-bytecode -q \
+    --index-strategy unsafe-best-match "${args[@]}" \
+    -e "$ROOT[$EXTRAS]" >>"$LOG" 2>&1 && return 0
+  say "uv could not install (see below); pip installs instead"
+  tail -n 5 "$LOG" >&2
+  return 1
+}
+
 EXTRAS="train,mf4,ray,dev"
 [[ $WITH_VM -eq 1 ]] && EXTRAS="train,mf4,ray,dev,vm"
 STAMP="$VENV/.hil-installed-$EXTRAS"
 if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
-  say "pip install -e .[$EXTRAS] (torch==2.13.0 is pinned; the first run takes minutes)"
+  say "install -e .[$EXTRAS] (uv, or pip; torch==2.13.0 is pinned; the first run takes minutes)"
   # pip byte-compiles what it installs: keep it (PYTHONDONTWRITEBYTECODE=1 on these machines
   # stops Python from writing its own .pyc files, and without pip's every process compiles
   # every module it imports, again; measured: the host tests 1.5-2x slower).
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
-    >>"$LOG" 2>&1 || fail "pip install failed"
+  # uv where it installs: the same resolution as pip's (checked: the same versions), its
+  # downloads, unpacking and byte-compiling in parallel (the set-up's longest step, ~95 ->
+  # ~50 s). It reads no pip configuration, so it is given this machine's (local wheel
+  # folders, extra indexes, constraints), and like pip it takes the best match over all the
+  # indexes. pip, as before, where uv is not to be had or fails.
+  if install_with_uv; then :; else
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
+      >>"$LOG" 2>&1 || fail "pip install failed"
+  fi
   touch "$STAMP"
 fi
 # The project's own modules too (an editable install leaves them to Python, which here

@@ -89,13 +89,22 @@ def main() -> int:
     # The vcan suite's own switches (HIL_VCAN_LOOP, HIL_VCAN_TIME_SCALE) reach the guest.
     forwarded = " ".join(f"{k}={shlex.quote(v)}" for k, v in sorted(os.environ.items())
                          if k.startswith("HIL_VCAN_"))
+    # The guest's home is read-only, so matplotlib would build its font cache afresh in a
+    # temporary folder each start (half a minute of emulation in hil demo's report): it
+    # reads the one built here, beside the results.
+    mpl_dir = out / "matplotlib"
+    mpl_dir.mkdir()
+    subprocess.run([sys.executable, "-c", "import matplotlib.font_manager"],
+                   env=dict(os.environ, MPLCONFIGDIR=str(mpl_dir)), check=False,
+                   capture_output=True)
     guest = " && ".join([
         f"touch {shlex.quote(str(started_flag))}",
         "modprobe vcan",
         "ip link add dev vcan0 type vcan",
         "ip link set up vcan0",
         f"cd {shlex.quote(str(ROOT))}",
-        f"export HIL_REQUIRE_VCAN=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 {forwarded}"
+        "export HIL_REQUIRE_VCAN=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 "
+        f"MPLCONFIGDIR={shlex.quote(str(mpl_dir))} {forwarded}"
         .rstrip(),
         " ".join(shlex.quote(a) for a in pytest_cmd),
     ])
