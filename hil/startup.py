@@ -1,13 +1,13 @@
 """What a ``hil`` process leaves out of its start-up.
 
 python-can imports its MF4 trace support when it is imported, and that imports asammdf,
-which imports sympy and pandas: 0.8 s of the 1.2 s a node such as ``hil run`` took to start
-on this machine, and many seconds in the emulated vcan VM, though a node never reads or
-writes an MF4 file. The subcommands that cannot touch one, or name every trace file they
-touch on the command line with none of them an MF4, mark asammdf absent before python-can
-loads, and python-can then leaves its MF4 support out (as where asammdf is not
-installed). Every other subcommand, and any command line naming an ``.mf4`` file, loads it
-as before.
+which imports sympy and pandas: 0.7-0.8 s of every ``hil`` process's start on this machine
+(of the 1.2 s ``hil run`` took, of the 3.4 s of a one-epoch ``hil train`` of 256 samples),
+and many seconds in the emulated vcan VM, though most never read or write an MF4 file.
+The subcommands that cannot touch one, or name every trace file they touch on the command
+line with none of them an MF4, mark asammdf absent before python-can loads, and python-can
+then leaves its MF4 support out (as where asammdf is not installed). Every other
+subcommand, and any command line naming an ``.mf4`` file, loads it as before.
 """
 
 from __future__ import annotations
@@ -16,8 +16,11 @@ import sys
 from collections.abc import Sequence
 
 #: Subcommands that never read or write a trace file, or name every trace file they touch
-#: on the command line (replay's TRACE, record's --out): an .mf4 there brings MF4 back.
-NO_TRACE_FILES = frozenset({"run", "ecu", "loop", "sim", "dbc", "demo", "replay", "record"})
+#: on the command line (replay's TRACE, record's --out, eval's --trace, bench trace's
+#: --trace-file): an .mf4 there brings MF4 back. Not ``convert``, the trace tool, whose
+#: help says which formats this install can write.
+NO_TRACE_FILES = frozenset({"run", "ecu", "loop", "tune", "sim", "dbc", "demo", "replay",
+                            "record", "bench", "dataset", "pvs", "train", "export", "eval"})
 
 
 def leave_out_mf4(argv: Sequence[str]) -> bool:

@@ -65,29 +65,11 @@ THREADS=()
 # A worker per core, and one compute thread per worker: torch's and OpenMP's default of a
 # thread per core (spinning while they wait) starved the other worker's real-time tests.
 [[ "$WORKERS" -gt 1 ]] && XDIST=(-n "$WORKERS" --dist loadfile) && THREADS=(OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
-host_pytest() {  # MARKS JUNIT [nice]: one host pytest run; exit 5 (nothing selected) is fine
-  local marks="$1" junit="$2" prio="${3:-0}" rc=0
-  nice -n "$prio" env "${THREADS[@]}" HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "$marks" \
-    "${XDIST[@]}" --junitxml="$junit" -o junit_logging=system-out -q "${PYTEST_EXTRA[@]}" || rc=$?
-  [[ $rc -eq 5 ]] && rc=0
-  return "$rc"
-}
-PYTEST_EXTRA=("$@")
-rm -f "$OUT/host-junit.xml" "$OUT/host-beside-junit.xml"
-# With the vcan suite in a VM, the host tests that neither run against the wall clock nor
-# start Ray run beside the VM's emulation, at the lowest priority: the emulation leaves
-# much of a core idle (its guest mostly waits on one process at a time), and these tests
-# only take longer when it does not. The real-time and Ray tests run first, alone.
-BESIDE_MARKS="not vcan and not docker and not realtime and not ray"
-if [[ "$MODE" == vm ]]; then
-  HOST_MARKS="not vcan and not docker and (realtime or ray)"
-else
-  HOST_MARKS="not vcan and not docker"
-fi
-host_pytest "$HOST_MARKS" "$OUT/host-junit.xml" || STATUS=1
+env "${THREADS[@]}" HIL_REQUIRE_BROWSER=1 "$VENV/bin/python" -m pytest -m "not vcan and not docker" "${XDIST[@]}" \
+  --junitxml="$OUT/host-junit.xml" -o junit_logging=system-out -q "$@" || STATUS=1
 T_HOST=$(since "$t")
 
-T_BOOT=0; T_VCAN=0; T_BESIDE=0; T_BESIDE_WAIT=0; VCAN_WHERE="$MODE"
+T_BOOT=0; T_VCAN=0; VCAN_WHERE="$MODE"
 if [[ "$MODE" == host ]]; then
   echo "== vcan tests on this host's SocketCAN"
   t=$(now)
@@ -102,7 +84,10 @@ if [[ "$MODE" == host ]]; then
   T_VCAN=$(since "$t")
 elif [[ "$MODE" == vm ]]; then
   # After the host tests, not beside them: at any priority the emulation either starves
-  # (nice 19: its tests time out) or loads the host's real-time tests.
+  # (nice 19: its tests time out) or loads the host's real-time tests. Nor the host tests
+  # that are not real-time beside it at nice 19, though the emulation uses some 1.2 of the 2
+  # cores: measured once, its tests took 694 s against 421 s alone, and the nice-19 ones
+  # had not finished when it had (2026-12-25).
   # Beside it, at idle priority: the container stage's host-side preparation (the wheelhouse
   # and the base's root file system: mostly downloads and unpacking, no daemon, no
   # container), which the emulation's real-time-tolerant tests can bear.
@@ -112,10 +97,7 @@ elif [[ "$MODE" == vm ]]; then
     nice -n 19 "$ROOT/scripts/docker_stage.sh" --out "$OUT" --prepare >"$OUT/docker-prepare.log" 2>&1 &
     PREP_PID=$!
   fi
-  echo "== vcan tests inside a VM (this kernel has no SocketCAN); beside it, at nice 19, the host tests that are not real-time"
-  t_beside=$(now)
-  host_pytest "$BESIDE_MARKS" "$OUT/host-beside-junit.xml" 19 >"$OUT/host-beside.log" 2>&1 &
-  BESIDE_PID=$!
+  echo "== vcan tests inside a VM (this kernel has no SocketCAN)"
   "$VENV/bin/python" "$ROOT/scripts/vcan_vm.py" --out "$OUT/vm" || STATUS=1
   [[ -f "$OUT/vm/vcan-junit.xml" ]] && cp "$OUT/vm/vcan-junit.xml" "$OUT/vcan-junit.xml"
   if [[ -f "$OUT/vm/vcan-timing.json" ]]; then
@@ -127,12 +109,6 @@ elif [[ "$MODE" == vm ]]; then
     wait "$PREP_PID" || { echo "test.sh: the container stage's preparation failed (the stage makes its base itself):" >&2; tail -n 5 "$OUT/docker-prepare.log" >&2; }
     echo "== container stage prepared beside the VM ($(since "$t") s waited for it after the VM)"
   fi
-  # Before the container stage, whose containers run real-time nodes.
-  t=$(now)
-  wait "$BESIDE_PID" || STATUS=1
-  T_BESIDE=$(since "$t_beside"); T_BESIDE_WAIT=$(since "$t")
-  echo "== host tests beside the VM: $(tail -n 1 "$OUT/host-beside.log") ($T_BESIDE s, $T_BESIDE_WAIT s of it after the VM)"
-  grep -E "^(FAILED|ERROR) " "$OUT/host-beside.log" || true
 fi
 # After the host tests, not beside them (its containers run real-time nodes, and so do the
 # host tests); after the VM stage too, whose emulation takes both cores.
@@ -147,14 +123,13 @@ if [[ "$DOCKER" == on ]]; then
 fi
 T_TESTS=$(since "$T_START")
 
-"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" "$T_TESTS" "$DOCKER" "$T_DOCKER" "$T_BESIDE" "$T_BESIDE_WAIT" <<'PY'
+"$VENV/bin/python" - "$OUT" "$MODE" "$VCAN_WHERE" "$T_SETUP" "$T_HOST" "$T_BOOT" "$T_VCAN" "$STATUS" "$T_TESTS" "$DOCKER" "$T_DOCKER" <<'PY'
 import json
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-(out, mode, where, t_setup, t_host, t_boot, t_vcan, status, t_tests, docker, t_docker, t_beside,
- t_beside_wait) = sys.argv[1:]
+out, mode, where, t_setup, t_host, t_boot, t_vcan, status, t_tests, docker, t_docker = sys.argv[1:]
 
 def counts(path):
     if not path.exists():
@@ -178,10 +153,6 @@ def failed_cases(path):
     return lines
 
 host = counts(Path(out) / "host-junit.xml") or dict(tests=0, passed=0, failures=0, errors=1, skipped=0)
-if mode == "vm":  # the host tests that ran beside the VM
-    more = counts(Path(out) / "host-beside-junit.xml") or dict(tests=0, passed=0, failures=0,
-                                                              errors=1, skipped=0)
-    host = {k: host[k] + more[k] for k in host}
 vcan = counts(Path(out) / "vcan-junit.xml") if mode != "off" else None
 dock = counts(Path(out) / "docker-junit.xml") if docker == "on" else None
 timing_path = Path(out) / "docker-timing.json"
@@ -194,10 +165,8 @@ split = (f" (daemon {timing.get('daemon_start_s', 0)} s, base + wheelhouse "
          f"{timing.get('base_and_wheels_s', 0)} s, build {timing.get('build_s', 0)} s, "
          f"tests {timing.get('tests_s', 0)} s{beside})") if timing else ""
 print()
-side = (f" (and {t_beside} s beside the VM, {t_beside_wait} s of it after the VM)"
-        if mode == "vm" else "")
-print(f"time: set-up {t_setup} s, host tests {t_host} s{side}, VM boot {t_boot} s, vcan tests "
-      f"{t_vcan} s, containers {t_docker} s{split} ({t_tests} s from the first test to the last)")
+print(f"time: set-up {t_setup} s, host tests {t_host} s, VM boot {t_boot} s, vcan tests {t_vcan} s, "
+      f"containers {t_docker} s{split} ({t_tests} s from the first test to the last)")
 print(f"host tests: {host['passed']} passed, {host['failures'] + host['errors']} failed, {host['skipped']} skipped")
 if mode == "off":
     print("vcan tests: not run (HIL_VCAN=off)")
@@ -214,7 +183,7 @@ else:
     size = f", image {timing['image_mb']} MB" if timing.get("image_mb") else ""
     print(f"container tests: {dock['tests']} ran, {dock['passed']} passed, "
           f"{dock['failures'] + dock['errors']} failed, {dock['skipped']} skipped{size}")
-for name in ("host-junit.xml", "host-beside-junit.xml", "vcan-junit.xml", "docker-junit.xml"):
+for name in ("host-junit.xml", "vcan-junit.xml", "docker-junit.xml"):
     for line in failed_cases(Path(out) / name):
         print(line)
 all_ = [c for c in (host, vcan, dock) if c]

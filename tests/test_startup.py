@@ -25,7 +25,11 @@ ROOT = Path(__file__).resolve().parents[1]
     (["record", "--out", "bench.blf"], True),
     (["record", "--out=bench.MF4"], False),
     (["convert", "pvs", "PVS 9", "--out", "x.blf"], False),
-    (["eval", "--trace", "bench.blf"], False),
+    (["eval", "--trace", "bench.blf"], True),  # its one trace, named: not MF4
+    (["eval", "--trace", "bench.mf4", "--json", "e.json"], False),
+    (["train", "configs/pigcnn-cpu.toml", "--epochs", "1"], True),
+    (["bench", "trace", "--trace-file", "long.mf4"], False),
+    (["convert", "trace", "a.blf", "--out", "b.log"], False),  # the trace tool keeps it all
     (["run", "--iface", "vcan0", "--json", "odd.MF4"], False),  # an .mf4 named anywhere
     ([], False),
 ])

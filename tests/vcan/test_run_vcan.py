@@ -89,9 +89,12 @@ class _Daemon:
         self.out_path = tmp / f"{command}.stdout"
         self._err = self.err_path.open("w")
         self._out = self.out_path.open("w")
+        # The daemon without its HTTP API: nothing here asks it, and FastAPI's import is
+        # some 20 s of the emulated VM's start (the host tests cover the API).
+        no_api = ["--no-api"] if command == "run" else []
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "hil", command, "--iface", channel, "--duration", "900s",
-             "--json", str(self.json_path), "--status-every", "2s"],
+             "--json", str(self.json_path), "--status-every", "2s", *no_api],
             stdout=self._out, stderr=self._err, env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
     def stderr(self) -> str:
