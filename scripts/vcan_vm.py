@@ -97,6 +97,9 @@ def main() -> int:
     subprocess.run([sys.executable, "-c", "import matplotlib.font_manager"],
                    env=dict(os.environ, MPLCONFIGDIR=str(mpl_dir)), check=False,
                    capture_output=True)
+    # No third-party pytest plugins (schemathesis, hypothesis, anyio, xdist: the vcan suite
+    # uses none): loading them is 2.5 of pytest's 3.5 s start on the host, the better part
+    # of a minute under the emulation.
     guest = " && ".join([
         f"touch {shlex.quote(str(started_flag))}",
         "modprobe vcan",
@@ -104,6 +107,7 @@ def main() -> int:
         "ip link set up vcan0",
         f"cd {shlex.quote(str(ROOT))}",
         "export HIL_REQUIRE_VCAN=1 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 "
+        "PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 "
         f"MPLCONFIGDIR={shlex.quote(str(mpl_dir))} {forwarded}"
         .rstrip(),
         " ".join(shlex.quote(a) for a in pytest_cmd),
