@@ -53,6 +53,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -198,13 +199,18 @@ def skyhook_currents(body_velocity_mps: np.ndarray, relative_velocity_mps: np.nd
     """(4,) corner body velocities and (4,) suspension velocities (extension positive) ->
     (4,) currents; ``sky_ns_per_m`` overrides the configured coefficient."""
     c_sky = cfg.skyhook_ns_per_m if sky_ns_per_m is None else sky_ns_per_m
-    v_body = np.asarray(body_velocity_mps, dtype=float)
-    v_rel = np.asarray(relative_velocity_mps, dtype=float)
     share = cfg.groundhook_share
-    if share:  # the wheel's velocity is the body's less the suspension's
-        v_body = (1.0 - share) * v_body - share * (v_body - v_rel)
-    i = damper.current_for_force_a(v_rel, -c_sky * v_body)
-    return np.clip(i, cfg.current_min_a, cfg.current_max_a)
+    lo, hi = cfg.current_min_a, cfg.current_max_a
+    out = []
+    # Per corner in plain floats (numpy's per-call overhead on four values was most of the
+    # cost); the same operations as the array form, so the same currents to the bit.
+    for vb, vr in zip(np.asarray(body_velocity_mps, dtype=float).tolist(),
+                      np.asarray(relative_velocity_mps, dtype=float).tolist(), strict=True):
+        if share:  # the wheel's velocity is the body's less the suspension's
+            vb = (1.0 - share) * vb - share * (vb - vr)
+        i = damper.current_for_force_a_scalar(vr, -c_sky * vb)
+        out.append(lo if i < lo else hi if i > hi else i)
+    return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -224,16 +230,24 @@ def stop_guard_currents(travel_m: np.ndarray, relative_velocity_mps: np.ndarray,
     ``stop_guard_m``) left is firmed in proportion, to ``current_max_a`` at the stop. With
     ``lead_s`` the margin is the one left ``lead_s`` later at today's rate."""
     guard_m = cfg.stop_guard_m if guard_m is None else guard_m
+    lo, span = cfg.current_min_a, cfg.current_max_a - cfg.current_min_a
     if guard_m <= 0:
-        return np.full(N_CORNERS, cfg.current_min_a)
-    x = np.nan_to_num(np.asarray(travel_m, dtype=float))
-    v = np.asarray(relative_velocity_mps, dtype=float)
-    margin = np.where(v < 0, np.asarray(clearance.bump_m) + x,
-                      np.asarray(clearance.rebound_m) - x)
-    if lead_s:
-        margin = margin - np.abs(v) * lead_s
-    level = np.clip(1.0 - margin / guard_m, 0.0, 1.0) * (v != 0)
-    return cfg.current_min_a + level * (cfg.current_max_a - cfg.current_min_a)
+        return np.full(N_CORNERS, lo)
+    out = []
+    # Per corner in plain floats, the array form's operations in its order (NaN included).
+    for x, v, bump, rebound in zip(
+            np.asarray(travel_m, dtype=float).tolist(),
+            np.asarray(relative_velocity_mps, dtype=float).tolist(), clearance.bump_m,
+            clearance.rebound_m, strict=True):
+        if not math.isfinite(x):  # as np.nan_to_num: NaN 0, infinities the largest floats
+            x = 0.0 if x != x else math.copysign(sys.float_info.max, x)
+        margin = bump + x if v < 0 else rebound - x
+        if lead_s:
+            margin = margin - abs(v) * lead_s
+        level = 1.0 - margin / guard_m
+        level = 0.0 if level < 0.0 else 1.0 if level > 1.0 else level  # NaN stays NaN
+        out.append(lo + level * float(v != 0) * span)
+    return np.array(out)
 
 
 def preview_level(db: float, cfg: ControlConfig) -> float:

@@ -59,34 +59,44 @@ class BodyVelocityEstimator:
         rx, ry, _ = config.imu_offset_m
         self._pitch_arm = rx - np.array(config.corner_x_m)  # (4,)
         self._roll_arm = np.array(config.corner_y_m) - ry
+        self._arms = list(zip(self._pitch_arm.tolist(), self._roll_arm.tolist(), strict=True))
         self.reset()
 
     def reset(self) -> None:
-        self._mean: np.ndarray | None = None  # slow mean of (f_z - g, pitch rate, roll rate)
+        # Plain floats: a cycle pushes a few samples of three values, where numpy's per-call
+        # overhead cost more than the arithmetic (the same operations, in the same order).
+        self._mean: list[float] | None = None  # slow mean of (f_z - g, pitch rate, roll rate)
         self._v_imu = 0.0
-        self._rates_prev = np.zeros(2)
-        self._rates_hp = np.zeros(2)
+        self._rates_prev = (0.0, 0.0)
+        self._rates_hp = (0.0, 0.0)
         self.samples = 0
 
     def push(self, accel_mps2: np.ndarray, rate_radps: np.ndarray) -> np.ndarray:
         """(n, 3) specific force and (n, 3) rate -> (n, 4) corner velocities (m/s, up)."""
         accel = np.atleast_2d(np.asarray(accel_mps2, dtype=float))
         rate = np.atleast_2d(np.asarray(rate_radps, dtype=float))
-        raw = np.column_stack([accel[:, 2] - GRAVITY_MPS2, rate[:, 1], rate[:, 0]])
-        out = np.empty((len(raw), 4))
-        a = self._leak
-        for k, sample in enumerate(raw):
-            if self._mean is None:  # start from the first sample: gravity is gone at once
-                self._mean = sample.copy()
-                self._rates_prev = np.zeros(2)
-            self._mean += self._mean_gain * (sample - self._mean)
-            detrended = sample - self._mean
+        rows = zip((accel[:, 2] - GRAVITY_MPS2).tolist(), rate[:, 1].tolist(),
+                   rate[:, 0].tolist(), strict=True)
+        out = []
+        a, gain, dt = self._leak, self._mean_gain, self._dt
+        arms = self._arms
+        v_imu, (prev_p, prev_r), (hp_p, hp_r) = self._v_imu, self._rates_prev, self._rates_hp
+        mean = self._mean
+        for fz, pitch, roll in rows:
+            if mean is None:  # start from the first sample: gravity is gone at once
+                mean = [fz, pitch, roll]
+                prev_p = prev_r = 0.0
+            mean[0] += gain * (fz - mean[0])
+            mean[1] += gain * (pitch - mean[1])
+            mean[2] += gain * (roll - mean[2])
+            d_fz, d_p, d_r = fz - mean[0], pitch - mean[1], roll - mean[2]
             self.samples += 1
             # v_imu: a leaky integral, i.e. the integral through s/(s + w_hp) ...
-            self._v_imu = a * self._v_imu + self._dt * detrended[0]
+            v_imu = a * v_imu + dt * d_fz
             # ... and the same first-order high-pass on the rates.
-            self._rates_hp = a * (self._rates_hp + detrended[1:] - self._rates_prev)
-            self._rates_prev = detrended[1:]
-            pitch_rate, roll_rate = self._rates_hp
-            out[k] = self._v_imu + self._pitch_arm * pitch_rate + self._roll_arm * roll_rate
-        return out
+            hp_p, hp_r = a * (hp_p + d_p - prev_p), a * (hp_r + d_r - prev_r)
+            prev_p, prev_r = d_p, d_r
+            out.append([v_imu + pa * hp_p + ra * hp_r for pa, ra in arms])
+        self._mean, self._v_imu = mean, v_imu
+        self._rates_prev, self._rates_hp = (prev_p, prev_r), (hp_p, hp_r)
+        return np.array(out, dtype=float).reshape(len(out), 4)

@@ -159,6 +159,12 @@ class MRDamperParams:
             flat[k] = self._current_for(vk, fk, tolerance_a)
         return out
 
+    def current_for_force_a_scalar(self, velocity_mps: float, force_n: float,
+                                   tolerance_a: float = 1e-9) -> float:
+        """:meth:`current_for_force_a` for one velocity and force, as Python floats (a
+        controller's per-corner loop, without numpy's per-call overhead)."""
+        return self._current_for(float(velocity_mps), float(force_n), tolerance_a)
+
     def _current_for(self, velocity_mps: float, force_n: float, tolerance_a: float) -> float:
         """Newton's method on the force magnitude ``m(i) - want``, from the softest current.
 
