@@ -52,35 +52,38 @@ class ImuAligner:
 
     def reset(self) -> None:
         self._last_counter: int | None = None
-        self._last_sample: np.ndarray | None = None  # (6,) accel | rate of the last sample
+        self._last_sample: list[float] | None = None  # accel | rate of the last sample
         # Halves waiting for their partner, by counter: (values, rx time, delay).
-        self._pending: dict[str, dict[int, tuple[np.ndarray, float, float]]] = {
+        self._pending: dict[str, dict[int, tuple[list[float], float, float]]] = {
             "accel": {}, "rate": {}}
         self.halves_dropped = 0
 
     def feed(self, accel: Entries, rate: Entries) -> ImuSamples:
-        events = [("accel", accel, i) for i in range(len(accel))]
-        events += [("rate", rate, i) for i in range(len(rate))]
+        # The entries as Python lists, the samples as lists of floats: a cycle aligns a few
+        # samples, where numpy's per-element indexing and per-sample calls cost more than
+        # the arithmetic (the same operations in the same order: the same samples).
+        events = [("accel", t, c, v, rx, d) for t, c, v, rx, d in zip(
+            accel.rx_time_s.tolist(), accel.counter.tolist(), accel.values.tolist(),
+            accel.rx_time_s.tolist(), accel.delay_s.tolist(), strict=True)]
+        events += [("rate", t, c, [x / DEG_PER_RAD for x in v], rx, d)
+                   for t, c, v, rx, d in zip(
+                       rate.rx_time_s.tolist(), rate.counter.tolist(), rate.values.tolist(),
+                       rate.rx_time_s.tolist(), rate.delay_s.tolist(), strict=True)]
         if not events:
             return _empty()
-        events.sort(key=lambda e: (e[1].rx_time_s[e[2]], e[0] == "rate"))
-        out: list[np.ndarray] = []
+        events.sort(key=lambda e: (e[1], e[0] == "rate"))
+        out: list[list[float]] = []
         filled, discontinuity = 0, False
         newest_rx, newest_delay = None, 0.0
-        for half, entries, i in events:
-            counter = int(entries.counter[i])
-            values = entries.values[i]
-            if half == "rate":
-                values = values / DEG_PER_RAD
+        for half, _, counter, values, rx_s, delay_s in events:
             other = "rate" if half == "accel" else "accel"
-            self._pending[half][counter] = (values, float(entries.rx_time_s[i]),
-                                            float(entries.delay_s[i]))
+            self._pending[half][counter] = (values, rx_s, delay_s)
             partner = self._pending[other].get(counter)
             if partner is None:
                 continue
             a = self._pending["accel"].pop(counter)[0]
             r = self._pending["rate"].pop(counter)[0]
-            sample = np.concatenate([a, r])
+            sample = a + r
             last = self._last_counter
             gap = 1 if last is None else (counter - last) % COUNTER_MODULO
             if gap == 0:
@@ -92,15 +95,17 @@ class ImuAligner:
                     out.clear()  # samples before a discontinuity belong to the old window
                     filled = 0
             else:
+                prev = self._last_sample
                 for k in range(1, gap):  # the samples the counter says were lost
-                    out.append(self._last_sample + (sample - self._last_sample) * k / gap)
+                    out.append([p + (x - p) * k / gap for p, x in zip(prev, sample,
+                                                                       strict=True)])
                     filled += 1
             out.append(sample)
             self._last_counter, self._last_sample = counter, sample
-            newest_rx, newest_delay = float(entries.rx_time_s[i]), float(entries.delay_s[i])
+            newest_rx, newest_delay = rx_s, delay_s
         if not out:
             return _empty(discontinuity)
-        block = np.array(out)
+        block = np.array(out, dtype=float)
         return ImuSamples(block[:, :3], block[:, 3:], filled, discontinuity, newest_rx,
                           newest_delay)
 
