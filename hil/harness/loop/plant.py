@@ -45,6 +45,7 @@ from hil.clock import Clock
 from hil.drive import DriveRecord
 from hil.errors import HilError
 from hil.ratekeeper import RateKeeper
+from hil.sim import kernel as plant_kernel
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.run import OUTPUTS, drive_record, output_samples, prepare
 from hil.sim.scenario import Scenario
@@ -66,6 +67,12 @@ class PlantNode:
         self.clock = clock
         self.contract = contract
         self.ride = SemiActiveRide(setup.params, damper, substep_s=setup.h)
+        cfg = scenario.sensors
+        self._rng = np.random.default_rng([scenario.seed, 0x5E7])
+        kernel = plant_kernel.active()
+        #: The cycles in C (hil.sim.kernel), or None: numpy, as hil.sim.run does it.
+        self.kernel: plant_kernel.PlantCycle | None = None if kernel is None else kernel.plant(
+            self.ride, cfg, scenario.substep_hz, setup.imu_offset_from_cg_m, self._rng)
         self.ride.command(initial_current_a)
         codec = Codec(contract)
         self.packer = Packer(codec)
@@ -79,10 +86,8 @@ class PlantNode:
             raise ValueError(f"the scenario samples at {scenario.sample_rate_hz:g} Hz but the "
                              "DBC's IMU sends at another rate; they must be equal")
         self.bus_from_k = max(0, setup.n_lead - round(bus_lead_s / setup.h))
-        cfg = scenario.sensors
         self._force_filter = StreamingLowpass(scenario.substep_hz, cfg.bandwidth_hz)
         self._rate_filter = StreamingLowpass(scenario.substep_hz, cfg.bandwidth_hz)
-        self._rng = np.random.default_rng([scenario.seed, 0x5E7])
         self._static_load = np.array(setup.params.static_tyre_load_n())
         self._kt = np.array(setup.params.tyre_stiffness_n_per_m)
         self.k = 0  # the next substep
@@ -159,6 +164,9 @@ class PlantNode:
         """Integrate one plant cycle from the clock's now; send what is due at its start."""
         if self.done:
             return
+        if self.kernel is not None:
+            self._cycle_kernel(self.kernel)
+            return
         setup, k0 = self.setup, self.k
         n = min(self.substeps_per_cycle, setup.n_steps - k0)
         zr, speed, accel, moment = self._kinematics(k0, n)
@@ -213,6 +221,33 @@ class PlantNode:
         if frames:
             self.link.send(frames)
 
+    def _cycle_kernel(self, kernel: plant_kernel.PlantCycle) -> None:
+        """:meth:`cycle` in one call of the compiled kernel: the same substeps, outputs,
+        filters and sensor readings (the same noise draws), then the same frames."""
+        setup, k0 = self.setup, self.k
+        n = min(self.substeps_per_cycle, setup.n_steps - k0)
+        offset = self._chunk_offset(k0, n)
+        rel = k0 - setup.n_lead
+        sample = rel % setup.n_sub == 0
+        row = kernel.cycle(offset, n, sample, keep=sample and rel >= 0)
+        self.k = k0 + n
+        if k0 < self.bus_from_k:
+            return
+        t_s = self.time_at(k0)
+        frames: list[can.Message] = []
+        if sample:
+            frames += self._imu_frames(t_s, row[49:52], row[52:55])
+            if rel % self.every[WHEEL_MESSAGE] == 0:
+                frames.append(self.packer.pack(
+                    WHEEL_MESSAGE, dict(zip(WHEEL_SIGNALS, row[55:59].tolist(), strict=True)),
+                    timestamp=t_s, saturate=True).message)
+        if rel % self.every[TRAVEL_MESSAGE] == 0:
+            frames.append(self.packer.pack(
+                TRAVEL_MESSAGE, dict(zip(TRAVEL_SIGNALS, row[71:75].tolist(), strict=True)),
+                timestamp=t_s, saturate=True).message)
+        if frames:
+            self.link.send(frames)
+
     def _imu_frames(self, t_s: float, accel: np.ndarray, rate_radps: np.ndarray
                     ) -> list[can.Message]:
         rate_dps = rate_radps * DEG_PER_RAD
@@ -225,10 +260,9 @@ class PlantNode:
                              timestamp=t_s, saturate=True).message,
         ]
 
-    def _kinematics(self, k0: int, n: int
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Road under the wheels (n + 1 rows), speed, acceleration and pitch moment for
-        substeps ``k0 .. k0 + n``, from a precomputed chunk."""
+    def _chunk_offset(self, k0: int, n: int) -> int:
+        """Where substep ``k0`` lies in the precomputed chunk of road, speed, acceleration
+        and pitch moment, which holds ``k0 .. k0 + n`` (made anew when it does not)."""
         c0 = self._chunk_k0
         if c0 < 0 or k0 + n + 1 > c0 + _CHUNK_SUBSTEPS + 1 or k0 < c0:
             c0 = self._chunk_k0 = k0
@@ -236,7 +270,15 @@ class PlantNode:
             distance, speed, accel = self.setup.kinematics(k)
             self._chunk = (self.setup.road_under_wheels(distance), speed, accel,
                            self.setup.pitch_moment_nm(accel))
-        i = k0 - c0
+            if self.kernel is not None:
+                self.kernel.set_chunk(*self._chunk)
+        return k0 - c0
+
+    def _kinematics(self, k0: int, n: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Road under the wheels (n + 1 rows), speed, acceleration and pitch moment for
+        substeps ``k0 .. k0 + n``, from a precomputed chunk."""
+        i = self._chunk_offset(k0, n)
         zr, speed, accel, moment = self._chunk
         return zr[i:i + n + 1], speed[i:i + n + 1], accel[i:i + n + 1], moment[i:i + n + 1]
 
@@ -244,15 +286,23 @@ class PlantNode:
     def imu_accel_so_far(self) -> np.ndarray | None:
         """(N, 3) the IMU accelerations sampled on the track so far (any thread: a copy of
         the chunk list, then one concatenation); None before the first."""
+        if self.kernel is not None:
+            return self.kernel.column("imu_accel") if self.kernel.rows else None
         chunks = list(self._parts["imu_accel"])
         return np.concatenate(chunks) if chunks else None
 
     def record(self, meta: dict[str, object] | None = None) -> DriveRecord:
         """The track from time 0 as a :class:`DriveRecord` (as far as the plant got)."""
-        if not self._parts["imu_accel"]:
+        if self.kernel is not None:
+            rows = self.kernel.kept()
+            parts = {n: self.kernel.column(n, rows) for n in (
+                *OUTPUTS, "imu_accel", "imu_rate", "wheel", "cmd", "eff", "damper_force")}
+        else:
+            parts = {n: np.concatenate(p) if p else np.zeros((0,))
+                     for n, p in self._parts.items()}
+        if not len(parts["imu_accel"]):
             raise HilError("the plant stopped in its lead-in, before the track began: "
                            "no drive to report")
-        parts = {n: np.concatenate(p) if p else np.zeros((0,)) for n, p in self._parts.items()}
         out = {n: parts[n] for n in OUTPUTS}
         extras = {"damper_current_cmd_a": parts["cmd"], "damper_current_a": parts["eff"],
                   "damper_force_n": parts["damper_force"]}
