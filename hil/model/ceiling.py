@@ -32,6 +32,7 @@ from functools import cached_property
 import numpy as np
 from scipy.fft import fft, ifft, next_fast_len
 
+from hil.sim import kernel as plant_kernel
 from hil.sim.run import DriveSetup
 from hil.sim.vehicle import N_DOF, RideModel
 from hil.spectral.cwt import CwtConfig
@@ -155,6 +156,11 @@ def rerun_modes(setup: DriveSetup, model: RideModel, x0: np.ndarray, rows: np.nd
     zr = np.stack([left_f, right_f, left_r, right_r], axis=-1)  # (R, steps + 2, 4)
     moment = setup.pitch_moment_nm(accel)
     moving = bool(np.any(moment))
+    kernel = plant_kernel.active()
+    if kernel is not None:  # the same loop in C, one call for all rows
+        steps = n_future * n_sub + 1
+        return kernel.passive_rows(plant_kernel.model_struct(model), x0, zr[:, :steps + 1],
+                                   moment if moving else None, n_sub)
     x = np.array(x0, dtype=float)
     modes = np.empty((len(rows), 3, n_future))
     for j in range(n_future * n_sub + 1):
