@@ -136,6 +136,16 @@ fi
 "$VENV/bin/python" -m compileall -q -j 0 "$ROOT/hil" "$ROOT/service" "$ROOT/sim_ecu" \
   "$ROOT/tests" "$ROOT/scripts" >>"$LOG" 2>&1 || say "warning: compileall failed (start-up stays slow)"
 
+# --- the plant's compiled kernel ---------------------------------------------------------
+# hil/sim/_plant_kernel.c as a shared library, loaded with ctypes (hil/sim/kernel.py): the
+# closed-loop plant and the simulator run many times faster on it. Built again only when
+# its source changed; without a C compiler the plant runs on numpy, and says so.
+if ! command -v gcc >/dev/null && ! command -v cc >/dev/null; then
+  ( apt_install gcc libc6-dev ) || say "warning: no C compiler: the plant runs on numpy"
+fi
+"$VENV/bin/python" -m hil.sim.kernel build --if-needed >>"$LOG" 2>&1 ||
+  say "warning: the plant kernel did not build ($("$VENV/bin/python" -m hil.sim.kernel status 2>&1)): the plant runs on numpy"
+
 # --- system packages for the vcan suite -------------------------------------------------
 if [[ $HOST_CAN -eq 1 ]]; then
   apt_install can-utils iproute2 kmod

@@ -90,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
         if tty:
             print("\r" + line + "\x1b[K", end="", file=sys.stderr, flush=True)
 
+    from hil.sim.kernel import fallback_note
+
+    if note := fallback_note():
+        say(note)
     say(f"{config.track} at {config.speed_kmh:g} km/h, {config.duration_s:g} s in real time "
         f"on {interface}: simulator, daemon, damper ECU"
         + ("" if config.api_port is not None else ", no API"))

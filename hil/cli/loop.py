@@ -131,6 +131,10 @@ def run(args: argparse.Namespace) -> int:
         faults = tuple(f for group in args.inject for f in group)
         cases = [dataclasses.replace(c, faults=faults) for c in cases]
     ecu_config = load_config(args.ecu_config)
+    from hil.sim.kernel import fallback_note
+
+    if note := fallback_note():
+        print(f"hil loop: {note}", file=sys.stderr)
     if args.realtime:
         return _realtime(args, cases, ecu_config)
     command = "hil loop " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import numpy as np
@@ -50,8 +51,11 @@ def run(args: argparse.Namespace) -> int:
     )
     from tqdm import tqdm
 
+    from hil.sim.kernel import fallback_note
     from hil.sim.run import simulate
 
+    if note := fallback_note():
+        print(f"hil sim: {note}", file=sys.stderr)
     start = time.perf_counter()
     with tqdm(total=100, desc=f"sim {scenario.name}", unit="%", disable=None,
               bar_format="{l_bar}{bar}| {elapsed}<{remaining}") as bar:

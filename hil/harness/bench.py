@@ -107,9 +107,12 @@ def bench_loop(duration_s: float, interface: str = "udp_multicast",
         config = DemoConfig(duration_s=duration_s, interface=interface, channel=channel,
                             api_port=None, compare=False, lead=False, out_dir=Path(out))
         r = run_demo(config)
+    from hil.sim.kernel import describe
+
     d = r.daemon
     cycles = d.get("cycles", 0)
     return {"track_s": r.track_s, "wall_s": r.wall_s, "interface": interface,
+            "plant_kernel": describe(),
             "cpu_cores": r.cpu_cores, "daemon_cycles": cycles,
             "valid_fraction": d.get("valid_cycles", 0) / cycles if cycles else 0.0,
             "missed_deadlines": d.get("missed_deadlines", 0), "plant_cycles": r.plant_cycles,
@@ -122,7 +125,8 @@ def format_loop(r: dict[str, Any]) -> str:
     return (f"loop in real time ({r['track_s']:g} s of track on {r['interface']}, "
             f"{r['wall_s']:.1f} s wall): CPU cores {cores}; daemon {r['daemon_cycles']} cycles, "
             f"{100 * r['valid_fraction']:.1f} % valid, {r['missed_deadlines']} missed; plant "
-            f"{100 * r['plant_late_fraction']:.1f} % of {r['plant_cycles']} cycles late")
+            f"{100 * r['plant_late_fraction']:.1f} % of {r['plant_cycles']} cycles late; "
+            f"{r.get('plant_kernel', 'plant kernel: ?')}")
 
 
 def format_ecu(r: dict[str, Any]) -> str:
