@@ -159,7 +159,7 @@ def rerun_modes(setup: DriveSetup, model: RideModel, x0: np.ndarray, rows: np.nd
     kernel = plant_kernel.active()
     if kernel is not None:  # the same loop in C, one call for all rows
         steps = n_future * n_sub + 1
-        return kernel.passive_rows(plant_kernel.model_struct(model), x0, zr[:, :steps + 1],
+        return kernel.passive_rows(model, x0, zr[:, :steps + 1],
                                    moment if moving else None, n_sub)
     x = np.array(x0, dtype=float)
     modes = np.empty((len(rows), 3, n_future))

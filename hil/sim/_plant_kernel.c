@@ -16,7 +16,7 @@
 #endif
 
 /* Bump when a struct or a signature changes (hil/sim/kernel.py checks it). */
-#define HIL_KERNEL_ABI 1
+#define HIL_KERNEL_ABI 2
 
 #define NQ 7   /* degrees of freedom */
 #define NX 14  /* state */
@@ -283,14 +283,18 @@ static int damper_step(const hil_model *m, hil_state *s, double dt, const double
     return used;
 }
 
-/* The open-loop run's block of n passive substeps (hil.sim.run.simulate): the state before
- * each substep into states (n, 14), its input vector into inputs (n, 17); x advanced. */
+/* RideModel.run: n substeps from the road zr (n + 1, 4), the pitch moments (n; NULL: none)
+ * and the external per-corner forces ext (n rows of 4, ext_stride doubles apart: 0 for one
+ * constant row; NULL: none); the state before each substep into states (n, 14), its input
+ * vector into inputs (n, 17); x advanced. */
 void hil_passive_block(const hil_model *m, double *x, int n, const double *zr,
-                       const double *moment, double *states, double *inputs)
+                       const double *moment, const double *ext, int ext_stride,
+                       double *states, double *inputs)
 {
     for (int j = 0; j < n; j++) {
         memcpy(states + (long)j * NX, x, NX * sizeof(double));
-        substep(m, x, zr + (long)j * NC, zr + (long)(j + 1) * NC, NULL, moment[j],
+        substep(m, x, zr + (long)j * NC, zr + (long)(j + 1) * NC,
+                ext ? ext + (long)j * ext_stride : NULL, moment ? moment[j] : 0.0,
                 inputs + (long)j * NW);
     }
 }

@@ -57,7 +57,7 @@ LIBRARY = Path(__file__).with_name("_plant_kernel.so")
 #: Flags for every build: no -march (the same binary runs in the VM and in containers),
 #: no fused multiply-add (numpy rounds each product).
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
-ABI = 1
+ABI = 2
 
 NQ, NX, NW, NC, MAX_SECTIONS = 7, 14, 17, 4, 4
 NOISE_PER_SAMPLE = 10
@@ -160,7 +160,7 @@ def _open(path: Path) -> ctypes.CDLL:
     v, i = ctypes.c_void_p, ctypes.c_int
     lib.hil_plant_cycle.argtypes = [v, v, i, v, v, v, v, v, i, v, v]
     lib.hil_plant_cycle.restype = i
-    lib.hil_passive_block.argtypes = [v, v, i, v, v, v, v]
+    lib.hil_passive_block.argtypes = [v, v, i, v, v, v, i, v, v]
     lib.hil_passive_block.restype = None
     lib.hil_passive_rows.argtypes = [v, i, i, v, v, v, i, v]
     lib.hil_passive_rows.restype = None
@@ -280,6 +280,14 @@ def model_struct(model: RideModel, damper: MRDamperParams | None = None,
     return m
 
 
+def compiled(model: RideModel) -> _Model:
+    """The C model of a ride model, made once per model (its matrices never change)."""
+    m = model.__dict__.get("_kernel_model")
+    if m is None:
+        m = model.__dict__["_kernel_model"] = model_struct(model)
+    return m
+
+
 class Kernel:
     """The loaded library's entry points."""
 
@@ -287,21 +295,37 @@ class Kernel:
         self.lib = lib
         self.path = path
 
-    def passive_block(self, model: RideModel, m: _Model, zr: np.ndarray,
-                      moment: np.ndarray, states: np.ndarray, inputs: np.ndarray) -> None:
-        """:meth:`RideModel.substep` for ``len(states)`` substeps without external forces:
-        the state before each into ``states`` (n, 14), its inputs into ``inputs`` (n, 17),
-        from the road ``zr`` (n + 1, 4) and pitch moments ``moment`` (>= n); ``model.x``
-        advanced."""
-        n = len(states)
-        if zr.shape[0] < n + 1 or moment.shape[0] < n or inputs.shape != (n, NW):
-            raise ValueError("passive_block: road, moments or inputs too short")
+    def run(self, model: RideModel, zr: np.ndarray, moment: np.ndarray | None,
+            external_force_n: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`RideModel.run` in C: ``len(zr) - 1`` substeps, ``model.x`` advanced."""
+        n = len(zr) - 1
+        zr = np.ascontiguousarray(zr, dtype=np.float64)
+        if zr.shape != (n + 1, NC) or n < 0:
+            raise ValueError(f"run: the road must be (n + 1, 4), got {zr.shape}")
+        if moment is not None:
+            moment = np.ascontiguousarray(moment, dtype=np.float64)
+            if moment.shape[0] < n:
+                raise ValueError("run: one pitch moment per substep")
+        stride = 0
+        if external_force_n is not None:
+            external_force_n = np.ascontiguousarray(external_force_n, dtype=np.float64)
+            if external_force_n.shape == (NC,):
+                stride = 0
+            elif external_force_n.ndim == 2 and external_force_n.shape[0] >= n:
+                stride = NC
+            else:
+                raise ValueError("run: external forces (4,) or one row of 4 per substep")
+        states, inputs = np.empty((n, NX)), np.empty((n, NW))
         x = np.array(model.x, dtype=np.float64)
-        self.lib.hil_passive_block(ctypes.addressof(m), _ptr(x), n, _ptr(zr), _ptr(moment),
-                                   _ptr(states), _ptr(inputs))
+        self.lib.hil_passive_block(
+            ctypes.addressof(compiled(model)), _ptr(x), n, _ptr(zr),
+            None if moment is None else _ptr(moment),
+            None if external_force_n is None else _ptr(external_force_n), stride,
+            _ptr(states), _ptr(inputs))
         model.x = x
+        return states, inputs
 
-    def passive_rows(self, m: _Model, x0: np.ndarray, zr: np.ndarray,
+    def passive_rows(self, model: RideModel, x0: np.ndarray, zr: np.ndarray,
                      moment: np.ndarray | None, n_sub: int) -> np.ndarray:
         """hil.model.ceiling's re-runs: states ``x0`` (R, 14) over ``steps`` substeps on
         roads ``zr`` (R, steps + 1, 4) and moments (R, >= steps + 1) -> the body truth (R, 3,
@@ -315,8 +339,8 @@ class Kernel:
             if moment.shape != (rows, width):
                 raise ValueError("passive_rows: one moment per road sample")
         modes = np.empty((rows, 3, steps // n_sub))
-        self.lib.hil_passive_rows(ctypes.addressof(m), rows, steps, _ptr(x0), _ptr(zr),
-                                  None if moment is None else _ptr(moment), n_sub,
+        self.lib.hil_passive_rows(ctypes.addressof(compiled(model)), rows, steps, _ptr(x0),
+                                  _ptr(zr), None if moment is None else _ptr(moment), n_sub,
                                   _ptr(modes))
         return modes
 

@@ -11,7 +11,6 @@ import numpy as np
 
 from hil.drive import DriveEvent, DriveRecord
 from hil.errors import HilError
-from hil.sim import kernel as plant_kernel
 from hil.sim.params import VehicleParams, builtin_vehicles, load_vehicle, vehicle_path
 from hil.sim.road import RoadProfile
 from hil.sim.scenario import Scenario
@@ -112,8 +111,6 @@ def simulate(
     force_filter = StreamingLowpass(scenario.substep_hz, cfg.bandwidth_hz)
     rate_filter = StreamingLowpass(scenario.substep_hz, cfg.bandwidth_hz)
     model = RideModel(params, substep_s=setup.h)
-    kernel = plant_kernel.active()
-    compiled = None if kernel is None else plant_kernel.model_struct(model)
     parts: dict[str, list[np.ndarray]] = {name: [] for name in OUTPUTS}
 
     for k0 in range(0, n_steps, chunk_substeps):
@@ -123,14 +120,7 @@ def simulate(
         zr = setup.road_under_wheels(distance)
         pitch_moment = setup.pitch_moment_nm(accel)
         n = k1 - k0
-        states = np.empty((n, 14))
-        inputs = np.empty((n, 17))
-        if kernel is not None and compiled is not None:
-            kernel.passive_block(model, compiled, zr, pitch_moment, states, inputs)
-        else:
-            for j in range(n):
-                states[j] = model.x
-                inputs[j] = model.substep(zr[j], zr[j + 1], None, pitch_moment[j])
+        states, inputs = model.run(zr, pitch_moment)
         outputs = output_samples(setup, model, states, inputs, zr[:n], speed[:n], accel[:n])
         force, rate = force_filter(outputs["force"]), rate_filter(outputs["rate"])
         outputs.update(force=force, rate=rate)

@@ -221,6 +221,30 @@ class RideModel:
         w[_W_NL_SUSP.start:] = nl
         return w
 
+    def run(self, zr_m: np.ndarray, pitch_moment_nm: np.ndarray | None = None,
+            external_force_n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`substep` over a road ``zr_m`` (n + 1, 4), with pitch moments (n,) and
+        external forces (4,) or (n, 4): the state before each substep (n, 14) and its input
+        vector (n, 17); :attr:`x` advanced.
+
+        On the compiled plant kernel where it loads (:mod:`hil.sim.kernel`, one call for the
+        whole block), else this loop of :meth:`substep`.
+        """
+        from hil.sim import kernel as plant_kernel
+
+        compiled = plant_kernel.active()
+        if compiled is not None:
+            return compiled.run(self, zr_m, pitch_moment_nm, external_force_n)
+        n = len(zr_m) - 1
+        ext = None if external_force_n is None else np.asarray(external_force_n, dtype=float)
+        states, inputs = np.empty((n, N_STATE)), np.empty((n, _N_W))
+        for j in range(n):
+            states[j] = self.x
+            inputs[j] = self.substep(
+                zr_m[j], zr_m[j + 1], None if ext is None else (ext if ext.ndim == 1 else ext[j]),
+                0.0 if pitch_moment_nm is None else pitch_moment_nm[j])
+        return states, inputs
+
     def substep_many(self, x: np.ndarray, zr0_m: np.ndarray, zr1_m: np.ndarray,
                      pitch_moment_nm: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
