@@ -39,3 +39,35 @@ def torch_one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def _kernel_library(tmp_path_factory):
+    """The compiled plant kernel of this checkout's source: the package's build where it is
+    current, else one made here (None without a C compiler)."""
+    from hil.errors import HilError
+    from hil.sim import kernel
+
+    lib, where = kernel._load()
+    if lib is not None:
+        return lib, where
+    try:
+        path = kernel.build(tmp_path_factory.mktemp("kernel") / "_plant_kernel.so")
+    except HilError as exc:
+        return None, str(exc)
+    return kernel._open(path), str(path)
+
+
+@pytest.fixture(params=["numpy", "c"])
+def plant_kernel(request, monkeypatch, _kernel_library):
+    """Runs a test on both plant paths (``HIL_PLANT_KERNEL``): numpy, and the compiled
+    kernel of hil/sim/kernel.py."""
+    from hil.sim import kernel
+
+    monkeypatch.setenv(kernel.ENV, request.param)
+    if request.param == "c":
+        lib, where = _kernel_library
+        if lib is None:
+            pytest.skip(f"no plant kernel: {where}")
+        monkeypatch.setattr(kernel, "_load", lambda: (lib, where))
+    return request.param

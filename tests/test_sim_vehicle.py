@@ -14,6 +14,8 @@ from hil.sim.vehicle import N_DOF, RideModel, natural_frequencies_hz, ride_matri
 from hil.units import GRAVITY_MPS2
 
 H_S = 0.0005  # the simulator's default substep (2 kHz)
+#: Every check on both plant paths: numpy and the compiled kernel (hil/sim/kernel.py).
+pytestmark = pytest.mark.usefixtures("plant_kernel")
 
 
 def symmetric_van(**changes: float) -> VehicleParams:
@@ -57,12 +59,14 @@ def drive_sinusoid(model: RideModel, amp_m: np.ndarray, f_hz: float, duration_s:
     n = round(duration_s / model.substep_s)
     t = np.arange(n + 1) * model.substep_s
     road = np.sin(2 * np.pi * f_hz * t)[:, None] * amp_m[None, :]
-    states = np.empty((n + 1, 14))
-    states[0] = model.x
-    for k in range(n):
-        model.substep(road[k], road[k + 1])
-        states[k + 1] = model.x
-    return t, states
+    return t, after_each(model, road)
+
+
+def after_each(model: RideModel, road: np.ndarray, **inputs: np.ndarray) -> np.ndarray:
+    """:meth:`RideModel.run` over the road: the start state, then the state after each
+    substep (n + 1, 14)."""
+    before, _ = model.run(road, **inputs)
+    return np.vstack([before, model.x])
 
 
 def fit_phasor(t: np.ndarray, y: np.ndarray, f_hz: float) -> complex:
@@ -136,12 +140,7 @@ def test_undamped_free_vibration_oscillates_at_the_natural_frequency() -> None:
     wheel_ratio = ks / (ks + kt - mu * w2)
     model.x[0] = 0.01
     model.x[3:7] = 0.01 * wheel_ratio
-    zero = np.zeros(4)
-    n = int(10.0 / H_S)
-    z = np.empty(n)
-    for k in range(n):
-        model.substep(zero, zero)
-        z[k] = model.x[0]
+    z = after_each(model, np.zeros((int(10.0 / H_S) + 1, 4)))[1:, 0]
     crossings = np.nonzero(np.diff(np.signbit(z)))[0]
     period_s = 2 * (crossings[-1] - crossings[0]) * H_S / (len(crossings) - 1)
     assert 1 / period_s == pytest.approx(natural_frequencies_hz(p)[0], rel=1e-3)
@@ -151,12 +150,7 @@ def test_damped_free_decay_only_loses_energy() -> None:
     p = load_vehicle("lcf_van")
     model = RideModel(p, substep_s=H_S)
     model.x[0], model.x[1], model.x[2] = 0.03, 0.01, -0.01  # 3 cm, ~0.6 degree each
-    zero = np.zeros(4)
-    energy = [float(model.energy_j(model.x))]
-    for _ in range(int(6.0 / H_S)):
-        model.substep(zero, zero)
-        energy.append(float(model.energy_j(model.x)))
-    e = np.array(energy)
+    e = model.energy_j(after_each(model, np.zeros((int(6.0 / H_S) + 1, 4))))
     assert np.all(np.diff(e) <= 1e-12 * e[0])
     assert e[-1] < 1e-3 * e[0]
 
@@ -166,14 +160,9 @@ def _undamped_run(init: list[float], duration_s: float) -> tuple[np.ndarray, int
     p = dataclasses.replace(p, damper_ns_per_m=(0.0,) * 4, tyre_damping_ns_per_m=(0.0,) * 4)
     model = RideModel(p, substep_s=H_S)
     model.x[: len(init)] = init
-    zero = np.zeros(4)
-    energy = [float(model.energy_j(model.x))]
-    contact_steps = 0
-    for _ in range(int(duration_s / H_S)):
-        w = model.substep(zero, zero)
-        contact_steps += bool(np.any(w[9:] != 0.0))
-        energy.append(float(model.energy_j(model.x)))
-    return np.array(energy), contact_steps
+    before, inputs = model.run(np.zeros((int(duration_s / H_S) + 1, 4)))
+    energy = model.energy_j(np.vstack([before, model.x]))
+    return energy, int(np.sum(np.any(inputs[:, 9:] != 0.0, axis=1)))
 
 
 def test_undamped_energy_does_not_drift() -> None:
@@ -195,9 +184,7 @@ def test_undamped_energy_with_lift_off_stays_bounded() -> None:
 def test_equilibrium_is_at_rest_and_static_loads_carry_the_weight() -> None:
     p = load_vehicle("lcf_van", total_mass_kg=9000)
     model = RideModel(p, substep_s=H_S)
-    zero = np.zeros(4)
-    for _ in range(2000):
-        model.substep(zero, zero)
+    model.run(np.zeros((2001, 4)))
     assert np.max(np.abs(model.x)) == 0.0
     assert sum(p.static_tyre_load_n()) == pytest.approx(p.total_mass_kg * GRAVITY_MPS2, rel=1e-12)
 
@@ -209,12 +196,9 @@ def test_tyre_lifts_off_and_never_pulls() -> None:
     n = int(1.5 / H_S)
     road = np.zeros((n + 1, 4))
     road[200:, 0] = -0.15  # FL drops into a deep hole after 0.1 s
-    loads, energies = [], []
-    for k in range(n):
-        w = model.substep(road[k], road[k + 1])
-        loads.append(model.tyre_load_n(model.x, road[k + 1], w))
-        energies.append(model.energy_j(model.x))
-    loads = np.array(loads)
+    before, inputs = model.run(road)
+    after = np.vstack([before[1:], model.x])
+    loads = model.tyre_load_n(after, road[1:], inputs)
     assert np.all(loads >= 0.0)
     airborne = loads[:, 0] == 0.0
     assert 0.02 < airborne.mean() * 1.5 < 0.5  # in the air for 20-500 ms
@@ -228,11 +212,8 @@ def _deepest_compression_m(p: VehicleParams) -> float:
     n = int(1.0 / H_S)
     road = np.zeros((n + 1, 4))
     road[:, 2] = road[:, 3] = np.clip((np.arange(n + 1) - 100) / 100, 0, 1) * 0.15
-    deepest = 0.0
-    for k in range(n):  # the rear axle climbs a 15 cm ramp in 50 ms
-        model.substep(road[k], road[k + 1])
-        deepest = max(deepest, -float(model.suspension_deflection_m(model.x)[2]))
-    return deepest
+    # The rear axle climbs a 15 cm ramp in 50 ms.
+    return float(np.max(-model.suspension_deflection_m(after_each(model, road)[1:])[:, 2]))
 
 
 def test_bump_stop_limits_compression() -> None:
@@ -247,9 +228,7 @@ def test_external_damper_force_lifts_the_body_by_force_over_spring_rate() -> Non
     p = symmetric_van()
     model = RideModel(p, substep_s=H_S)
     force = np.full(4, 1500.0)  # N, extension on every corner
-    zero = np.zeros(4)
-    for _ in range(int(8.0 / H_S)):
-        model.substep(zero, zero, external_force_n=force)
+    model.run(np.zeros((int(8.0 / H_S) + 1, 4)), external_force_n=force)
     assert model.x[0] == pytest.approx(force[0] / p.spring_n_per_m[0], rel=1e-6)
     assert np.max(np.abs(model.x[3:7])) < 1e-9  # the tyres carry the same load as before
 
@@ -283,9 +262,8 @@ def test_pitch_moment_gives_the_static_pitch_angle() -> None:
     p = load_vehicle("lcf_van")
     model = RideModel(p, substep_s=H_S)
     moment = 20000.0  # N·m, nose down
-    zero = np.zeros(4)
-    for _ in range(int(10.0 / H_S)):
-        model.substep(zero, zero, pitch_moment_nm=moment)
+    n = int(10.0 / H_S)
+    model.run(np.zeros((n + 1, 4)), pitch_moment_nm=np.full(n, moment))
     k = ride_matrices(p).stiffness
     static = np.linalg.solve(k, np.array([0, moment, 0, 0, 0, 0, 0]))
     np.testing.assert_allclose(model.x[:N_DOF], static, rtol=1e-6, atol=1e-12)
