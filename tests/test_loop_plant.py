@@ -17,6 +17,8 @@ from hil.sim.mr_damper import MRDamperParams
 from hil.sim.scenario import load_scenario
 from tests.ecu_traffic import CODEC
 
+#: Every run on both plant paths: numpy and the compiled kernel (hil/sim/kernel.py).
+pytestmark = pytest.mark.usefixtures("plant_kernel")
 SCENARIO = load_scenario("track_a").with_overrides(duration_s=1.0)
 
 

@@ -15,6 +15,8 @@ from hil.sim.sensors import SensorConfig
 from hil.sim.speed import SpeedProfile
 from hil.units import GRAVITY_MPS2
 
+#: Every run on both plant paths: numpy and the compiled kernel (hil/sim/kernel.py).
+pytestmark = pytest.mark.usefixtures("plant_kernel")
 QUIET = SensorConfig(accel_noise_mps2=0.0, gyro_noise_dps=0.0, wheel_speed_noise_mps=0.0,
                      accel_lsb_mps2=0.0, gyro_lsb_dps=0.0, wheel_speed_lsb_mps=0.0)
 
