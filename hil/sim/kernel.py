@@ -68,6 +68,8 @@ ROW = {"x": (0, 14), "zr": (14, 4), "w": (18, 17), "qdd": (35, 7), "speed": (42,
        "wheel": (55, 4), "cmd": (59, 4), "eff": (63, 4), "damper_force": (67, 4),
        "travel_mm": (71, 4)}
 ROW_WIDTH = 75
+#: The same as slices of a row.
+SLICE = {name: slice(start, start + width) for name, (start, width) in ROW.items()}
 
 _D = ctypes.c_double
 
@@ -485,18 +487,20 @@ class PlantCycle:
             return self._blocks[-1][i]
         return self._scratch
 
-    def kept(self) -> np.ndarray:
-        """The sample rows kept so far, (rows, ROW_WIDTH) (any thread: a snapshot)."""
+    def kept(self, field: str | None = None) -> np.ndarray:
+        """The sample rows kept so far, (rows, ROW_WIDTH), or one field of them (rows,
+        width; speed (rows,)): a copy, from any thread (rows counted are complete)."""
         rows, blocks = self.rows, list(self._blocks)
+        cols = slice(None) if field is None else SLICE[field]
         if not rows:
-            return np.zeros((0, ROW_WIDTH))
-        return np.concatenate(blocks)[:rows]
+            return np.zeros((0, ROW_WIDTH))[:, cols]
+        out = np.concatenate([b[:, cols] for b in blocks])[:rows]
+        return out[:, 0].copy() if field == "speed" else out
 
-    def column(self, name: str, rows: np.ndarray | None = None) -> np.ndarray:
-        """One field of the kept rows (a copy)."""
-        data = self.kept() if rows is None else rows
-        start, width = ROW[name]
-        out = data[:, start:start + width]
+    @staticmethod
+    def field(rows: np.ndarray, name: str) -> np.ndarray:
+        """One field of :meth:`kept` rows (a copy)."""
+        out = rows[:, SLICE[name]]
         return (out[:, 0] if name == "speed" else out).copy()
 
 

@@ -56,6 +56,7 @@ from hil.units import DEG_PER_RAD
 PLANT_PERIOD_S = 0.001
 #: Substeps of kinematics and road computed at once (the per-cycle numpy calls are small).
 _CHUNK_SUBSTEPS = 2000
+_ROW = plant_kernel.SLICE
 
 
 class PlantNode:
@@ -236,14 +237,16 @@ class PlantNode:
         t_s = self.time_at(k0)
         frames: list[can.Message] = []
         if sample:
-            frames += self._imu_frames(t_s, row[49:52], row[52:55])
+            frames += self._imu_frames(t_s, row[_ROW["imu_accel"]], row[_ROW["imu_rate"]])
             if rel % self.every[WHEEL_MESSAGE] == 0:
+                wheel = row[_ROW["wheel"]].tolist()
                 frames.append(self.packer.pack(
-                    WHEEL_MESSAGE, dict(zip(WHEEL_SIGNALS, row[55:59].tolist(), strict=True)),
+                    WHEEL_MESSAGE, dict(zip(WHEEL_SIGNALS, wheel, strict=True)),
                     timestamp=t_s, saturate=True).message)
         if rel % self.every[TRAVEL_MESSAGE] == 0:
+            travel_mm = row[_ROW["travel_mm"]].tolist()
             frames.append(self.packer.pack(
-                TRAVEL_MESSAGE, dict(zip(TRAVEL_SIGNALS, row[71:75].tolist(), strict=True)),
+                TRAVEL_MESSAGE, dict(zip(TRAVEL_SIGNALS, travel_mm, strict=True)),
                 timestamp=t_s, saturate=True).message)
         if frames:
             self.link.send(frames)
@@ -287,7 +290,7 @@ class PlantNode:
         """(N, 3) the IMU accelerations sampled on the track so far (any thread: a copy of
         the chunk list, then one concatenation); None before the first."""
         if self.kernel is not None:
-            return self.kernel.column("imu_accel") if self.kernel.rows else None
+            return self.kernel.kept("imu_accel") if self.kernel.rows else None
         chunks = list(self._parts["imu_accel"])
         return np.concatenate(chunks) if chunks else None
 
@@ -295,7 +298,7 @@ class PlantNode:
         """The track from time 0 as a :class:`DriveRecord` (as far as the plant got)."""
         if self.kernel is not None:
             rows = self.kernel.kept()
-            parts = {n: self.kernel.column(n, rows) for n in (
+            parts = {n: self.kernel.field(rows, n) for n in (
                 *OUTPUTS, "imu_accel", "imu_rate", "wheel", "cmd", "eff", "damper_force")}
         else:
             parts = {n: np.concatenate(p) if p else np.zeros((0,))
