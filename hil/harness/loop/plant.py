@@ -4,10 +4,12 @@ the bus.
 Every plant cycle (1 ms, the greatest common period of what it sends) it takes the DamperCmd
 frames that arrived (E2E-checked; a bad one is counted and the last good command holds),
 integrates the ride model with MR dampers (:class:`~hil.sim.semi_active.SemiActiveRide`)
-over the cycle's substeps, and sends, at the DBC's rates, what the vehicle's sensors read at
-the cycle's start: ImuAccel and ImuRate (2 ms; low-pass, noise, bias and quantisation as in
-``hil sim``), WheelSpeeds (10 ms) and SuspensionTravel (5 ms). A command therefore acts from
-the first plant cycle after it was sent, then through the damper's delay and coil lag.
+over the cycle's substeps (in one call of the compiled plant kernel, :mod:`hil.sim.kernel`,
+where it loads; numpy otherwise, the same to round-off), and sends, at the DBC's rates,
+what the vehicle's sensors read at the cycle's start: ImuAccel and ImuRate (2 ms;
+low-pass, noise, bias and quantisation as in ``hil sim``), WheelSpeeds (10 ms) and
+SuspensionTravel (5 ms). A command therefore acts from the first plant cycle after it was
+sent, then through the damper's delay and coil lag.
 
 Time on the bus is the drive's time: 0 when the front axle reaches the track's start. The
 plant drives the scenario's lead-in before that (silently until ``bus_lead_s`` before 0, so
