@@ -106,8 +106,20 @@ def main() -> None:
     for _ in range(20000):
         model.substep(np.zeros(4), np.zeros(4))
     us = (time.perf_counter() - start) / 20000 * 1e6
-    print(f"Integrator cost: {us:.1f} µs per 0.5 ms substep ({500 / us:.1f}x real time "
-          "for the model alone)")
+    print(f"Integrator cost (numpy): {us:.1f} µs per 0.5 ms substep ({500 / us:.1f}x real "
+          "time for the model alone)")
+    from hil.sim import kernel
+
+    if kernel.active() is not None:
+        model.x[0] = 0.01
+        road = np.zeros((200001, 4))
+        start = time.perf_counter()
+        model.run(road)
+        us = (time.perf_counter() - start) / 200000 * 1e6
+        print(f"Integrator cost (compiled kernel, RideModel.run): {us:.2f} µs per substep "
+              f"({500 / us:.0f}x real time)")
+    else:
+        print(kernel.describe())
 
 
 if __name__ == "__main__":
