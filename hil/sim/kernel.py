@@ -130,8 +130,8 @@ def build(out: Path = LIBRARY, compiler: str | None = None) -> Path:
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if done.returncode:
-            raise HilError(f"plant kernel: {' '.join(cmd)} failed: "
-                           f"{(done.stderr or done.stdout).strip().splitlines()[-1:]}")
+            last = (done.stderr or done.stdout).strip().splitlines()[-1:]
+            raise HilError(f"plant kernel: {' '.join(cmd)} failed: {''.join(last)}")
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
