@@ -120,11 +120,7 @@ def simulate(
         zr = setup.road_under_wheels(distance)
         pitch_moment = setup.pitch_moment_nm(accel)
         n = k1 - k0
-        states = np.empty((n, 14))
-        inputs = np.empty((n, 17))
-        for j in range(n):
-            states[j] = model.x
-            inputs[j] = model.substep(zr[j], zr[j + 1], None, pitch_moment[j])
+        states, inputs = model.run(zr, pitch_moment)
         outputs = output_samples(setup, model, states, inputs, zr[:n], speed[:n], accel[:n])
         force, rate = force_filter(outputs["force"]), rate_filter(outputs["rate"])
         outputs.update(force=force, rate=rate)
