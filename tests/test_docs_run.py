@@ -103,8 +103,9 @@ def call(fn: Callable[[Path, dict[str, int]], None]) -> Step:
     return Step(None, argv=fn.__name__, control="call", then=fn)
 
 
-DAEMON_UP = r"hil run: t="
-ECU_UP = r"hil ecu: "
+# Up once its bus is open (hil.canbus.link.CYCLING_MESSAGE): the first lines come before.
+DAEMON_UP = r"hil run: bus open, cycling"
+ECU_UP = r"hil ecu: bus open, cycling"
 RECORD_UP = r"hil record: "
 TRAIN_SHORT = "--epochs 1 --samples 256 --val-samples 256"
 EVAL_SHORT = " --tracks track_b --speeds 60 --masses 5500 --duration-s 8"

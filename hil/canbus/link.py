@@ -187,6 +187,12 @@ class CyclicNode(Protocol):
     def finish(self) -> None: ...
 
 
+#: What :func:`run_cycles` logs once the node's bus is open and its deadlines run: from then
+#: on it receives what is sent (a harness starting traffic waits for this, not for a node's
+#: first line, which comes before its bus opens).
+CYCLING_MESSAGE = "bus open, cycling"
+
+
 def run_cycles(node: CyclicNode, stop: threading.Event, *, duration_s: float | None,
                status_every_s: float, logger: logging.Logger,
                collector: SlackCollector | None = None) -> int:
@@ -199,6 +205,7 @@ def run_cycles(node: CyclicNode, stop: threading.Event, *, duration_s: float | N
     node.start()
     keeper = node.keeper
     assert keeper is not None
+    logger.info("%s every %g ms", CYCLING_MESSAGE, keeper.period_s * 1e3)
     collector = collector or SlackCollector()
     collector.start()
     start_s = node.clock.now()

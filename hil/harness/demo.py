@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.canbus.link import CYCLING_MESSAGE
 from hil.errors import HilError
 from hil.harness.processes import Node, free_port, multicast_group, write_ecu_config
 from hil.jsonsafe import json_safe
@@ -388,9 +389,10 @@ def _apart(config, case, say, status, stop):  # type: ignore[no-untyped-def]
             m = daemon.wait_for(r"API and dashboard on (http://\S+/)", config.start_timeout_s)
             api_url = m.group(1)
             say(f"dashboard: {api_url}  (API docs at {api_url}docs)")
-        else:
-            daemon.wait_for(r"hil run: t=", config.start_timeout_s)
-        ecu.wait_for(r"hil ecu: ", config.start_timeout_s)
+        # Both buses open before the plant sends: a node's first lines come before its bus
+        # opens, and what is sent before that never reaches it.
+        daemon.wait_for(f"hil run: {CYCLING_MESSAGE}", config.start_timeout_s)
+        ecu.wait_for(f"hil ecu: {CYCLING_MESSAGE}", config.start_timeout_s)
         say(f"daemon and ECU running as processes on {config.interface} {channel} "
             f"(logs in {out})")
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil.canbus.link import CYCLING_MESSAGE
 from hil.jsonsafe import json_safe
 
 WARMUP_S = 60.0  # memory growth is measured from here
@@ -208,7 +209,8 @@ def run_soak(config: SoakConfig, *, status: Callable[[str], None] | None = None,
     t0 = time.perf_counter()
     try:
         daemon.wait_for(r"API and dashboard on (http://\S+/)", 120)
-        ecu.wait_for(r"hil ecu: ", 120)
+        daemon.wait_for(f"hil run: {CYCLING_MESSAGE}", 120)
+        ecu.wait_for(f"hil ecu: {CYCLING_MESSAGE}", 120)
         poller.start()
 
         def on_start(_nodes: dict[str, Any]) -> None:
