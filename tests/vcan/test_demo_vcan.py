@@ -54,18 +54,25 @@ def test_demo_on_vcan0_runs_plant_daemon_and_ecu_as_socketcan_nodes(vcan_channel
           f"{daemon['frames_sent']}, stored {daemon['frames_stored']}; ECU: modes "
           f"{ecu['mode_cycles']}, sent {ecu['frames_sent']}; plant late "
           f"{report['plant_late_cycles']} of {report['plant_cycles']}; candump {dict(seen)}")
-    # Under the VM's emulation the plant runs slower than real time, so the daemon rightly
-    # judges its streams stale or slow and never fills a window (one run: 3,650 cycles, all
-    # WarmingUp, 3,497 StaleInput, 177 InputTiming): valid predictions are not required.
+    # Under the VM's emulation the nodes fall behind, so the daemon rightly judges its
+    # streams stale or slow and never fills a window (one run: 3,650 cycles, all WarmingUp,
+    # 3,497 StaleInput, 177 InputTiming): valid predictions are not required.
     assert daemon["cycles"] > 0 and daemon["bus"]["errors"] == {}
     assert sum(ecu["mode_cycles"].values()) == ecu["cycles"] > 0
     assert ecu["bus"]["errors"] == {}
     assert (tmp_path / "demo.html").stat().st_size > 10_000
 
-    # candump saw exactly what each node says it sent, and both nodes stored every IMU frame
-    # the plant put on the bus.
+    # candump saw exactly what each node says it sent.
     assert seen["PredHeave"] == daemon["frames_sent"]["PredHeave"] > 0
     assert seen["PredStatus"] == daemon["frames_sent"]["PredStatus"]
     assert seen["DamperCmd"] == ecu["frames_sent"]["DamperCmd"] > 0
-    assert seen["ImuAccel"] == daemon["frames_stored"]["ImuAccel"] > 0
-    assert seen["ImuAccel"] == ecu["frames_stored"]["ImuAccel"]
+    # Each node stored at most the IMU frames the plant put on the bus, and a shortfall did
+    # not pass unnoticed. With the compiled plant kernel the plant runs near real time even
+    # under the emulation, where a daemon's cycle is some 50x slower: it falls behind, its
+    # socket's queue fills and the kernel drops frames (one run: 1,420 of 2,000 stored); the
+    # alive counter's gaps then restart its window.
+    for node, restarts in ((daemon, "window_restarts"), (ecu, "imu_restarts")):
+        stored = node["frames_stored"]["ImuAccel"]
+        assert 0 < stored <= seen["ImuAccel"], (stored, seen["ImuAccel"])
+        if stored < seen["ImuAccel"]:
+            assert node[restarts] > 0 or node["input_faults"], node
