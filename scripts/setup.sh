@@ -115,14 +115,15 @@ EXTRAS="train,mf4,ray,dev"
 STAMP="$VENV/.hil-installed-$EXTRAS"
 if [[ ! -f "$STAMP" || "$ROOT/pyproject.toml" -nt "$STAMP" ]]; then
   say "install -e .[$EXTRAS] (uv, or pip; torch==2.13.0 is pinned; the first run takes minutes)"
-  # pip byte-compiles what it installs: keep it (PYTHONDONTWRITEBYTECODE=1 on these machines
-  # stops Python from writing its own .pyc files, and without pip's every process compiles
-  # every module it imports, again; measured: the host tests 1.5-2x slower).
+  # The installer byte-compiles what it installs: keep it (PYTHONDONTWRITEBYTECODE=1 on these
+  # machines stops Python from writing its own .pyc files, and without them every process
+  # compiles every module it imports, again; measured: the host tests 1.5-2x slower).
   # uv where it installs: the same resolution as pip's (checked: the same versions), its
-  # downloads, unpacking and byte-compiling in parallel (the set-up's longest step, ~95 ->
-  # ~50 s). It reads no pip configuration, so it is given this machine's (local wheel
-  # folders, extra indexes, constraints), and like pip it takes the best match over all the
-  # indexes. pip, as before, where uv is not to be had or fails.
+  # downloads, unpacking and byte-compiling in parallel (the whole set-up 96 s with pip,
+  # 27-36 s with uv's cache warm, 74-77 s with it cold on a loaded machine). It reads no pip
+  # configuration, so it is given this machine's (local wheel folders, extra indexes,
+  # constraints), and like pip it takes the best match over all the indexes. pip, as
+  # before, where uv is not to be had or fails.
   if install_with_uv; then :; else
     "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[$EXTRAS]" \
       >>"$LOG" 2>&1 || fail "pip install failed"
