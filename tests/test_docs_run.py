@@ -34,6 +34,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.canbus.link import CYCLING_MESSAGE
 from tests.test_docs_commands import LINES
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
@@ -103,9 +104,9 @@ def call(fn: Callable[[Path, dict[str, int]], None]) -> Step:
     return Step(None, argv=fn.__name__, control="call", then=fn)
 
 
-# Up once its bus is open (hil.canbus.link.CYCLING_MESSAGE): the first lines come before.
-DAEMON_UP = r"hil run: bus open, cycling"
-ECU_UP = r"hil ecu: bus open, cycling"
+# Up once its bus is open: the first lines come before.
+DAEMON_UP = f"hil run: {CYCLING_MESSAGE}"
+ECU_UP = f"hil ecu: {CYCLING_MESSAGE}"
 RECORD_UP = r"hil record: "
 TRAIN_SHORT = "--epochs 1 --samples 256 --val-samples 256"
 EVAL_SHORT = " --tracks track_b --speeds 60 --masses 5500 --duration-s 8"

@@ -351,6 +351,19 @@ class Kernel:
         return PlantCycle(self, ride, sensors, rate_hz, imu_offset_from_cg_m, rng)
 
 
+def _shared_array(field: str) -> property:
+    """A damper array attribute kept in the kernel's state: read as its view, assigned in
+    place, so the C cycle and ``MRDamper``'s own code see one array."""
+
+    def get(self: SharedStateDamper) -> np.ndarray:
+        return self._views[field]
+
+    def set_(self: SharedStateDamper, value: np.ndarray) -> None:
+        self._views[field][:] = value
+
+    return property(get, set_)
+
+
 class SharedStateDamper(MRDamper):
     """:class:`MRDamper` whose time, set-points and effective currents live in the kernel's
     state, so the C cycle steps the very damper ``command`` sets; ``step`` (numpy) still
@@ -358,9 +371,8 @@ class SharedStateDamper(MRDamper):
 
     def __init__(self, params: MRDamperParams | None, state: _State) -> None:
         self._state = state
-        self._state_target = _view(state.target)
-        self._state_effective = _view(state.effective)
-        self._state_commanded = _view(state.commanded)
+        self._views = {name: _view(getattr(state, name))
+                       for name in ("target", "effective", "commanded")}
         super().__init__(params)
 
     @property  # type: ignore[override]
@@ -371,29 +383,9 @@ class SharedStateDamper(MRDamper):
     def time_s(self, value: float) -> None:
         self._state.damper_time = value
 
-    @property
-    def _target(self) -> np.ndarray:  # type: ignore[override]
-        return self._state_target
-
-    @_target.setter
-    def _target(self, value: np.ndarray) -> None:
-        self._state_target[:] = value
-
-    @property
-    def _effective(self) -> np.ndarray:  # type: ignore[override]
-        return self._state_effective
-
-    @_effective.setter
-    def _effective(self, value: np.ndarray) -> None:
-        self._state_effective[:] = value
-
-    @property
-    def _commanded(self) -> np.ndarray:  # type: ignore[override]
-        return self._state_commanded
-
-    @_commanded.setter
-    def _commanded(self, value: np.ndarray) -> None:
-        self._state_commanded[:] = value
+    _target = _shared_array("target")  # type: ignore[assignment]
+    _effective = _shared_array("effective")  # type: ignore[assignment]
+    _commanded = _shared_array("commanded")  # type: ignore[assignment]
 
 
 class PlantCycle:
