@@ -18,14 +18,22 @@ from hil.model.bundled import default_model_card
 from hil.model.card import read_card
 
 
+def bundled_energy_width() -> int:
+    """Width of the bundled graph's ``energy`` input: its band levels where it has the level
+    path, else the gate's three map energies."""
+    network = read_card(default_model_card())["network"]
+    return int(network.get("level_features") or network["in_channels"])
+
+
 def constant_model(value: float = 1.0, *, n_columns: int = 32, n_scales: int = 60,
-                   gate: float = 0.5) -> bytes:
+                   gate: float = 0.5, energy_width: int | None = None) -> bytes:
     """Inputs as the bundled graph's (maps, speed_mps, energy); band_energy = ``value`` in
     every channel (log(1+E) space), gate = ``gate``, whatever the input."""
+    width = bundled_energy_width() if energy_width is None else energy_width
     maps = helper.make_tensor_value_info("maps", TensorProto.FLOAT,
                                          ["batch", 3, n_scales, n_columns])
     speed = helper.make_tensor_value_info("speed_mps", TensorProto.FLOAT, ["batch"])
-    energy = helper.make_tensor_value_info("energy", TensorProto.FLOAT, ["batch", 3])
+    energy = helper.make_tensor_value_info("energy", TensorProto.FLOAT, ["batch", width])
     out = helper.make_tensor_value_info("band_energy", TensorProto.FLOAT, ["batch", 12])
     gate_out = helper.make_tensor_value_info("gate", TensorProto.FLOAT, ["batch"])
     inits = [

@@ -24,3 +24,16 @@ def test_quiet_plan_fields_are_checked():
         DatasetPlan(quiet_runs=-1)
     with pytest.raises(ValueError):
         DatasetPlan(quiet_steady_keep=0.0)
+
+
+def test_the_speed_and_mass_envelope_is_drawn_from_and_checked():
+    runs = plan_runs(DatasetPlan(runs=30, speed_kmh=(10.0, 130.0),
+                                 total_mass_kg=(3000.0, 9000.0)))
+    speeds = [v for s in runs for _, v in s.scenario.speed.points]
+    masses = [s.scenario.total_mass_kg for s in runs]
+    assert 10.0 <= min(speeds) < 30.0 and 100.0 < max(speeds) <= 130.0
+    assert 3000.0 <= min(masses) < 4500.0 and 6500.0 < max(masses) <= 9000.0
+    with pytest.raises(ValueError, match="speed_kmh must be a range"):
+        DatasetPlan(speed_kmh=(130.0, 10.0))
+    with pytest.raises(ValueError, match="total_mass_kg must be a range"):
+        DatasetPlan(total_mass_kg=(500.0, 9000.0))

@@ -421,7 +421,13 @@ def test_ingest_and_cycle_under_hostile_traffic(runner, batch: list[Recipe],
 
 # ---------------------------------------------- (c) the daemon, cycle by cycle
 C_JUNK, C_HOSTILE, C_EXAMPLES = 300, 200, 24
-C_CLEAN_TICKS, C_HOSTILE_TICKS = 900, 200  # 1.8 s of foreign traffic, then 0.4 s hostile
+C_HOSTILE_TICKS = 200  # 0.4 s of hostile input after the foreign traffic
+C_VALID_TICKS = 225  # 0.45 s of valid prediction among foreign traffic, after the window
+
+
+def window_ticks(runner) -> int:
+    """IMU periods (2 ms) of the model's history: the prediction's warm-up."""
+    return runner.features.history_samples
 
 
 class NullBus(can.BusABC):
@@ -469,9 +475,10 @@ def daemon_cycle(daemon: Daemon, bus: NullBus, ingest: Ingest, *, check_time: bo
 @given(junk=recipes(FOREIGN, size=C_JUNK), hostile=recipes(size=C_HOSTILE))
 def test_daemon_in_lockstep_under_foreign_then_hostile_traffic(runner, junk: list[Recipe],
                                                                hostile: list[Recipe]) -> None:
-    """1.8 s of genuine inputs among foreign traffic (other ids, 29-bit, error, remote, FD
-    frames, the other contract messages, good and bad): the prediction gets valid one window
-    after the start and stays valid. Then 0.4 s of hostile input frames."""
+    """Genuine inputs among foreign traffic (other ids, 29-bit, error, remote, FD frames, the
+    other contract messages, good and bad) for the model's window and 0.45 s more: the
+    prediction gets valid one window after the start and stays valid. Then 0.4 s of
+    hostile input frames."""
     clock = ManualClock(START_S)
     traffic = Traffic(seed=junk[0].entropy, start_s=START_S)
     daemon, bus, ingest = make_daemon(runner, clock)
@@ -481,14 +488,15 @@ def test_daemon_in_lockstep_under_foreign_then_hostile_traffic(runner, junk: lis
         outs.append(daemon_cycle(daemon, bus, ingest))
 
     window_s = runner.features.history_samples / runner.features.sample_rate_hz
+    clean_ticks = window_ticks(runner) + C_VALID_TICKS
     with collector_paused():
-        run_traffic(traffic, clock, ingest, cycle, junk, ticks=C_CLEAN_TICKS, inputs=False)
+        run_traffic(traffic, clock, ingest, cycle, junk, ticks=clean_ticks, inputs=False)
         valid = [o.valid for o in outs]
         assert True in valid, "never valid among foreign traffic"
         first = valid.index(True)
         assert outs[first].now_s - START_S <= window_s + 0.05
         assert all(valid[first:]), "foreign traffic invalidated the prediction"
-        assert daemon.store.stored["ImuAccel"] == C_CLEAN_TICKS  # no input frame lost
+        assert daemon.store.stored["ImuAccel"] == clean_ticks  # no input frame lost
         run_traffic(traffic, clock, ingest, cycle, hostile, ticks=C_HOSTILE_TICKS)
         daemon.finish()
     assert daemon.receiver.rejects == ingest.rejects
@@ -499,11 +507,11 @@ def test_daemon_in_lockstep_under_foreign_then_hostile_traffic(runner, junk: lis
 
 # ------------------------------------------------------------- (d) memory
 def test_memory_does_not_grow_with_frames(runner) -> None:
-    """Blocks of 1.5 s of foreign traffic (valid predictions from about 1.4 s on) then 0.3 s
-    of hostile frames. After two blocks of warm-up (the history, the latency windows and
-    the scorer fill), tracemalloc traces one block, then two more: what the two later
-    blocks left allocated is within a small margin of what the first did, where anything
-    kept per frame would have tripled it."""
+    """Blocks of foreign traffic (the model's window and 0.15 s more, valid predictions at
+    its end) then 0.3 s of hostile frames. After two blocks of warm-up (the history, the
+    latency windows and the scorer fill), tracemalloc traces one block, then two more: what
+    the two later blocks left allocated is within a small margin of what the first did,
+    where anything kept per frame would have tripled it."""
     clock = ManualClock(START_S)
     traffic = Traffic(seed=7, start_s=START_S)
     daemon, bus, ingest = make_daemon(runner, clock)
@@ -514,7 +522,7 @@ def test_memory_does_not_grow_with_frames(runner) -> None:
     def block(k: int) -> None:
         valid = daemon.predictor.counters.valid_cycles
         run_traffic(traffic, clock, ingest, cycle, random_recipes(150, k, FOREIGN),
-                    ticks=750, inputs=False)
+                    ticks=window_ticks(runner) + 75, inputs=False)
         assert daemon.predictor.counters.valid_cycles > valid  # the valid path ran
         run_traffic(traffic, clock, ingest, cycle, random_recipes(150, 1000 + k), ticks=150)
 

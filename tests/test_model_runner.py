@@ -11,7 +11,7 @@ import pytest
 from hil.errors import InputFileError
 from hil.model.bundled import default_model_card
 from hil.model.checkpoint import load_model
-from hil.model.features import feature_maps, input_modes, power_map
+from hil.model.features import input_modes, model_inputs, power_map
 from hil.model.incremental import IncrementalFeatures
 from hil.model.runner import ModelRunner
 
@@ -32,8 +32,8 @@ def test_onnx_and_torch_agree_with_the_evaluation_path(drive) -> None:
     cfg = onnx.features
     power = power_map(input_modes(drive.imu_accel_mps2, drive.imu_rate_radps, cfg), cfg)
     rows = np.arange(cfg.history_samples, len(drive.time_s), 97)
-    maps, energy = feature_maps(power, rows, cfg)
     speed = drive.wheel_speed_mps[rows].mean(axis=1)
+    maps, energy = model_inputs(power, rows, speed, cfg)
     a = onnx.predict(maps, speed, energy)
     b = torch_runner.predict(maps, speed, energy)
     assert a.shape == (len(rows), 12) and a.dtype == np.float32
@@ -56,10 +56,10 @@ def test_the_incremental_features_feed_the_runner_like_the_offline_ones(drive) -
     for i in range(0, n, 5):  # 10 ms cycles
         inc.push(drive.imu_accel_mps2[i:i + 5], drive.imu_rate_radps[i:i + 5])
     speed = np.array([drive.wheel_speed_mps[n - 1].mean()])
-    maps_now, energy_now = inc.maps()
+    maps_now, energy_now = inc.maps(float(speed[0]))
     live = runner.predict(maps_now, speed, energy_now)
     power = power_map(input_modes(drive.imu_accel_mps2[:n], drive.imu_rate_radps[:n], cfg), cfg)
-    maps, energy = feature_maps(power, np.array([n - 1]), cfg)
+    maps, energy = model_inputs(power, np.array([n - 1]), speed, cfg)
     np.testing.assert_allclose(live, runner.predict(maps, speed, energy), atol=1e-4)
 
 

@@ -160,3 +160,22 @@ def test_the_paper_protocol_config_is_buffered_and_the_cpu_one_causal() -> None:
     paper = load_train_config(ROOT / "configs/paper-protocol.toml")
     assert paper.features.right_buffer_s == 0.5 and not paper.features.causal
     assert load_train_config(ROOT / "configs/pigcnn-cpu.toml").features.causal
+
+
+def test_a_run_can_start_from_another_models_backbone(small_dataset_path, tmp_path) -> None:
+    donor_out = tmp_path / "donor"
+    train(tiny(small_dataset_path, donor_out, epochs=1))
+    donor, _ = load_model(donor_out / "model.json")
+    config = dataclasses.replace(tiny(small_dataset_path, tmp_path / "run", epochs=1),
+                                 init_backbone=str(donor_out / "model.json"),
+                                 optim=OptimConfig(epochs=1, batch_size=32, lr=0.0,
+                                                   lr_min=0.0))
+    train(config)
+    got = weights(tmp_path / "run")
+    for k, v in donor.state_dict().items():
+        if k.startswith("backbone.") and v.dtype.is_floating_point and "running" not in k:
+            assert torch.equal(got[k], v), k  # lr 0: the donor's weights, untouched
+    bad = dataclasses.replace(config, network=dataclasses.replace(config.network,
+                                                                  widths=(8, 16, 24)))
+    with pytest.raises(InputFileError, match="backbone does not fit"):
+        train(bad)

@@ -28,7 +28,7 @@ from hil.canbus.contract import load_contract
 from hil.canbus.drive_frames import decoded_signals, sensor_frames
 from hil.canbus.replay import ReplayBus
 from hil.clock import ManualClock, MonotonicClock
-from hil.model.features import feature_maps, from_model_space, input_modes, power_map
+from hil.model.features import from_model_space, input_modes, model_inputs, power_map
 from hil.sim.run import simulate
 from hil.sim.scenario import load_scenario
 from hil.trace.player import play
@@ -61,7 +61,7 @@ def offline_db(messages, codec, runner, rows, speeds):
     accel, rate, _ = decoded_signals(messages, codec)
     cfg = runner.features
     power = power_map(input_modes(accel, rate, cfg), cfg)
-    maps, energy = feature_maps(power, np.asarray(rows), cfg)
+    maps, energy = model_inputs(power, np.asarray(rows), np.asarray(speeds), cfg)
     y = runner.predict(maps, np.asarray(speeds, dtype=np.float32), energy)
     with np.errstate(divide="ignore"):
         db = 10 * np.log10(from_model_space(y.astype(np.float64).reshape(-1, 3, 4)))
@@ -195,7 +195,7 @@ def test_the_last_prediction_status_says_stopping(drive, runner):
     codec = Codec(load_contract())
     clock = ManualClock(-0.005)
     bus = ReplayBus(list(sensor_frames(drive, codec)), clock)
-    config = DaemonConfig(interface="virtual", duration_s=2.0, status_every_s=0)
+    config = DaemonConfig(interface="virtual", duration_s=3.0, status_every_s=0)
     daemon = Daemon(config, runner, open_bus=lambda: bus, clock=clock, wall=clock.now)
     assert daemon.run() == 0
     decoded = [codec.decode(m) for m in bus.sent]

@@ -172,12 +172,14 @@ def test_onnx_runtime_batches_give_the_per_cycle_daemon_model(torch_bundled, ort
     want = evaluate_rows_reference(record, torch_bundled, rows)
     assert_scores_close(got, want, ORT_TOLERANCE)
     from hil.model.evaluate import DriveInputs
-    from hil.model.features import feature_maps
+    from hil.model.features import band_power_cumsum, model_inputs
 
     inputs = DriveInputs.of(record, runner.features)
+    csum = band_power_cumsum(inputs.power, runner.features)
     single = ModelRunner(default_model_card(), threads=1)
     for j in range(0, len(rows), 97):
-        x, e = feature_maps(inputs.power, rows[j:j + 1], runner.features)
+        x, e = model_inputs(inputs.power, rows[j:j + 1], inputs.speed_mps[rows[j:j + 1]],
+                            runner.features, csum)
         one = single.predict(x, inputs.speed_mps[rows[j:j + 1]], e)[0]
         np.testing.assert_allclose(got.predictions["PI-GCNN"][j], one, rtol=0,
                                    atol=ORT_TOLERANCE)

@@ -49,12 +49,14 @@ def main() -> None:
     table = {}
     flat = flat_road_stats([r for r in results if r.smooth_road])
     for name in names:
-        rs = []
+        rs, by_speed = [], {}
         for r in results:
             if "dev_flat" in r.condition.track:
                 continue
-            rs.append(scores_si(model_space_to_si(r.drive.predictions[name]),
-                                model_space_to_si(r.drive.target))["log_floor"])
+            r_log = scores_si(model_space_to_si(r.drive.predictions[name]),
+                              model_space_to_si(r.drive.target))["log_floor"]
+            rs.append(r_log)
+            by_speed.setdefault(r.condition.speed_kmh, []).append(r_log)
         per_channel = np.nanmean(np.array(rs), axis=0)
         a_rows = [r for r in results if "dev_class_a" in r.condition.track]
         p = np.concatenate([r.drive.predictions[name] for r in a_rows])
@@ -66,6 +68,8 @@ def main() -> None:
         table[name] = {
             "mean_r_log_floor": float(np.nanmean(per_channel)),
             "r_per_channel": per_channel.tolist(),
+            "mean_r_by_speed_kmh": {f"{v:g}": float(np.nanmean(np.array(x)))
+                                    for v, x in sorted(by_speed.items())},
             "ft_flat_max_heave_pitch": float(flat.false_trigger_rate[name][:8].max()),
             "ft_flat": flat.false_trigger_rate[name].tolist(),
             "ft_class_a_max_heave_pitch": float(ft_a[:8].max()),
@@ -88,7 +92,8 @@ def main() -> None:
         print(f"{name:34s} {d['mean_r_log_floor']:8.3f}"
               f" {100 * d['ft_flat_max_heave_pitch']:7.1f}%"
               f" {100 * d['ft_class_a_max_heave_pitch']:7.1f}%"
-              f" {d['lead_rear_ms']:8.0f} {d['lead_front_ms']:8.0f}")
+              f" {d['lead_rear_ms']:8.0f} {d['lead_front_ms']:8.0f}  by speed "
+              + " ".join(f"{v}:{x:.3f}" for v, x in d["mean_r_by_speed_kmh"].items()))
     print(f"wall {time.time() - t0:.0f} s")
 
 

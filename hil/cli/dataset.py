@@ -31,9 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "dataset", help="build the training set from simulated runs (seed section 3.1.2-3)",
         description="Simulate the planned runs (ISO 8608 class C/D random roads, symmetric "
-        "bumps, single-sided bumps; 30-100 km/h; normal payload), compute every sample's "
-        "future 0.5 s band-energy target, keep all transient samples and a share of the "
-        "steady ones, and split 80/20 by whole run. The result is a directory of "
+        "bumps, single-sided bumps; 30-100 km/h and normal payload unless told), compute "
+        "every sample's future 0.5 s band-energy target, keep all transient samples and a "
+        "share of the steady ones, and split 80/20 by whole run. The result is a directory of "
         "memory-mappable .npy arrays and a manifest.json (layout in docs/dataset.md).",
         epilog="Examples: hil dataset --out data/train   |   hil dataset --info data/train",
     )
@@ -49,6 +49,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet-runs", type=int, default=0, metavar="N",
                    help="extra runs on smooth and class A roads without obstacles, after "
                    "the others (default: %(default)s, as in the seed)")
+    p.add_argument("--speed-kmh", type=positive_float, nargs=2, metavar=("LO", "HI"),
+                   default=DatasetPlan.speed_kmh,
+                   help="range each run's speeds are drawn from (default: 30 100, as "
+                   "in the seed; a model scored at 15 or 120 km/h should see them)")
+    p.add_argument("--mass-kg", type=positive_float, nargs=2, metavar=("LO", "HI"),
+                   default=DatasetPlan.total_mass_kg,
+                   help="range of the runs' total masses (default: 4500 6500, the "
+                   "seed's normal payload; the van is built for 3000-9000 kg)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
     p.add_argument("--json", action="store_true", help="print the manifest summary as JSON")
     add_fanout_arguments(p, results_default="OUT.cases beside OUT; its files are removed "
@@ -71,7 +79,9 @@ def run(args: argparse.Namespace) -> int:
         raise HilError("give --out DIR to build, or --info DIR to describe a dataset")
     try:
         plan = DatasetPlan(runs=args.runs, run_duration_s=args.duration_s, seed=args.seed,
-                           steady_keep=args.steady_keep, quiet_runs=args.quiet_runs)
+                           steady_keep=args.steady_keep, quiet_runs=args.quiet_runs,
+                           speed_kmh=tuple(args.speed_kmh),
+                           total_mass_kg=tuple(args.mass_kg))
     except ValueError as exc:
         raise HilError(str(exc)) from None
     from tqdm import tqdm

@@ -7,7 +7,8 @@ road has. Speeds cover the seed's training range (30-100 km/h, a third of the ru
 changing speed along the way) and the mass its "normal payload" (4500-6500 kg for the
 5500 kg van). Potholes, the 15 cm obstacles of Track B and everything outside those
 speed and mass ranges are held out: they are the test tracks' out-of-distribution
-boundary.
+boundary. (``speed_kmh`` and ``total_mass_kg``, ``hil dataset --speed-kmh/--mass-kg``,
+widen them for a model meant to cover the whole envelope.)
 """
 
 from __future__ import annotations
@@ -66,6 +67,12 @@ class DatasetPlan:
             raise ValueError(f"steady_keep must be in (0, 1] (got {self.steady_keep})")
         if not 0.0 < self.validation_share < 1.0:
             raise ValueError(f"validation_share must be in (0, 1) (got {self.validation_share})")
+        for name, (lo, hi), bound in (("speed_kmh", self.speed_kmh, (5.0, 200.0)),
+                                      ("total_mass_kg", self.total_mass_kg,
+                                       (1000.0, 20000.0))):
+            if not bound[0] <= lo <= hi <= bound[1]:
+                raise ValueError(f"{name} must be a range LO <= HI within {bound[0]:g}-"
+                                 f"{bound[1]:g} (got {lo:g} {hi:g})")
         if not 10.0 <= self.run_duration_s <= 600.0:
             raise ValueError(
                 f"run_duration_s must be between 10 and 600 s (got {self.run_duration_s})"

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import resource
 import threading
@@ -194,6 +195,9 @@ def bench_cwt(cycles: int = 500, methods: tuple[str, ...] = ("fft",)) -> dict[st
     from hil.model.incremental import IncrementalFeatures
 
     cfg = FeatureConfig.from_dict(read_card(default_model_card())["features"])
+    # PyWavelets transforms the map's own window; the level path's band sums reach further
+    # back and are part of the incremental cost per cycle.
+    window_n = dataclasses.replace(cfg, level_inputs=False).history_samples
     rng = np.random.default_rng(0)
     n = cfg.history_samples + 5 * cycles
     accel = rng.normal(0.0, 1.0, (n, 3)) + [0.0, 0.0, 9.81]
@@ -204,10 +208,10 @@ def bench_cwt(cycles: int = 500, methods: tuple[str, ...] = ("fft",)) -> dict[st
     for k in range(cycles):
         i = cfg.history_samples + 5 * k
         inc.push(accel[i:i + 5], rate[i:i + 5])
-        inc.maps()
+        inc.maps(15.0)
     incremental_s = (time.perf_counter() - t0) / cycles
     # The reference: PyWavelets' CWT of the whole window (3 channels, 60 scales).
-    window = input_modes(accel[-cfg.history_samples:], rate[-cfg.history_samples:], cfg)
+    window = input_modes(accel[-window_n:], rate[-window_n:], cfg)
     scales = cfg.cwt.scales()
     pywt_s: dict[str, float] = {}
     for method in methods:
@@ -225,7 +229,8 @@ def bench_cwt(cycles: int = 500, methods: tuple[str, ...] = ("fft",)) -> dict[st
     return {"incremental_per_cycle_s": incremental_s,
             **{f"pywt_cwt_{m}_per_window_s": s for m, s in pywt_s.items()},
             "speed_up": pywt_s[methods[0]] / incremental_s, "max_rel_diff_vs_offline": rel,
-            "window_samples": cfg.history_samples, "scales": cfg.n_scales, "channels": 3}
+            "window_samples": window_n, "history_samples": cfg.history_samples,
+            "scales": cfg.n_scales, "channels": 3}
 
 
 def _traffic(codec: Codec, ingest_fps: float | None) -> list[can.Message]:

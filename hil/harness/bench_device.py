@@ -72,18 +72,20 @@ def bench_device_inference(device: str, calls: int, batch: int) -> dict[str, Any
     from hil.model.runner import ModelRunner
 
     card = default_model_card()
+    cpu = ModelRunner(card, backend="torch")
+    width = cpu.energy_width
     model = ModelRunner(card, backend="torch")._model.eval().to(device)
     rng = np.random.default_rng(0)
 
     def inputs(b: int) -> tuple[np.ndarray, ...]:
         return (rng.normal(size=(b, 3, 60, 32)).astype(np.float32),
-                np.full(b, 15.0, np.float32), np.ones((b, 3), np.float32))
+                np.full(b, 15.0, np.float32), np.ones((b, width), np.float32))
 
     x1, xb = inputs(1), inputs(batch)
     with torch.no_grad():
         got = model(*[torch.as_tensor(a, device=device) for a in x1]).cpu().numpy()
     # A second runner: .to(device) moved the first one's network in place.
-    ref = ModelRunner(card, backend="torch").predict(*x1)  # the CPU's own eager result
+    ref = cpu.predict(*x1)  # the CPU's own eager result
     rel = float(np.max(np.abs(got - ref)) / np.max(np.abs(ref)))
 
     def run(x: tuple[np.ndarray, ...]) -> Callable[[], Any]:

@@ -370,6 +370,21 @@ def feature_maps(power: np.ndarray, t_index: np.ndarray, config: FeatureConfig
     return normalise_maps(np.moveaxis(np.log1p(power[:, :, cols]), 2, 0))
 
 
+def model_inputs(power: np.ndarray, t_index: np.ndarray, speed_mps: np.ndarray,
+                 config: FeatureConfig, csum: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """A CWT model's two array inputs at samples ``t_index`` of a power map (C, S, N):
+    the maps of :func:`feature_maps` and its ``energy`` input, the band levels of
+    :func:`level_features` for a level-path config (``speed_mps`` (B,) at those samples;
+    ``csum``, the map's :func:`band_power_cumsum`, if already at hand), else the maps'
+    mean energy."""
+    maps, energy = feature_maps(power, t_index, config)
+    if config.level_inputs:
+        csum = band_power_cumsum(power, config) if csum is None else csum
+        energy = level_features(csum, np.asarray(t_index), np.asarray(speed_mps), config)
+    return maps, energy
+
+
 def normalise_maps(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """log(1+P) maps (B, C, S, T) -> (instance z-scored maps, per-channel mean energy)."""
     energy = maps.mean(axis=(2, 3))

@@ -63,6 +63,9 @@ class TrainConfig:
     #: The feature cache's dtype: "float16" (as the bundled model was trained) or
     #: "float32" (quiet maps are float16 subnormals).
     cache_dtype: str = "float16"
+    #: A model card whose convolutional backbone (``backbone.*`` weights) this run starts
+    #: from instead of a random one; the rest of the network starts fresh. None: random.
+    init_backbone: str | None = None
     device: str = "auto"
     features: FeatureConfig = field(default_factory=FeatureConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -83,6 +86,20 @@ class TrainConfig:
 
     def as_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+
+
+def _load_backbone(model: nn.Module, card_path: str) -> None:
+    """Copy the ``backbone.*`` weights of the model at ``card_path`` into ``model``."""
+    from hil.model.checkpoint import load_model
+
+    donor, _ = load_model(card_path)
+    theirs = {k: v for k, v in donor.state_dict().items() if k.startswith("backbone.")}
+    ours = model.state_dict()
+    bad = [k for k, v in theirs.items() if k not in ours or ours[k].shape != v.shape]
+    if not theirs or bad:
+        raise InputFileError(f"{card_path}: its backbone does not fit this network"
+                             + (f" ({bad[0]})" if bad else " (it has none)"))
+    model.load_state_dict(theirs, strict=False)
 
 
 def load_train_config(path: str | Path) -> TrainConfig:
@@ -234,6 +251,8 @@ def train(config: TrainConfig, *, resume: bool = False, stop_after: int | None =
             val_rows, config.val_samples, replace=False))
 
     model = build_network(config.network).to(device)
+    if config.init_backbone and not (resume and (out / "checkpoint.pt").is_file()):
+        _load_backbone(model, config.init_backbone)
     module: nn.Module = model
     if dist.world > 1:
         module = nn.parallel.DistributedDataParallel(

@@ -512,6 +512,15 @@ def model_space_to_db(y: np.ndarray, codec: Codec) -> np.ndarray:
     return np.clip(np.nan_to_num(db, nan=lo, neginf=lo), lo, hi).reshape(-1, 12)
 
 
+def floored_db(db: np.ndarray) -> np.ndarray:
+    """(R, 12) dB of SI energy -> dB of (E + the sensor floor), per channel
+    (:data:`hil.model.scores.FLOOR_SI`)."""
+    from hil.model.scores import FLOOR_SI
+
+    si = 10.0 ** (np.asarray(db, dtype=np.float64) / 10.0)
+    return 10.0 * np.log10(si + FLOOR_SI.reshape(12))
+
+
 def card_model_version(card: Mapping[str, Any]) -> int:
     """PredStatus.ModelVersion a card gives (as service.daemon.model_version)."""
     digest = (card.get("onnx") or {}).get("sha256") or card["weights_sha256"]
@@ -529,7 +538,10 @@ def cycle_stride(sample_stride: int, codec: Codec | None = None) -> int:
 # ------------------------------------------------------------------------------ evaluation
 @dataclass
 class Agreement:
-    """The recorded daemon against one offline model at the scored rows."""
+    """The recorded daemon against one offline model at the scored rows. The dB are those
+    of E + the sensor floor (:func:`floored_db`): far below the floor the served float32
+    log(1 + E) holds an energy in a few ulps, and two correct implementations differ by
+    tenths of a dB there about values no sensor can tell from zero."""
 
     max_abs_db: float
     median_abs_db: float
@@ -582,7 +594,8 @@ class TraceInfo:
         for label, a in self.agreement.items():
             match = {None: "", True: ", the card's", False: ", NOT the card's"}[
                 a.model_version_matches]
-            text += (f" Recorded daemon vs {label} offline on the same rows: |diff| max "
+            text += (f" Recorded daemon vs {label} offline on the same rows: |diff| of "
+                     f"dB(E + sensor floor) max "
                      f"{a.max_abs_db:.3f} dB, median {a.median_abs_db:.3f} dB, Pearson R "
                      f"min {a.min_pearson_r:.4f} over the channels (ModelVersion {versions}"
                      f"{match}).")
@@ -668,7 +681,7 @@ def evaluate_recording(
     agreement = {}
     for label in models:
         offline = result.predictions[label]
-        diff = np.abs(db - model_space_to_db(offline, codec))
+        diff = np.abs(floored_db(db) - floored_db(model_space_to_db(offline, codec)))
         r = pearson_per_channel(recorded.astype(np.float64), offline.astype(np.float64))
         matches = None
         if cards and label in cards:  # every valid cycle carries the card's version
