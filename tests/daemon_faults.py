@@ -29,7 +29,7 @@ START_S = 100.0  # timestamp of the first sensor frame
 SIM_S = 7.0
 RUN_S = SIM_S + 0.1
 CYCLE_S = 0.010
-FAULT_S = START_S + 3.0  # well after the first full window (~1.35 s), well before the end
+FAULT_S = START_S + 3.0  # after the first full window (2.24 s), well before the end
 EPS = 1e-6
 DATA_END_S = START_S + SIM_S  # no sensor frame from here on; the last cycles go stale
 

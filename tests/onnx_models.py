@@ -18,6 +18,13 @@ from hil.model.bundled import default_model_card
 from hil.model.card import read_card
 
 
+def bundled_window_s() -> float:
+    """The bundled model's input window (its warm-up after a start or a gap), seconds."""
+    from hil.model.features import FeatureConfig
+
+    return FeatureConfig.from_dict(read_card(default_model_card())["features"]).window_s
+
+
 def bundled_energy_width() -> int:
     """Width of the bundled graph's ``energy`` input: its band levels where it has the level
     path, else the gate's three map energies."""

@@ -196,11 +196,15 @@ WORKFLOWS: dict[str, list[Step]] = {
     ],
     # README "Train, export and score the model"; docs/model.md
     "train": [
-        train("hil train configs/pigcnn-cpu.toml", "configs/pigcnn-cpu.toml"),
-        short("hil export runs/pigcnn-cpu/model.json --out runs/pigcnn-cpu",
-              files=("runs/pigcnn-cpu/model.onnx",)),
-        short("hil eval --model runs/pigcnn-cpu/model.json --plots eval-plots",
+        short("hil dataset --out data/train-quiet --steady-keep 0.2 --quiet-runs 24",
+              ("--quiet-runs 24", "--quiet-runs 2 --runs 6 --duration-s 10"),
+              files=("data/train-quiet/manifest.json",)),
+        train("hil train configs/pigcnn-level.toml", "configs/pigcnn-level.toml"),
+        short("hil export runs/pigcnn-level/model.json --out runs/pigcnn-level",
+              files=("runs/pigcnn-level/model.onnx",)),
+        short("hil eval --model runs/pigcnn-level/model.json --plots eval-plots",
               ("--plots eval-plots", "--plots eval-plots" + EVAL_SHORT)),
+        train("hil train configs/pigcnn-cpu.toml", "configs/pigcnn-cpu.toml"),
         train("hil train configs/baseline-bilstm.toml", "configs/baseline-bilstm.toml"),
         train("hil train configs/ablation-m0.toml", "configs/ablation-m0.toml"),
         ours("hil train configs/ablation-full.toml " + TRAIN_SHORT,
@@ -215,7 +219,7 @@ WORKFLOWS: dict[str, list[Step]] = {
         train("hil train configs/choice-window64.toml", "configs/choice-window64.toml"),
         ours("hil train configs/ablation-m1.toml " + TRAIN_SHORT),
         ours("hil train configs/ablation-m2.toml " + TRAIN_SHORT),
-        short("hil export runs/pigcnn-cpu/model.json --out hil/model/bundled",
+        short("hil export runs/pigcnn-level/model.json --out hil/model/bundled",
               files=("hil/model/bundled/model.onnx",)),
         # The previous bundled model of the doc's table is a git revision: ours is in the repo.
         short('hil eval --model "20 × 64k=/tmp/d64377b/hil/model/bundled/model.json" '
@@ -230,7 +234,7 @@ WORKFLOWS: dict[str, list[Step]] = {
               'gain=runs/pigcnn-cpu/model.json" --plots plots2 --json eval2.json',
               ("--json eval2.json", "--json eval2.json" + EVAL_SHORT), files=("eval2.json",)),
         short('hil eval --speeds 30 --model "full + road gain (bundled)='
-              'hil/model/bundled/model.json" --model 1D-CNN=runs/baseline-cnn1d/model.json '
+              'runs/pigcnn-cpu/model.json" --model 1D-CNN=runs/baseline-cnn1d/model.json '
               "--model Bi-LSTM=runs/baseline-bilstm/model.json --model "
               "full=runs/ablation-full/model.json --model M0=runs/ablation-m0/model.json "
               "--model M1=runs/ablation-m1/model.json --model M2=runs/ablation-m2/model.json "

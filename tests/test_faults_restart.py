@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 from hil.harness.restart import format_restart, run_restart
+from tests.onnx_models import bundled_window_s
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
@@ -14,7 +15,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 def test_killed_daemon_restarts_and_the_ecu_covers_the_gap(tmp_path):
     r = run_restart(drive_s=40.0, out_dir=tmp_path)
     print(format_restart(r))
-    window_s = 1.352  # the bundled model's input window
+    window_s = bundled_window_s()
     # Valid again once the new process has a window of IMU samples, not before: its first
     # frame is invalid (warming up), and it cannot have a window sooner than one window
     # after it started. It stores samples from its bus opening, before its first cycle, so

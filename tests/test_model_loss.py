@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hil.model.loss import LossConfig, pigcnn_loss
+from hil.model.loss import LossConfig, level_loss, pigcnn_loss
 
 CFG = LossConfig()
 
@@ -81,3 +81,19 @@ def test_physics_gradient_pushes_a_low_prediction_up():
     pigcnn_loss(pred, pred.detach().clone(), e_in, CFG).total.backward()
     torch.testing.assert_close(pred.grad, _t([-0.1 * 0.5 + 0.05 * 0.5, 0.05 * 0.5]))
     assert pred.grad[0, 0] < 0
+
+
+def test_the_level_loss_adds_a_log1p_term_only_when_asked():
+    """lambda_log1p adds lambda × Huber of log(1 + E) on top of the log(E + floor) loss."""
+    torch.manual_seed(0)
+    floor = torch.full((12,), 1e-4)
+    target = torch.log(torch.rand(8, 12) * 3 + floor)
+    out = torch.log(torch.rand(8, 12) * 3 + floor)
+    gate, e_in = torch.rand(8, 12), torch.rand(8, 12)
+    base = level_loss(out, gate, target, e_in, floor, LossConfig()).total
+    both = level_loss(out, gate, target, e_in, floor, LossConfig(lambda_log1p=0.5)).total
+    def log1p_e(x):
+        return torch.log1p(x.exp() - floor)
+    extra = torch.nn.functional.huber_loss(log1p_e(out), log1p_e(target))
+    assert float(extra) > 0.01
+    assert torch.allclose(both, base + 0.5 * extra, atol=1e-6)

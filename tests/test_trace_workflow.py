@@ -22,13 +22,14 @@ from hil.trace.recorder import Recorder
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
 from tests.cli_run import run_cli
+from tests.onnx_models import bundled_window_s
 from tests.waiting import wait_until
 
 #: Against the wall clock (threads, processes, real sleeps): scripts/beside_busy_loop.sh
 #: runs these beside a busy loop.
 pytestmark = pytest.mark.realtime
 
-DRIVE_S = 9.0  # the target needs 2.45 s at both ends, the model 1.35 s of history
+DRIVE_S = 9.0  # the target needs 2.45 s at both ends, the model its window of history
 #: The drive's span with a valid target: the 0.5 s ahead and the CWT's reach at both ends.
 TARGET_SPAN_S = 3.6
 TOLERANT_LIMITS = {"imu_gap_limit_ms": 250.0, "wheel_timeout_ms": 250.0}
@@ -96,7 +97,8 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     assert info["valid_cycles"] == c.valid_cycles
     assert not c.faults and set(c.reasons) <= {"ReasonWarmingUp", "ReasonStaleInput",
                                                "ReasonSaturated"}, c
-    assert info["valid_cycles"] >= (DRIVE_S - 1.35 * (1 + c.window_restarts) - 0.3) / 0.010 \
+    window_s = bundled_window_s()
+    assert info["valid_cycles"] >= (DRIVE_S - window_s * (1 + c.window_restarts) - 0.3) / 0.010 \
         - daemon.keeper.missed_total - c.reasons["ReasonStaleInput"], c
     # Every sample rebuilt, except where the recorder stalled 28 ms or more before one: the
     # eval reads that as 16 lost samples, a gap of 16 (docs/traces.md, known limits; seen in
@@ -108,7 +110,7 @@ def test_pvs_folder_to_trace_to_daemon_to_recording_to_eval(capsys, tmp_path):
     # target (359 rows in an undisturbed run), less a window per restart.
     assert info["scored_rows"] + sum(info["dropped"].values()) == info["valid_cycles"], info
     assert info["dropped"]["near_a_gap"] == 0 or info["gaps"], info
-    assert info["scored_rows"] >= max(20, (TARGET_SPAN_S - 1.35 * c.window_restarts - 0.1)
+    assert info["scored_rows"] >= max(20, (TARGET_SPAN_S - window_s * c.window_restarts - 0.1)
                                       / 0.010 - daemon.keeper.missed_total
                                       - c.reasons["ReasonStaleInput"]), (info["dropped"], c)
     agreement = next(iter(info["agreement"].values()))

@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "PVS folder and trace file is a case of its own: they fan out over --jobs (below) "
         "and are kept as they finish.", width=88,
         break_on_hyphens=False),
-        epilog="Examples:\n  hil eval --model runs/pigcnn-cpu/model.json --plots eval-plots\n"
+        epilog="Examples:\n  hil eval --model runs/pigcnn-level/model.json --plots eval-plots\n"
         "  hil eval --model full=runs/ablation-full/model.json "
         "--model M0=runs/ablation-m0/model.json\n  hil eval --pvs 'data/PVS 9'\n"
         "  hil eval --trace bench.blf --json bench-eval.json",

@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Copy a model (card + weights) into DIR and write model.onnx beside them "
         "(opset 17, dynamic batch). ONNX Runtime must agree with PyTorch to --tolerance on "
         "random inputs, or the export fails. The card records the ONNX file's SHA-256.",
-        epilog="Example: hil export runs/pigcnn-cpu/model.json --out hil/model/bundled",
+        epilog="Example: hil export runs/pigcnn-level/model.json --out hil/model/bundled",
     )
     p.add_argument("card", metavar="CARD", help="model card (model.json) of a trained model")
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write into")

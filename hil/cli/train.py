@@ -10,7 +10,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "train", help="train the PI-GCNN on a built dataset (seeded, resumable)",
         description="Train from a TOML config (configs/pigcnn.toml is the seed's full "
-        "schedule; configs/pigcnn-cpu.toml the bundled model's). Writes checkpoint.pt every "
+        "schedule; configs/pigcnn-level.toml the bundled model's, on the data of hil dataset "
+        "--out data/train-quiet --steady-keep 0.2 --quiet-runs 24). Writes checkpoint.pt every "
         "epoch and model.pt + model.json (the model card) for the best validation loss into "
         "the config's out folder. CPU by default, CUDA when present; for several processes "
         "or GPUs run it under torchrun (DistributedDataParallel, gloo on CPU).",

@@ -73,10 +73,11 @@ def bench_inference_backends(calls: int, batch: int) -> dict[str, Any]:
 
     card = default_model_card()
     rng = np.random.default_rng(0)
+    width = ModelRunner(card, backend="onnxruntime", threads=1).energy_width
     x1 = rng.normal(size=(1, 3, 60, 32)).astype(np.float32)
-    s1, e1 = np.array([15.0], np.float32), np.ones((1, 3), np.float32)
+    s1, e1 = np.array([15.0], np.float32), np.ones((1, width), np.float32)
     xb = rng.normal(size=(batch, 3, 60, 32)).astype(np.float32)
-    sb, eb = np.full(batch, 15.0, np.float32), np.ones((batch, 3), np.float32)
+    sb, eb = np.full(batch, 15.0, np.float32), np.ones((batch, width), np.float32)
 
     def timed(fn: Callable[[], Any], n: int) -> list[float]:
         return call_times(fn, n, warmup=20)

@@ -174,6 +174,11 @@ class FeatureConfig:
         span = max((self.n_columns - 1) * self.column_step, self.level_history_samples)
         return int(span + self.delays_samples.max() + longest_past + 1)
 
+    @property
+    def window_s(self) -> float:
+        """:attr:`history_samples` in seconds: the daemon's input window, its warm-up."""
+        return self.history_samples / self.sample_rate_hz
+
     def as_dict(self) -> dict:
         return asdict(self)
 

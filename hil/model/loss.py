@@ -22,6 +22,11 @@ class LossConfig:
     #: the gate learns to close where nothing is coming.
     lambda_gate: float = 0.1
     gate_open_floors: float = 10.0
+    #: Level path only: weight of a second Huber data term in log(1 + E), the space the
+    #: models without the level path train in. log(E + floor) spends the loss on the
+    #: quiet end (a few floors apart are whole log units); log(1 + E) on the loud
+    #: rows' fluctuations. 0: the log(E + floor) term alone.
+    lambda_log1p: float = 0.0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -60,4 +65,10 @@ def level_loss(out_log: torch.Tensor, gate: torch.Tensor, target_log: torch.Tens
     gate_term = F.binary_cross_entropy(gate.clamp(1e-6, 1 - 1e-6), is_open)
     total = (data + config.lambda_sparse * sparse + config.lambda_phys * phys
              + config.lambda_gate * gate_term)
+    if config.lambda_log1p:
+        def log1p_energy(log_e_plus_floor: torch.Tensor) -> torch.Tensor:
+            return torch.log1p((log_e_plus_floor.exp() - floor).clamp(min=0.0))
+
+        total = total + config.lambda_log1p * F.huber_loss(
+            log1p_energy(out_log), log1p_energy(target_log), delta=config.huber_delta)
     return LossTerms(total, data, sparse, phys)

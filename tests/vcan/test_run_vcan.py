@@ -33,7 +33,7 @@ pytestmark = pytest.mark.vcan
 
 START_TIMEOUT_S = 400.0  # interpreter, numpy and onnxruntime imports under TCG
 STEP_TIMEOUT_S = 180.0  # one phase: a few of the daemon's (slow) cycles
-# Shorter than the model's window (1.35 s): the daemon stays warming up and runs no
+# Shorter than the model's window (2.24 s): the daemon stays warming up and runs no
 # inference, which takes seconds per call under the VM.
 TRACE_S = 1.0
 # What the daemon sends: PredHeave..PredStatus (0x200-0x203) and PredHeartbeat (0x3F0). A

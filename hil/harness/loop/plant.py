@@ -13,7 +13,8 @@ sent, then through the damper's delay and coil lag.
 
 Time on the bus is the drive's time: 0 when the front axle reaches the track's start. The
 plant drives the scenario's lead-in before that (silently until ``bus_lead_s`` before 0, so
-the predictor's window is full and the ECU settled when the track starts) and keeps a
+the predictor's window, 2.24 s with the bundled model's level history, is full and the ECU
+settled when the track starts) and keeps a
 :class:`~hil.drive.DriveRecord` of the track from 0, like ``hil sim``'s, with the damper
 currents and forces added.
 """
@@ -64,7 +65,7 @@ _ROW = plant_kernel.SLICE
 class PlantNode:
     def __init__(self, scenario: Scenario, damper: MRDamperParams, *,
                  open_bus: Callable[[], can.BusABC], clock: Clock, contract: BusContract,
-                 bus_lead_s: float = 2.0, initial_current_a: float = 1.0) -> None:
+                 bus_lead_s: float = 2.8, initial_current_a: float = 1.0) -> None:
         self.setup = setup = prepare(scenario)
         self.scenario = scenario
         self.clock = clock

@@ -1,6 +1,7 @@
 """The model the daemon loads by default (``model.json`` + ``model.pt`` + ``model.onnx``).
 
-Reproduce it with ``hil dataset --out data/train && hil train configs/pigcnn-cpu.toml``
+Reproduce it with ``hil dataset --out data/train-quiet --steady-keep 0.2 --quiet-runs 24``
+and ``hil train configs/pigcnn-level.toml``
 (docs/model.md has the figures of the shipped one); its reference run is
 :mod:`hil.model.reference`, outside the daemon's import path.
 """
@@ -16,7 +17,8 @@ from hil.errors import HilError
 def default_model_card() -> Path:
     card = Path(str(resources.files("hil.model.bundled") / "model.json"))
     if not card.is_file():
-        raise HilError(f"no bundled model at {card} (train one: hil train configs/pigcnn-cpu.toml)")
+        raise HilError(f"no bundled model at {card} (train one: hil train "
+                       "configs/pigcnn-level.toml)")
     return card
 
 
