@@ -64,7 +64,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("scenarios", nargs="*", metavar="SCENARIO", default=None,
                    help="built-in track or scenario file (default: track_a track_b)")
     p.add_argument("--controllers", type=_controllers, default=None,
-                   help="comma-separated (default: passive,skyhook,preview)")
+                   help="comma-separated (default: passive,skyhook,preview); also oracle "
+                   "(preview fed the true future energies) and mpc, mpc_rear: the "
+                   "clairvoyant model-predictive controller, NON-CAUSAL (it reads the "
+                   "plant's true state and, mpc, the true road ahead; mpc_rear plans the "
+                   "rear corners only, on the road the front axle has met): a bound for any "
+                   "semi-active law, not an ECU (docs/ecu.md)")
     p.add_argument("--speeds", type=_numbers, default=None, metavar="KMH,...",
                    help="constant speeds in km/h (default: 30,60)")
     p.add_argument("--loads", type=_numbers, default=None, metavar="KG,...",
@@ -100,6 +105,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="with --realtime, the python-can interface (default: virtual)")
     rt.add_argument("--iface", "--channel", dest="channel", default=None, metavar="CHANNEL",
                     help="with --realtime, the channel, e.g. vcan0 (implies socketcan)")
+    mpc = p.add_argument_group("the clairvoyant controller (mpc, mpc_rear; NON-CAUSAL)")
+    mpc.add_argument("--mpc-horizon-ms", type=float, default=None,
+                     help="how far ahead each plan is simulated (default: 400)")
+    mpc.add_argument("--mpc-period-ms", type=float, default=None,
+                     help="a decision every this long, a multiple of 5 ms (default: 20)")
+    mpc.add_argument("--mpc-levels", type=_numbers, default=None, metavar="A,...",
+                     help="constant currents a plan may hold instead of skyhook "
+                     "(default: 0,0.5,2)")
+    mpc.add_argument("--mpc-per-corner", action="store_true",
+                     help="one action per corner instead of per axle (many more plans)")
+    mpc.add_argument("--mpc-tyre-weight", type=float, default=None,
+                     help="the cost's weight of the squared dynamic tyre load (default: 20)")
     p.add_argument("--out", default="runs/loop", metavar="DIR",
                    help="where comparison.md, comparison.json and the plots go "
                    "(default: runs/loop)")
@@ -153,7 +170,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"hil loop: {finished[0]}/{len(cases)} {result.case.label} "
                       f"({result.wall_s:.0f} s)", file=sys.stderr, flush=True)
 
-        outcome = run_matrix(cases, options, on_result=done, ecu_config=ecu_config)
+        extra = {}
+        if any(c.controller.startswith("mpc") for c in cases):
+            extra["mpc_config"] = _mpc_config(args)
+        outcome = run_matrix(cases, options, on_result=done, ecu_config=ecu_config, **extra)
     report_resumed("hil loop", outcome.resumed, options.store, "runs")
     results = outcome.finished("hil loop")
     rows = rows_with_change(results)
@@ -172,6 +192,22 @@ def run(args: argparse.Namespace) -> int:
             print(format_outcomes(r.fault_outcomes))
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return report_failures("hil loop", outcome.failures)
+
+
+def _mpc_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from hil.harness.loop.mpc import MpcConfig
+
+    changes = {"horizon_s": None if args.mpc_horizon_ms is None else args.mpc_horizon_ms * 1e-3,
+               "period_s": None if args.mpc_period_ms is None else args.mpc_period_ms * 1e-3,
+               "levels_a": args.mpc_levels, "tyre_weight": args.mpc_tyre_weight,
+               "per_corner": args.mpc_per_corner or None}
+    try:
+        return dataclasses.replace(MpcConfig(), **{k: v for k, v in changes.items()
+                                                   if v is not None})
+    except ValueError as exc:
+        raise HilError(f"hil loop: {exc}") from None
 
 
 def _realtime(args: argparse.Namespace, cases, ecu_config) -> int:  # type: ignore[no-untyped-def]

@@ -144,16 +144,7 @@ def rerun_modes(setup: DriveSetup, model: RideModel, x0: np.ndarray, rows: np.nd
     n_sub = setup.n_sub
     n_future = config.samples(config.horizon_s) + config.samples(config.tail_s)
     k = setup.n_lead + rows[:, None] * n_sub + np.arange(n_future * n_sub + 2)
-    distance, _, accel = setup.kinematics(k)
-    front = setup.road_offset_m + distance
-    # No road beyond the front axle's position at t: the last road sample at or behind it
-    # (interpolating towards the next one would already read the road ahead).
-    road = setup.road
-    known = road.x_m[0] + np.floor((front[:, :1] + preview_m - road.x_m[0]) / road.dx_m
-                                   ) * road.dx_m
-    left_f, right_f = road.height_m(np.minimum(front, known))
-    left_r, right_r = road.height_m(np.minimum(front - setup.params.wheelbase_m, known))
-    zr = np.stack([left_f, right_f, left_r, right_r], axis=-1)  # (R, steps + 2, 4)
+    zr, accel = known_road(setup, k, preview_m)  # (R, steps + 2, 4)
     moment = setup.pitch_moment_nm(accel)
     moving = bool(np.any(moment))
     kernel = plant_kernel.active()
@@ -170,6 +161,24 @@ def rerun_modes(setup: DriveSetup, model: RideModel, x0: np.ndarray, rows: np.nd
             _record(model, modes[:, :, j // n_sub - 1], x, zr[:, j], w)
         x = x_next
     return modes
+
+
+def known_road(setup: DriveSetup, k: np.ndarray, preview_m: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The road under the wheels (..., 4) at substeps ``k`` (..., steps) as known at the
+    first substep of each row (``k[..., :1]``): the true road up to the front axle's
+    position then plus ``preview_m`` (``inf``: the whole road), held at its last known
+    height per wheel track beyond; and the longitudinal accelerations there."""
+    distance, _, accel = setup.kinematics(k)
+    front = setup.road_offset_m + distance
+    # No road beyond the front axle's position at t: the last road sample at or behind it
+    # (interpolating towards the next one would already read the road ahead).
+    road = setup.road
+    known = road.x_m[0] + np.floor((front[..., :1] + preview_m - road.x_m[0]) / road.dx_m
+                                   ) * road.dx_m
+    left_f, right_f = road.height_m(np.minimum(front, known))
+    left_r, right_r = road.height_m(np.minimum(front - setup.params.wheelbase_m, known))
+    return np.stack([left_f, right_f, left_r, right_r], axis=-1), accel
 
 
 def _record(model: RideModel, into: np.ndarray, x: np.ndarray, zr: np.ndarray,

@@ -489,6 +489,15 @@ class PlantCycle:
         out = np.concatenate([b[:, cols] for b in blocks])[:rows]
         return out[:, 0].copy() if field == "speed" else out
 
+    def kept_since(self, field: str, start: int) -> np.ndarray:
+        """One field (rows, width) of the sample rows kept from row ``start`` on: a copy of
+        those rows only, for an observer that reads the newest every few cycles."""
+        rows, blocks, size = self.rows, list(self._blocks), self.BLOCK_ROWS
+        cols = SLICE[field]
+        out = [blocks[b][max(start - b * size, 0):min(rows - b * size, size), cols]
+               for b in range(max(start, 0) // size, -(-rows // size))]
+        return np.concatenate(out) if out else np.zeros((0, cols.stop - cols.start))
+
     @staticmethod
     def field(rows: np.ndarray, name: str) -> np.ndarray:
         """One field of :meth:`kept` rows (a copy)."""

@@ -246,19 +246,24 @@ class RideModel:
         return states, inputs
 
     def substep_many(self, x: np.ndarray, zr0_m: np.ndarray, zr1_m: np.ndarray,
-                     pitch_moment_nm: np.ndarray | None = None
+                     pitch_moment_nm: np.ndarray | None = None,
+                     external_force_n: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`substep` for many independent passive states at once, (R, 14) with roads
-        (R, 4) and pitch moments (R,): the new states and the input vectors (R, 17).
+        """:meth:`substep` for many independent states at once, (R, 14) with roads (R, 4)
+        (or one (4,) for all), pitch moments (R,) and external per-corner forces (R, 4):
+        the new states and the input vectors (R, 17).
 
-        The same step (exact linear part, Heun-averaged contact forces) without external
-        damper forces; it leaves :attr:`x` alone. Offline predictors that re-run the plant
-        from many start states (hil.model.ceiling) use it instead of R Python loops.
+        The same step (exact linear part, Heun-averaged contact forces); it leaves
+        :attr:`x` alone. Offline predictors that re-run the plant from many start states
+        (hil.model.ceiling, passive) and the clairvoyant controller's candidate plans
+        (hil.harness.loop.mpc, with the MR dampers' forces) use it instead of R Python loops.
         """
         zr_dot = (zr1_m - zr0_m) / self.substep_s
         linear = x @ self._phi.T + zr0_m @ self._road0.T + zr1_m @ self._road1.T
         if pitch_moment_nm is not None:
             linear += pitch_moment_nm[:, None] * self._gamma_pitch
+        if external_force_n is not None:
+            linear += external_force_n @ self._gamma_ext.T
         nl = self.contact_forces(x, zr0_m, zr_dot)
         started = nl.any(axis=1)
         predicted = linear + np.where(started[:, None], nl @ self._gamma_nl.T, 0.0)
@@ -267,6 +272,8 @@ class RideModel:
         new_x = linear + averaged @ self._gamma_nl.T
         w = np.zeros((len(x), _N_W))
         w[:, _W_ZR_DOT] = zr_dot
+        if external_force_n is not None:
+            w[:, _W_EXT] = external_force_n
         if pitch_moment_nm is not None:
             w[:, _W_PITCH] = pitch_moment_nm
         w[:, _W_NL_SUSP.start:] = averaged

@@ -40,6 +40,7 @@ from hil.faults.bus import FaultBus
 from hil.faults.injector import FaultInjector
 from hil.faults.monitor import FaultMonitor, FaultOutcome
 from hil.faults.spec import FaultSpec
+from hil.harness.loop.mpc import MPC_CONTROLLERS, MpcConfig
 from hil.harness.loop.plant import PlantNode
 from hil.metrics.ride import RideMetrics, ride_metrics
 from hil.model.runner import ModelRunner
@@ -52,8 +53,10 @@ from sim_ecu.controller import EcuCycle
 from sim_ecu.node import EcuNode
 
 #: ``oracle`` is preview fed with the true future energies instead of the model's (see
-#: :class:`OracleNode`): what the law could do with a perfect prediction.
-CONTROLLERS = ("passive", "skyhook", "preview", "oracle")
+#: :class:`OracleNode`): what the law could do with a perfect prediction. ``mpc`` and
+#: ``mpc_rear`` are the clairvoyant model-predictive controller (:mod:`hil.harness.loop.mpc`),
+#: NON-CAUSAL: the plant's true state and the road ahead, a bound for any semi-active law.
+CONTROLLERS = ("passive", "skyhook", "preview", "oracle", *MPC_CONTROLLERS)
 _channels = itertools.count()
 
 
@@ -184,6 +187,8 @@ class LoopResult:
     fault_outcomes: list[FaultOutcome] = dataclasses.field(default_factory=list)
     #: The share of the ECU's cycles on the track (time >= 0) that ran in preview.
     preview_share: float = 0.0
+    #: The clairvoyant controller's decisions (mpc, mpc_rear only).
+    mpc: dict[str, Any] | None = None
 
     def row(self) -> dict[str, Any]:
         """One flat row for the comparison table and its JSON."""
@@ -220,10 +225,13 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
              daemon_config: DaemonConfig | None = None, runner: ModelRunner | None = None,
              contract: BusContract | None = None,
              progress: Callable[[float], None] | None = None,
-             reference: DriveRecord | None = None) -> LoopResult:
+             reference: DriveRecord | None = None,
+             mpc_config: MpcConfig | None = None) -> LoopResult:
     """One closed-loop run in lockstep. The daemon runs only for ``preview`` (the other
     controllers do not read it); ``runner`` is required then. ``oracle`` takes its future
-    from ``reference`` (the skyhook run of the same case) or runs that first."""
+    from ``reference`` (the skyhook run of the same case) or runs that first. ``mpc`` and
+    ``mpc_rear`` (NON-CAUSAL) run the ECU's skyhook with the clairvoyant planner's
+    currents in place of its own (``mpc_config``; ``rear_only`` set by the name)."""
     from service.daemon import Daemon
 
     if case.controller not in CONTROLLERS:
@@ -252,10 +260,18 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
         vehicle=case.scenario.vehicle, total_mass_kg=case.scenario.total_mass_kg,
         imu_position_m=case.scenario.sensors.imu_position_m, status_every_s=0.0,
         duration_s=None)
-    ecu_cfg = ecu_cfg.with_overrides(
-        {"mode": "preview" if case.controller == "oracle" else case.controller})
+    mode = {"oracle": "preview", "mpc": "skyhook", "mpc_rear": "skyhook"}
+    ecu_cfg = ecu_cfg.with_overrides({"mode": mode.get(case.controller, case.controller)})
     ecu = EcuNode(ecu_cfg, open_bus=bus, clock=clock, contract=contract,
                   wall=clock.now, keep_history=True)
+    planner = None
+    if case.controller in MPC_CONTROLLERS:
+        from hil.harness.loop.mpc import MpcController, Planner
+
+        config = dataclasses.replace(mpc_config or MpcConfig(),
+                                     rear_only=case.controller == "mpc_rear")
+        planner = Planner(plant, ecu_cfg.control, ecu_cfg.damper, config)
+        ecu.controller = MpcController(ecu.controller, planner)  # type: ignore[assignment]
     nodes: list[Any] = [plant]
     daemon = None
     if case.controller == "oracle":
@@ -299,7 +315,8 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     wall_s = time.perf_counter() - t0
     record = plant.record(meta={"closed_loop": {
         "controller": case.controller, "damper": dataclasses.asdict(case.damper),
-        "ecu_control": dataclasses.asdict(ecu_cfg.control)}})
+        "ecu_control": dataclasses.asdict(ecu_cfg.control),
+        **({"mpc": planner.summary()} if planner is not None else {})}})
     from service.report import summary_dict
 
     return LoopResult(case, record, ride_metrics(record), ecu.summary_dict(),
@@ -308,7 +325,8 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
                       injected=injector.injected if injector else Counter(),
                       fault_outcomes=monitor.outcomes(injector.states)
                       if injector and monitor else [],
-                      preview_share=_preview_share(ecu.history))
+                      preview_share=_preview_share(ecu.history),
+                      mpc=planner.summary() if planner is not None else None)
 
 
 def _preview_share(history: Sequence[EcuCycle]) -> float:
@@ -353,6 +371,9 @@ def run_realtime(case: LoopCase, *, nodes: Sequence[str] = NODES, interface: str
 
     if case.controller == "oracle":
         raise ValueError("the oracle needs a reference run first: lockstep only")
+    if case.controller in MPC_CONTROLLERS:
+        raise ValueError(f"{case.controller} (NON-CAUSAL) reads the plant's state: lockstep "
+                         "only")
     unknown = set(nodes) - set(NODES)
     if unknown or "plant" not in nodes:
         raise ValueError(f"nodes are {', '.join(NODES)}, the plant among them; got {nodes}")

@@ -19,6 +19,7 @@ from typing import Any
 
 from hil.fanout import FanoutOptions, Outcome, Task, fan_out
 from hil.harness.loop.closed_loop import LoopCase, LoopResult, run_case
+from hil.harness.loop.mpc import MPC_CONTROLLERS, NON_CAUSAL
 from hil.jsonsafe import json_safe
 from hil.sim.mr_damper import MRDamperParams
 from hil.sim.scenario import load_scenario
@@ -158,7 +159,9 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
         "Wk vs skyhook", "peak vs skyhook", "tyre vs skyhook"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["track"], f"{r['speed_kmh']:g}", r["load"], r["controller"],
+        name = r["controller"]
+        cells = [r["track"], f"{r['speed_kmh']:g}", r["load"],
+                 f"{name} ({NON_CAUSAL})" if name in MPC_CONTROLLERS else name,
                  "–" if r["controller"] == "passive" else f"{r['lag_ms']:g}"]
         for key, _, fmt in COLUMNS:
             value = r[key]
@@ -179,8 +182,9 @@ def summary_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     loads."""
     out = []
     tracks = sorted({r["track"] for r in rows})
-    lags = sorted({r["lag_ms"] for r in rows if r["controller"] in ("preview", "oracle")})
-    for track, lag, who in itertools.product(tracks, lags, ("preview", "oracle")):
+    who_all = ("preview", "oracle", *MPC_CONTROLLERS)
+    lags = sorted({r["lag_ms"] for r in rows if r["controller"] in who_all})
+    for track, lag, who in itertools.product(tracks, lags, who_all):
         pv = [r for r in rows if r["track"] == track and r["controller"] == who
               and r["lag_ms"] == lag and r["wk_change_pct"] is not None]
         if not pv:
@@ -188,8 +192,9 @@ def summary_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
         wk = [r["wk_change_pct"] for r in pv]
         peak = [r["peak_change_pct"] for r in pv if r["peak_change_pct"] is not None]
         tyre = [r["tyre_change_pct"] for r in pv if r["tyre_change_pct"] is not None]
+        label = f"{who} ({NON_CAUSAL})" if who in MPC_CONTROLLERS else who
         out.append(
-            f"{track}, lag {lag:g} ms: {who} vs skyhook Wk RMS {min(wk):+.1f} to "
+            f"{track}, lag {lag:g} ms: {label} vs skyhook Wk RMS {min(wk):+.1f} to "
             f"{max(wk):+.1f} % (mean {sum(wk) / len(wk):+.1f} %), obstacle peak "
             + (f"{min(peak):+.1f} to {max(peak):+.1f} %" if peak else "–")
             + ", tyre load " + (f"{min(tyre):+.1f} to {max(tyre):+.1f} %" if tyre else "–")

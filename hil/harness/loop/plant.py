@@ -296,6 +296,19 @@ class PlantNode:
         chunks = list(self._parts["imu_accel"])
         return np.concatenate(chunks) if chunks else None
 
+    @property
+    def samples_kept(self) -> int:
+        """How many track samples the record holds so far."""
+        return self.kernel.rows if self.kernel is not None else len(self._parts["qdd"])
+
+    def heave_accel_since(self, start: int) -> np.ndarray:
+        """(n,) the record's heave acceleration (m/s²) of track samples ``start`` on, without
+        copying the whole record (an observer that reads it every few cycles)."""
+        if self.kernel is None:
+            parts = self._parts["qdd"][start:]
+            return np.concatenate(parts)[:, 0] if parts else np.zeros(0)
+        return self.kernel.kept_since("qdd", start)[:, 0]
+
     def record(self, meta: dict[str, object] | None = None) -> DriveRecord:
         """The track from time 0 as a :class:`DriveRecord` (as far as the plant got)."""
         if self.kernel is not None:
