@@ -29,7 +29,8 @@ def dev_case(index: int, duration_s: float, controller: str):
 
 
 def test_the_plans_hold_each_action_then_leave_it_to_skyhook():
-    cfg = MpcConfig(levels_a=(0.0, 2.0), holds=(1, 4), period_s=0.02, horizon_s=0.1)
+    cfg = MpcConfig(levels_a=(0.0, 2.0), holds=(1, 4), period_s=0.02, horizon_s=0.1,
+                    per_corner=False)
     plans = cfg.plans()
     assert plans.shape == (1 + (3**2 - 1) * 2, 20, 4)
     assert np.isnan(plans[0]).all()
@@ -38,6 +39,9 @@ def test_the_plans_hold_each_action_then_leave_it_to_skyhook():
     assert sorted(set(held.tolist())) == [4, 16]  # 1 and 4 periods of 4 cycles
     rear = dataclasses.replace(cfg, rear_only=True).plans()
     assert np.isnan(rear[:, :, :2]).all() and len(rear) == 1 + 2 * 2
+    corners = dataclasses.replace(cfg, per_corner=True).plans()
+    assert len(corners) == 1 + (3**4 - 1) * 2
+    assert len(np.unique(np.nan_to_num(corners[:, 0], nan=-1), axis=0)) == 3**4  # per corner
 
 
 def test_the_array_current_for_force_is_the_ecus_scalar_one():

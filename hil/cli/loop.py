@@ -113,8 +113,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mpc.add_argument("--mpc-levels", type=_numbers, default=None, metavar="A,...",
                      help="constant currents a plan may hold instead of skyhook "
                      "(default: 0,0.5,2)")
-    mpc.add_argument("--mpc-per-corner", action="store_true",
-                     help="one action per corner instead of per axle (many more plans)")
+    mpc.add_argument("--mpc-per-axle", action="store_true",
+                     help="one action per axle instead of per corner (fewer plans)")
     mpc.add_argument("--mpc-tyre-weight", type=float, default=None,
                      help="the cost's weight of the squared dynamic tyre load (default: 20)")
     p.add_argument("--out", default="runs/loop", metavar="DIR",
@@ -202,7 +202,7 @@ def _mpc_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     changes = {"horizon_s": None if args.mpc_horizon_ms is None else args.mpc_horizon_ms * 1e-3,
                "period_s": None if args.mpc_period_ms is None else args.mpc_period_ms * 1e-3,
                "levels_a": args.mpc_levels, "tyre_weight": args.mpc_tyre_weight,
-               "per_corner": args.mpc_per_corner or None}
+               "per_corner": False if args.mpc_per_axle else None}
     try:
         return dataclasses.replace(MpcConfig(), **{k: v for k, v in changes.items()
                                                    if v is not None})

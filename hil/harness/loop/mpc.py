@@ -74,8 +74,10 @@ class MpcConfig:
     levels_a: tuple[float, ...] = (0.0, 0.5, 2.0)
     #: How many periods a plan's action is held before skyhook takes over.
     holds: tuple[int, ...] = (1, 4)
-    #: One action per corner (True) or per axle (False).
-    per_corner: bool = False
+    #: One action per corner (True: (1 + levels)^4 actions, the per-axle ones among them) or
+    #: per axle. The simulation's cost is mostly numpy's per-call overhead: 511 plans cost
+    #: about twice 31.
+    per_corner: bool = True
     #: The cost's weights (per output sample): the mean squared dynamic tyre load
     #: coefficient against the Wk-weighted heave acceleration squared (m²/s⁴), and each
     #: corner beyond a stop. From two exploratory 8 s runs of dev_proving at 50 km/h
