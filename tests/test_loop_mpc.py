@@ -94,9 +94,9 @@ def test_with_skyhook_its_only_plan_it_is_the_ecus_skyhook_run_bit_for_bit():
 
 
 def test_on_a_short_development_run_its_own_cost_is_at_most_skyhooks():
-    cfg = MpcConfig(horizon_s=0.2, levels_a=(0.0, 2.0), holds=(1,))
-    sky = run_case(dev_case(3, 2.5, "skyhook"))
-    mpc = run_case(dev_case(3, 2.5, "mpc"), mpc_config=cfg)
+    cfg = MpcConfig(horizon_s=0.2, levels_a=(0.0, 2.0), holds=(1,), per_corner=False)
+    sky = run_case(dev_case(1, 2.6, "skyhook"))  # dev_rough, 50 km/h: bumps at 2.2 s
+    mpc = run_case(dev_case(1, 2.6, "mpc"), mpc_config=cfg)
     params = prepare(sky.case.scenario).params
     own, base = run_cost(mpc.record, cfg, params), run_cost(sky.record, cfg, params)
     assert mpc.mpc is not None and mpc.mpc["skyhook_chosen_share"] < 1.0
