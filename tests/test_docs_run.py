@@ -298,6 +298,19 @@ WORKFLOWS: dict[str, list[Step]] = {
         short("hil loop track_b --controllers preview --speeds 60 --loads 5500 --lags 25 "
               "--realtime",
               ("--realtime", "--realtime --duration 3s")),
+        # The NON-CAUSAL bound (docs/ecu.md): minutes per case as written; one cut road, a
+        # short horizon and the per-axle plans here.
+        *(short(f"hil loop dev_rough dev_proving --controllers {who} --speeds {speeds} "
+                f"--loads 4500 --lags 30{extra} --jobs 1 --out runs/{out}",
+                ("dev_rough dev_proving", "dev_rough"),
+                ("--lags 30", "--lags 30 --duration 1.5s --mpc-horizon-ms 40 --mpc-per-axle"),
+                files=(f"runs/{out}/comparison.md",))
+          for who, speeds, extra, out in (
+              ("passive,skyhook,oracle,mpc", "25", "", "mpc-bound-25"),
+              ("passive,skyhook,oracle,mpc", "50", "", "mpc-bound-50"),
+              ("skyhook,mpc_rear", "25,50", "", "mpc-bound-rear"),
+              ("skyhook,oracle", "25,50", " --ecu-config configs/ecu-axle.toml",
+               "mpc-bound-axle"))),
         # Three processes: the daemon and the ECU in the background, the plant in front.
         short("hil run --iface vcan0", background=True, ready=DAEMON_UP),
         short("hil ecu --iface vcan0", background=True, ready=ECU_UP,

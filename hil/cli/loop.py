@@ -117,6 +117,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="one action per axle instead of per corner (fewer plans)")
     mpc.add_argument("--mpc-tyre-weight", type=float, default=None,
                      help="the cost's weight of the squared dynamic tyre load (default: 20)")
+    mpc.add_argument("--mpc-stop-weight", type=float, default=None,
+                     help="the cost of each corner and sample beyond a stop (default: 10)")
     p.add_argument("--out", default="runs/loop", metavar="DIR",
                    help="where comparison.md, comparison.json and the plots go "
                    "(default: runs/loop)")
@@ -202,6 +204,7 @@ def _mpc_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     changes = {"horizon_s": None if args.mpc_horizon_ms is None else args.mpc_horizon_ms * 1e-3,
                "period_s": None if args.mpc_period_ms is None else args.mpc_period_ms * 1e-3,
                "levels_a": args.mpc_levels, "tyre_weight": args.mpc_tyre_weight,
+               "stop_weight": args.mpc_stop_weight,
                "per_corner": False if args.mpc_per_axle else None}
     try:
         return dataclasses.replace(MpcConfig(), **{k: v for k, v in changes.items()
