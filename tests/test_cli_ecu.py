@@ -56,7 +56,18 @@ def test_loop_writes_the_table_its_json_and_the_plot(capsys, tmp_path):
     (["--inject", "stale@ten"], "not a fault: 'stale@ten'"),
     (["--realtime"], "--realtime runs one case; this selection has 40"),
     (["--duration", "1s"], "the ride metrics skip the track's first second"),
+    (["--controllers", "mpc", "--mpc-period-ms", "7"], "a whole number of 5 ms cycles"),
 ])
 def test_loop_bad_arguments_are_one_line(capsys, argv, message):
     rc, _, err = run_cli(capsys, "loop", *argv)
     assert rc in (1, 2) and message in err and err.strip().count("\n") == 0
+
+
+def test_loop_labels_the_clairvoyant_controller_non_causal(capsys, tmp_path):
+    rc, out, err = run_cli(capsys, "loop", "dev_rough", "--controllers", "skyhook,mpc",
+                           "--speeds", "50", "--loads", "4500", "--lags", "30",
+                           "--duration", "1.5s", "--mpc-horizon-ms", "40", "--mpc-per-axle",
+                           "--jobs", "1", "--out", str(tmp_path))
+    assert rc == 0, err
+    assert "| dev_rough | 50 | 4500 kg | mpc (NON-CAUSAL) | 30 |" in out
+    assert "mpc (NON-CAUSAL) vs skyhook Wk RMS" in out

@@ -136,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.delay_ms < 0:
         raise HilError("--delay-ms must not be negative")
+    mpc_config = _mpc_config(args)
     if args.duration_s is not None and args.duration_s <= 1.0:
         raise HilError(f"--duration {args.duration_s:g}s: the ride metrics skip the track's "
                        "first second; give more than 1 s")
@@ -174,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
 
         extra = {}
         if any(c.controller.startswith("mpc") for c in cases):
-            extra["mpc_config"] = _mpc_config(args)
+            extra["mpc_config"] = mpc_config
         outcome = run_matrix(cases, options, on_result=done, ecu_config=ecu_config, **extra)
     report_resumed("hil loop", outcome.resumed, options.store, "runs")
     results = outcome.finished("hil loop")
