@@ -117,6 +117,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="one action per axle instead of per corner (fewer plans)")
     mpc.add_argument("--mpc-tyre-weight", type=float, default=None,
                      help="the cost's weight of the squared dynamic tyre load (default: 20)")
+    mpc.add_argument("--mpc-skyhook-only", action="store_true",
+                     help="no plans but skyhook (with --mpc-true-skyhook: skyhook on the true "
+                     "state, no planning)")
+    mpc.add_argument("--mpc-true-skyhook", action="store_true",
+                     help="a corner on skyhook takes the true-state skyhook's current, not "
+                     "the ECU's (its estimated velocities)")
     mpc.add_argument("--mpc-stop-weight", type=float, default=None,
                      help="the cost of each corner and sample beyond a stop (default: 10)")
     p.add_argument("--out", default="runs/loop", metavar="DIR",
@@ -204,9 +210,11 @@ def _mpc_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
     changes = {"horizon_s": None if args.mpc_horizon_ms is None else args.mpc_horizon_ms * 1e-3,
                "period_s": None if args.mpc_period_ms is None else args.mpc_period_ms * 1e-3,
-               "levels_a": args.mpc_levels, "tyre_weight": args.mpc_tyre_weight,
+               "tyre_weight": args.mpc_tyre_weight,
                "stop_weight": args.mpc_stop_weight,
-               "per_corner": False if args.mpc_per_axle else None}
+               "per_corner": False if args.mpc_per_axle else None,
+               "levels_a": () if args.mpc_skyhook_only else args.mpc_levels,
+               "true_skyhook": args.mpc_true_skyhook or None}
     try:
         return dataclasses.replace(MpcConfig(), **{k: v for k, v in changes.items()
                                                    if v is not None})

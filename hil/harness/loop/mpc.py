@@ -87,6 +87,9 @@ class MpcConfig:
     #: The rear-axle variant: front on the ECU's skyhook, the road ahead of the front axle
     #: unknown (see the module docstring).
     rear_only: bool = False
+    #: A corner on skyhook takes the true-state skyhook's current (the simulation's) in the
+    #: loop too, not the ECU's: with no levels, skyhook with perfect velocities and travel.
+    true_skyhook: bool = False
 
     def __post_init__(self) -> None:
         ticks = self.period_s / ECU_PERIOD_S
@@ -235,6 +238,8 @@ class Planner:
             self._tick = 0
         row = self._plan[self._tick]
         self._tick += 1
+        if self.config.true_skyhook:
+            ecu_currents = self.law.currents(self.plant.ride.model.x[None])[0]
         return np.where(np.isnan(row), ecu_currents, row)
 
     def decide(self) -> np.ndarray:
@@ -246,7 +251,8 @@ class Planner:
 
             _, self._zi = sosfilt(self._sos, new, zi=self._zi)
             self._seen += len(new)
-        costs = self.costs(self.plans)
+        # One plan: nothing to choose, nothing to simulate.
+        costs = self.costs(self.plans) if len(self.plans) > 1 else np.zeros(1)
         best = int(np.argmin(costs))
         self.decisions += 1
         self.chosen[best] += 1
