@@ -29,8 +29,9 @@ controller never does worse than skyhook over the horizon.
 
 The plant's forward simulation is :meth:`hil.sim.vehicle.RideModel.substep_many` over all
 candidate plans at once, with the damper forces of ``MRDamperParams.force_at_n`` and the
-coil lag of ``MRDamper`` (no transport delay: refused). It costs about R-independent
-numpy calls per substep, so a decision costs tens of milliseconds: slow by design.
+coil lag of ``MRDamper`` (no transport delay: refused): a fixed number of numpy calls per
+substep whatever the number of plans, 0.5-0.7 s per decision for 511 plans over 0.4 s on
+the development machine. Slow by design; docs/ecu.md has what it measured.
 """
 
 from __future__ import annotations
