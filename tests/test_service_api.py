@@ -49,7 +49,10 @@ class Running:
 
     def __init__(self, frames, tmp_path, token: str | None = TOKEN) -> None:  # type: ignore[no-untyped-def]
         channel = f"api-test-{next(_channels)}"
-        config = DaemonConfig(interface="virtual", channel=channel, status_every_s=0)
+        # A promotion budget a loaded machine meets (the default 5 ms is a real-time figure,
+        # a benchmark's): the tests check the rule (1 ns refused, the budget accepted).
+        config = DaemonConfig(interface="virtual", channel=channel, status_every_s=0,
+                              shadow_max_p99_ms=100.0)
         self.daemon = Daemon(config, open_runner(config))
         self.daemon.models.store_dir = tmp_path / "models"
         self.stop = threading.Event()
