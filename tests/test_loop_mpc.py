@@ -12,7 +12,7 @@ import pytest
 
 from hil.clock import ManualClock
 from hil.harness.loop.closed_loop import StampedVirtualBus, run_case
-from hil.harness.loop.mpc import MpcConfig, Planner, currents_for_force, run_cost
+from hil.harness.loop.mpc import MpcConfig, Planner, run_cost
 from hil.harness.loop.plant import PlantNode
 from hil.harness.loop.sweep import dev_cases
 from hil.sim.mr_damper import MRDamperParams
@@ -52,7 +52,7 @@ def test_the_array_current_for_force_is_the_ecus_scalar_one():
     v[:5] = 0.0
     f[5:10] = 0.0
     want = [damper.current_for_force_a_scalar(a, b) for a, b in zip(v, f, strict=True)]
-    np.testing.assert_allclose(currents_for_force(damper, v, f), want, atol=1e-7)
+    np.testing.assert_allclose(damper.current_for_force_many_a(v, f), want, atol=1e-7)
 
 
 @pytest.mark.usefixtures("plant_kernel")

@@ -40,10 +40,9 @@ from hil.model.features import (
     FeatureConfig,
     band_power_cumsum,
     band_sums,
-    feature_maps,
     input_modes,
-    level_features,
     longest_kernel,
+    model_inputs,
     power_map,
     raw_history_samples,
     raw_windows,
@@ -155,9 +154,8 @@ def predict(model: Network, inputs: DriveInputs, rows: np.ndarray,
     net = _net_config(model)
     raw = net.input_kind == "raw"
     smoothed = smoothed_modes(inputs.modes, net.raw_step) if raw else None
-    levels = None if raw or not inputs.features.level_inputs else level_features(
-        band_power_cumsum(inputs.power, inputs.features), rows, inputs.speed_mps[rows],
-        inputs.features)
+    csum = None if raw or not inputs.features.level_inputs else band_power_cumsum(
+        inputs.power, inputs.features)
     if runner:
         run = model.predict
         batch_size = min(batch_size, RUNNER_BATCH)
@@ -170,8 +168,8 @@ def predict(model: Network, inputs: DriveInputs, rows: np.ndarray,
             x = raw_windows(smoothed, r, net.raw_samples, net.raw_step)
             energy = np.zeros((len(r), 3), np.float32)  # raw networks have no gate
         else:
-            x, energy = feature_maps(inputs.power, r, inputs.features)
-            energy = energy if levels is None else levels[i:i + batch_size]
+            x, energy = model_inputs(inputs.power, r, inputs.speed_mps[r], inputs.features,
+                                     csum)
         out.append(run(x, inputs.speed_mps[r], energy))
     return np.concatenate(out) if out else np.zeros((0, 12), np.float32)
 

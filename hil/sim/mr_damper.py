@@ -159,6 +159,32 @@ class MRDamperParams:
             flat[k] = self._current_for(vk, fk, tolerance_a)
         return out
 
+    def current_for_force_many_a(self, velocity_mps: np.ndarray, force_n: np.ndarray,
+                                 iterations: int = 12) -> np.ndarray:
+        """:meth:`current_for_force_a` for large arrays at once (a planner's thousands of
+        corners): the same monotone Newton iteration from the softest current, a fixed
+        number of vectorised steps instead of a per-element loop."""
+        lo, hi = self.current_min_a, self.current_max_a
+        v, f = np.broadcast_arrays(np.asarray(velocity_mps, float), np.asarray(force_n, float))
+        speed, want = np.abs(v), np.abs(f)
+        shape = np.tanh(speed / self.smoothing_velocity_mps)
+        c0, g = self.viscous_ns_per_m, self.viscous_growth_ns_per_m_per_a
+        y0, y_max, i_sat = self.yield_zero_n, self.yield_max_n, self.yield_saturation_a
+
+        def excess(i: np.ndarray | float) -> np.ndarray:
+            return ((c0 + g * i) * speed
+                    + (y0 - y_max * np.expm1(-np.asarray(i) / i_sat)) * shape - want)
+
+        i = np.full(v.shape, lo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for _ in range(iterations):
+                slope = g * speed + y_max / i_sat * np.exp(-i / i_sat) * shape
+                i = np.minimum(i - excess(i) / slope, hi)
+        i = np.where(np.isfinite(i), i, hi)
+        reach = (v != 0) & (f != 0) & ((f > 0) != (v > 0)) & (excess(lo) < 0)
+        out = np.where(reach, np.where(excess(hi) <= 0, hi, i), lo)
+        return np.where(np.isfinite(v) & np.isfinite(f), out, hi)
+
     def current_for_force_a_scalar(self, velocity_mps: float, force_n: float,
                                    tolerance_a: float = 1e-9) -> float:
         """:meth:`current_for_force_a` for one velocity and force, as Python floats (a

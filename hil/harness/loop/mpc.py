@@ -135,32 +135,6 @@ class MpcConfig:
         return np.array(rows)
 
 
-def currents_for_force(damper: MRDamperParams, velocity_mps: np.ndarray,
-                       force_n: np.ndarray, iterations: int = 12) -> np.ndarray:
-    """:meth:`MRDamperParams.current_for_force_a` for arrays at once: the same monotone
-    Newton iteration from the softest current, a fixed number of steps."""
-    p = damper
-    lo, hi = p.current_min_a, p.current_max_a
-    v, f = np.broadcast_arrays(np.asarray(velocity_mps, float), np.asarray(force_n, float))
-    speed, want = np.abs(v), np.abs(f)
-    shape = np.tanh(speed / p.smoothing_velocity_mps)
-    c0, g = p.viscous_ns_per_m, p.viscous_growth_ns_per_m_per_a
-    y0, y_max, i_sat = p.yield_zero_n, p.yield_max_n, p.yield_saturation_a
-
-    def excess(i: np.ndarray | float) -> np.ndarray:
-        return (c0 + g * i) * speed + (y0 - y_max * np.expm1(-np.asarray(i) / i_sat)) * shape - want
-
-    i = np.full(v.shape, lo)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for _ in range(iterations):
-            slope = g * speed + y_max / i_sat * np.exp(-i / i_sat) * shape
-            i = np.minimum(i - excess(i) / slope, hi)
-    i = np.where(np.isfinite(i), i, hi)
-    reach = (v != 0) & (f != 0) & ((f > 0) != (v > 0)) & (excess(lo) < 0)
-    out = np.where(reach, np.where(excess(hi) <= 0, hi, i), lo)
-    return np.where(np.isfinite(v) & np.isfinite(f), out, hi)
-
-
 class TrueSkyhook:
     """The ECU's skyhook (hybrid share and stop guard included) on true states (R, 14)."""
 
@@ -180,7 +154,7 @@ class TrueSkyhook:
         s = cfg.groundhook_share
         if s:
             v_body = (1.0 - s) * v_body - s * (v_body - v_rel)
-        out = currents_for_force(self.damper, v_rel, -cfg.skyhook_ns_per_m * v_body)
+        out = self.damper.current_for_force_many_a(v_rel, -cfg.skyhook_ns_per_m * v_body)
         out = np.clip(out, cfg.current_min_a, cfg.current_max_a)
         if cfg.stop_guard_m > 0:
             travel = x[:, :N_DOF] @ self._d.T
