@@ -13,7 +13,7 @@ from hil.canbus.contract import load_contract
 from hil.canbus.receiver import FrameReceiver
 from hil.clock import ManualClock
 from hil.faults.bus import FaultBus
-from hil.faults.injector import FaultInjector
+from hil.faults.injector import FaultInjector, FaultState
 from hil.faults.monitor import FaultMonitor, format_outcomes
 from hil.faults.spec import FaultSpecError, parse_fault, parse_faults
 
@@ -209,3 +209,23 @@ def test_fault_bus_and_monitor_time_the_reaction():
     assert o.ecu_recovered_after_s == pytest.approx(0.3 - 0.148)
     table = format_outcomes([o])
     assert "drop:ImuAccel@0.099+0.05" in table and "StaleInput" in table
+
+
+def test_an_outcome_names_every_reason_of_its_invalid_stretch():
+    """A corrupted stream whose first invalid status says only StaleInput (the sender
+    stalled as the fault began) is reported with InputE2E too; what comes after the
+    prediction is valid again, or past the horizon, is not the fault's."""
+    monitor = FaultMonitor(Codec(load_contract()), run_time=lambda: 0.0)
+    monitor.status = [(0.0, (True, ())), (1.02, (False, ("StaleInput",))),
+                      (1.03, (False, ("InputE2E", "StaleInput"))), (1.04, (False, ("InputE2E",))),
+                      (3.3, (True, ())), (3.4, (False, ("InputStuck",)))]
+    spec = parse_fault("corrupt-crc:ImuRate@1+0.05", load_contract())
+    state = FaultState(spec, frames=25, first_s=1.0, last_s=1.05)
+    (o,) = monitor.outcomes([state])
+    assert o.detected_after_s == pytest.approx(0.02)
+    assert o.reasons == ("InputE2E", "StaleInput")
+    assert o.recovered_after_s == pytest.approx(3.3 - 1.05)
+    # Within the horizon only: a stretch that outlasts it is cut there.
+    monitor.status[4:] = [(1.8, (False, ("InputTiming",))), (3.3, (True, ()))]
+    (o,) = monitor.outcomes([state])
+    assert o.reasons == ("InputE2E", "StaleInput")

@@ -31,6 +31,7 @@ from hil.clock import ManualClock, MonotonicClock
 from hil.model.features import from_model_space, input_modes, model_inputs, power_map
 from hil.sim.run import simulate
 from hil.sim.scenario import load_scenario
+from hil.trace.evaluate import floored_db
 from hil.trace.player import play
 from service.config import DaemonConfig
 from service.daemon import Daemon, open_runner
@@ -182,7 +183,12 @@ def test_daemon_on_virtual_bus_matches_the_offline_model(drive, runner):
     assert len(set(rows)) >= 0.95 * len(rows)
     reference = offline_db(messages, codec, runner, rows, [o.speed_mps for o in valid_cycles])
     online = np.stack([o.energy_db for o in valid_cycles])
-    np.testing.assert_allclose(online, reference, atol=1e-3)
+    # In dB of E + the sensor floor: far below the floor the model's float32 log(1 + E)
+    # holds an energy in a few ulps, and the incremental CWT's 1e-5 shows as 0.005 dB
+    # (seen beside a busy loop at -75 dB, 4 dB under the pitch floor).
+    np.testing.assert_allclose(floored_db(online.reshape(-1, 12)),
+                               floored_db(reference.reshape(-1, 12)), atol=1e-3)
+    np.testing.assert_allclose(online, reference, atol=0.02)
     # The predictions vary with the road (not a constant output that would match anything).
     assert np.ptp(online[:, 0, 1]) > 3.0
     gates = np.array([o.gate for o in valid_cycles])

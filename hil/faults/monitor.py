@@ -48,7 +48,7 @@ class FaultOutcome:
     last_s: float | None
     valid_before: bool | None  # the prediction was valid when it began
     detected_after_s: float | None  # first PredValid = 0 from first_s
-    reasons: tuple[str, ...]  # the reason bits of that PredStatus
+    reasons: tuple[str, ...]  # the reason bits from then until valid again (horizon)
     ecu_mode_before: str | None
     ecu_fallback_after_s: float | None  # first DamperStatus out of Preview from first_s
     ecu_mode: str | None  # the mode it fell back to
@@ -131,7 +131,8 @@ class FaultMonitor(can.Listener):
             until = (last if last is not None else first) + self.horizon_s
             hit = _first(status, first, lambda v: not v[0])
             if hit is not None and hit[0] <= until:
-                detected, reasons = hit[0] - first, hit[1][1]
+                detected, reasons = hit[0] - first, _reasons_while_invalid(status, hit[0],
+                                                                           until)
             fell = _first(modes, first, lambda m: m != PREVIEW)
             if fell is not None and mode_before == PREVIEW and fell[0] <= until:
                 fallback, ecu_mode = fell[0] - first, mode_name(fell[1])
@@ -148,6 +149,20 @@ class FaultMonitor(can.Listener):
             None if before is None else before[0], detected, tuple(reasons or ()),
             None if mode_before is None else mode_name(mode_before),
             fallback, ecu_mode, recovered, ecu_back)
+
+
+def _reasons_while_invalid(status, from_s: float, until_s: float) -> tuple[str, ...]:  # type: ignore[no-untyped-def]
+    """Every reason bit of the invalid stretch that begins at ``from_s``, up to its end or
+    ``until_s``: a fault whose first invalid status says only StaleInput (the sender
+    stalled as it began) is still seen for what it is a cycle later."""
+    seen: set[str] = set()
+    i = max(0, bisect.bisect_right([t for t, _ in status], from_s) - 1)
+    for t, (valid, reasons) in status[i:]:
+        if t > until_s or (valid and t > from_s):
+            break
+        if not valid:
+            seen.update(reasons)
+    return tuple(sorted(seen))
 
 
 def _value_at(changes: list[tuple[float, object]], t_s: float | None):  # type: ignore[no-untyped-def]
