@@ -142,3 +142,43 @@ def test_a_plant_stopped_in_its_lead_in_says_so_in_one_line():
         clock.advance(0.001)
     with pytest.raises(HilError, match="lead-in, before the track began"):
         plant.record()
+
+
+def test_the_lockstep_bus_filters_at_the_sender_and_copies_per_receiver():
+    """A node's virtual bus queues only the ids it reads (as its kernel filters would on
+    SocketCAN), so a zero-timeout read finds every frame it wants behind any it does not;
+    each receiver gets its own frame with the sender's clock time; an unfiltered bus gets
+    all; a closed one is forgotten."""
+    import can
+
+    from hil.harness.loop.closed_loop import frame_ids
+
+    clock = ManualClock(1.25)
+    channel = f"filter-test-{id(clock)}"
+    sender = StampedVirtualBus(clock, channel=channel)
+    wanted = frame_ids(CODEC.contract, ["DamperCmd"])
+    picky = StampedVirtualBus(clock, wanted, channel=channel)
+    everything = StampedVirtualBus(clock, channel=channel)
+    deaf = StampedVirtualBus(clock, (), channel=channel)
+    (cmd_id,) = wanted
+    try:
+        for fid in (0x0A0, cmd_id, 0x7E0, cmd_id):
+            sender.send(can.Message(arbitration_id=fid, is_extended_id=False,
+                                    data=bytes([fid & 0xFF] * 8)))
+        got = [picky.recv(0) for _ in range(3)]
+        assert [m.arbitration_id for m in got[:2]] == [cmd_id, cmd_id] and got[2] is None
+        assert all(m.timestamp == 1.25 and m.is_rx and m.channel == channel for m in got[:2])
+        assert got[0].data == bytearray([cmd_id & 0xFF] * 8)
+        all_ids = [everything.recv(0).arbitration_id for _ in range(4)]
+        assert all_ids == [0x0A0, cmd_id, 0x7E0, cmd_id] and everything.recv(0) is None
+        assert deaf.recv(0) is None
+        sender.send(can.Message(arbitration_id=cmd_id, is_extended_id=False, data=b"\x01"))
+        again, everything_copy = picky.recv(0), everything.recv(0)
+        assert again is not everything_copy and again.data == everything_copy.data
+        again.data[0] = 9  # one receiver's frame is its own
+        assert everything_copy.data[0] == 1
+    finally:
+        for bus in (sender, picky, everything, deaf):
+            bus.shutdown()
+    from hil.harness.loop import closed_loop
+    assert not any(id(b.queue) in closed_loop._accepts for b in (picky, deaf))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections import Counter
 from dataclasses import dataclass
 
@@ -107,7 +106,9 @@ class FrameReceiver:
             return rejected
         stream.frames_ok += 1
         self.accepted[result.name] += 1
-        return dataclasses.replace(result, e2e_status=status)
+        # Built directly: dataclasses.replace is five times the cost, once per frame.
+        return Decoded(result.name, result.frame_id, result.timestamp, result.counter,
+                       result.values, result.not_available, status)
 
     def _reject(self, rejected: Rejected) -> None:
         self.rejects[rejected.kind] += 1

@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(--duration for each daemon run, --drive for the offline drive). faults: each fault "
         "of a fixed list (dropouts, half rate, stuck, saturated, late, repeated, frozen "
         "counters, corrupt CRCs, a bus-load burst, the predictions' own faults) injected at "
-        "1 s into a 4 s closed-loop run in lockstep (Track A, 60 km/h, 5500 kg, preview): when "
+        "1 s into a 5 s closed-loop run in lockstep (Track A, 60 km/h, 5500 kg, preview): when "
         "the daemon flagged it, when the ECU fell back and to what, when both came back "
         "(--only NAME for the cases whose name has it; each case a task of --jobs, kept in "
         "--results-dir so that a rerun resumes; about 2 minutes in one process; "

@@ -84,7 +84,7 @@ def selected(only: str | None) -> list[tuple[str, tuple[str, ...]]]:
             if only is None or only.lower() in name.lower()]
 
 
-def run_table(*, at_s: float = 1.0, duration_s: float = 4.0, only: str | None = None,
+def run_table(*, at_s: float = 1.0, duration_s: float = 5.0, only: str | None = None,
               options: FanoutOptions | None = None,
               progress: Callable[[FaultRow], None] | None = None) -> Outcome:
     """Every selected case, each a :mod:`hil.fanout` task run where ``options`` say (this

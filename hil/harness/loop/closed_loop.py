@@ -18,10 +18,11 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -29,7 +30,7 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
-from hil.canbus.bus_facts import DAMPER_CMD_MESSAGE
+from hil.canbus.bus_facts import DAMPER_CMD_MESSAGE, INPUT_MESSAGES
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.link import BusLink
@@ -50,7 +51,7 @@ from hil.sim.scenario import Scenario
 from service.config import DaemonConfig
 from sim_ecu.config import EcuConfig
 from sim_ecu.controller import EcuCycle
-from sim_ecu.node import EcuNode
+from sim_ecu.node import RECEIVED_MESSAGES, EcuNode
 
 #: ``oracle`` is preview fed with the true future energies instead of the model's (see
 #: :class:`OracleNode`): what the law could do with a perfect prediction. ``mpc`` and
@@ -69,16 +70,61 @@ class LockstepNode(Protocol):
     def finish(self) -> None: ...
 
 
-class StampedVirtualBus(VirtualBus):
-    """A python-can virtual bus whose sent frames carry the (virtual) clock's time."""
+#: The receive filter of each open :class:`StampedVirtualBus`, by its queue's id: what a
+#: frame sent on the channel may be queued to (a queue not here, another virtual bus's,
+#: takes every frame).
+_accepts: dict[int, frozenset[int] | None] = {}
 
-    def __init__(self, clock: Clock, **kwargs: Any) -> None:
+
+class StampedVirtualBus(VirtualBus):
+    """A python-can virtual bus whose sent frames carry the (virtual) clock's time, filtered
+    as a kernel filters a socket: ``accept_ids`` (11-bit ids; None: every frame) decides
+    what is queued to this bus at the sender, so the node never receives, decodes or counts
+    a frame it does not read, and a zero-timeout ``recv`` finds every queued frame (the
+    python-can ``can_filters`` of a virtual bus act in ``recv``, where a filtered frame ends
+    a zero-timeout read with frames still behind it).
+
+    Each receiver gets its own :class:`can.Message`, as python-can's virtual bus gives, built
+    directly instead of by ``deepcopy`` (a sixth of a lockstep loop's time went there)."""
+
+    def __init__(self, clock: Clock, accept_ids: Iterable[int] | None = None,
+                 **kwargs: Any) -> None:
         super().__init__(preserve_timestamps=True, **kwargs)
         self._clock = clock
+        _accepts[id(self.queue)] = None if accept_ids is None else frozenset(accept_ids)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        msg.timestamp = self._clock.now()
-        super().send(msg, timeout)
+        self._check_if_open()
+        msg.timestamp = now = self._clock.now()
+        fid, data = msg.arbitration_id, msg.data
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            accept = _accepts.get(id(bus_queue))
+            if accept is not None and fid not in accept:
+                continue
+            copy = can.Message(timestamp=now, arbitration_id=fid,
+                               is_extended_id=msg.is_extended_id,
+                               is_remote_frame=msg.is_remote_frame,
+                               is_error_frame=msg.is_error_frame, channel=self.channel_id,
+                               dlc=msg.dlc, data=bytearray(data), is_fd=msg.is_fd,
+                               is_rx=bus_queue is not self.queue,
+                               bitrate_switch=msg.bitrate_switch,
+                               error_state_indicator=msg.error_state_indicator, check=False)
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                raise can.CanOperationError("Could not send message to one or more "
+                                            "recipients") from None
+
+    def shutdown(self) -> None:
+        _accepts.pop(id(self.queue), None)
+        super().shutdown()
+
+
+def frame_ids(contract: BusContract, names: Iterable[str]) -> frozenset[int]:
+    """The 11-bit ids of the named DBC messages: a :class:`StampedVirtualBus` filter."""
+    return frozenset(contract.message(n).frame_id for n in names)
 
 
 def run_lockstep(clock: ManualClock, nodes: Sequence[LockstepNode],
@@ -244,17 +290,21 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     codec = Codec(contract)
     injector = FaultInjector.of(codec, case.faults) if case.faults else None
 
-    def bus() -> can.BusABC:
-        # No filters: python-can filters a virtual bus in recv(), and a zero-timeout recv
-        # that meets a filtered frame returns None with frames still queued behind it. The
-        # nodes count and ignore frames they do not read.
-        plain = StampedVirtualBus(clock, channel=channel)
-        # With faults, every node sends through the one injector: each fault acts on the
-        # frames of its message, whoever sends them, on the track's time line.
-        return plain if injector is None else FaultBus(plain, injector, clock, origin_s=0.0)
+    def bus_for(reads: Iterable[str] | None) -> Callable[[], can.BusABC]:
+        """A node's bus, passing only the messages it reads, as the nodes' kernel filters
+        do on SocketCAN (None: every frame, a node configured without them)."""
+        accept = None if reads is None else frame_ids(contract, reads)
 
-    plant = PlantNode(case.scenario, case.damper, open_bus=bus, clock=clock,
-                      contract=contract)
+        def bus() -> can.BusABC:
+            plain = StampedVirtualBus(clock, accept, channel=channel)
+            # With faults, every node sends through the one injector: each fault acts on
+            # the frames of its message, whoever sends them, on the track's time line.
+            return plain if injector is None else FaultBus(plain, injector, clock,
+                                                           origin_s=0.0)
+        return bus
+
+    plant = PlantNode(case.scenario, case.damper, open_bus=bus_for([DAMPER_CMD_MESSAGE]),
+                      clock=clock, contract=contract)
     ecu_cfg = dataclasses.replace(
         ecu_config or EcuConfig(), interface="virtual", channel=channel,
         vehicle=case.scenario.vehicle, total_mass_kg=case.scenario.total_mass_kg,
@@ -262,7 +312,8 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
         duration_s=None)
     mode = {"oracle": "preview", "mpc": "skyhook", "mpc_rear": "skyhook"}
     ecu_cfg = ecu_cfg.with_overrides({"mode": mode.get(case.controller, case.controller)})
-    ecu = EcuNode(ecu_cfg, open_bus=bus, clock=clock, contract=contract,
+    ecu = EcuNode(ecu_cfg, open_bus=bus_for(RECEIVED_MESSAGES if ecu_cfg.kernel_filters
+                                            else None), clock=clock, contract=contract,
                   wall=clock.now, keep_history=True)
     planner = None
     if case.controller in MPC_CONTROLLERS:
@@ -278,14 +329,15 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
         if reference is None:
             reference = run_case(dataclasses.replace(case, controller="skyhook", faults=()),
                                  ecu_config=ecu_config, contract=contract).record
-        nodes.append(OracleNode(reference, open_bus=bus, clock=clock, contract=contract,
+        nodes.append(OracleNode(reference, open_bus=bus_for(()), clock=clock, contract=contract,
                                 start_s=plant_start))
     if case.controller == "preview":
         if runner is None:
             raise ValueError("the preview controller needs the predictor's model (runner)")
         d_cfg = dataclasses.replace(daemon_config or DaemonConfig(), interface="virtual",
                                     channel=channel, status_every_s=0.0, duration_s=None)
-        daemon = Daemon(d_cfg, runner, open_bus=bus, clock=clock,
+        daemon = Daemon(d_cfg, runner, open_bus=bus_for(INPUT_MESSAGES if d_cfg.kernel_filters
+                                                        else None), clock=clock,
                         contract=contract, wall=clock.now)
         nodes.append(daemon)
     nodes.append(ecu)
