@@ -148,7 +148,7 @@ def test_the_lockstep_bus_filters_at_the_sender_and_copies_per_receiver():
     """A node's virtual bus queues only the ids it reads (as its kernel filters would on
     SocketCAN), so a zero-timeout read finds every frame it wants behind any it does not;
     each receiver gets its own frame with the sender's clock time; an unfiltered bus gets
-    all; a closed one is forgotten."""
+    all."""
     import can
 
     from hil.harness.loop.closed_loop import frame_ids
@@ -180,5 +180,3 @@ def test_the_lockstep_bus_filters_at_the_sender_and_copies_per_receiver():
     finally:
         for bus in (sender, picky, everything, deaf):
             bus.shutdown()
-    from hil.harness.loop import closed_loop
-    assert not any(id(b.queue) in closed_loop._accepts for b in (picky, deaf))

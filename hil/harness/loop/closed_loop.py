@@ -70,12 +70,6 @@ class LockstepNode(Protocol):
     def finish(self) -> None: ...
 
 
-#: The receive filter of each open :class:`StampedVirtualBus`, by its queue's id: what a
-#: frame sent on the channel may be queued to (a queue not here, another virtual bus's,
-#: takes every frame).
-_accepts: dict[int, frozenset[int] | None] = {}
-
-
 class StampedVirtualBus(VirtualBus):
     """A python-can virtual bus whose sent frames carry the (virtual) clock's time, filtered
     as a kernel filters a socket: ``accept_ids`` (11-bit ids; None: every frame) decides
@@ -91,7 +85,9 @@ class StampedVirtualBus(VirtualBus):
                  **kwargs: Any) -> None:
         super().__init__(preserve_timestamps=True, **kwargs)
         self._clock = clock
-        _accepts[id(self.queue)] = None if accept_ids is None else frozenset(accept_ids)
+        # On the receive queue itself, which the channel's senders hold (a plain virtual
+        # bus's queue has none: it takes every frame).
+        self.queue.hil_accept_ids = None if accept_ids is None else frozenset(accept_ids)  # type: ignore[attr-defined]
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
@@ -100,7 +96,7 @@ class StampedVirtualBus(VirtualBus):
         for bus_queue in self.channel:
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
-            accept = _accepts.get(id(bus_queue))
+            accept = getattr(bus_queue, "hil_accept_ids", None)
             if accept is not None and fid not in accept:
                 continue
             copy = can.Message(timestamp=now, arbitration_id=fid,
@@ -116,10 +112,6 @@ class StampedVirtualBus(VirtualBus):
             except queue.Full:
                 raise can.CanOperationError("Could not send message to one or more "
                                             "recipients") from None
-
-    def shutdown(self) -> None:
-        _accepts.pop(id(self.queue), None)
-        super().shutdown()
 
 
 def frame_ids(contract: BusContract, names: Iterable[str]) -> frozenset[int]:
