@@ -293,3 +293,16 @@ def test_unknown_scenario_name_lists_the_builtins(tmp_path):
 def test_parse_scenario_labels_errors_with_the_source():
     with pytest.raises(InputFileError, match=r"^<mem>: missing table \[speed\]"):
         parse_scenario({"scenario": {"duration_s": 1}}, source="<mem>")
+
+
+def test_every_road_in_configs_dev_roads_is_a_development_road():
+    """The roads models and laws are chosen and diagnosed on share no name, seed or road
+    with a test track."""
+    from pathlib import Path
+
+    from hil.sim.scenario import which_test_track
+
+    roads = sorted((Path(__file__).parent.parent / "configs/dev-roads").glob("*.toml"))
+    assert len(roads) >= 3
+    for road in roads:
+        assert which_test_track(load_scenario(road)) is None, road.name
