@@ -120,6 +120,9 @@ class StepCounters:
     cycles: int = 0
     predictions: int = 0
     valid_cycles: int = 0
+    #: Cycles from the first valid one on (it included): valid_cycles over this is the
+    #: share valid after the warm-up.
+    cycles_from_first_valid: int = 0
     samples: int = 0
     samples_filled: int = 0
     window_restarts: int = 0
@@ -301,6 +304,7 @@ class Predictor:
         t2 = self.timer()
         valid = energy_db is not None
         c.valid_cycles += valid
+        c.cycles_from_first_valid += bool(valid or c.cycles_from_first_valid)
         for r in reasons:
             c.reasons[r.value] += 1
         return CycleOutput(now_s, valid, frozenset(reasons), energy_db, gate, speed,

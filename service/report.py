@@ -26,6 +26,7 @@ def summary_dict(daemon: Daemon) -> dict[str, Any]:
         "cycles": c.cycles,
         "missed_deadlines": keeper.missed_total if keeper else 0,
         "valid_cycles": c.valid_cycles,
+        "cycles_from_first_valid": c.cycles_from_first_valid,
         "predictions": c.predictions,
         "imu_samples": c.samples,
         "imu_samples_interpolated": c.samples_filled,

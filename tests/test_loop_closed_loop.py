@@ -48,6 +48,8 @@ def test_preview_runs_on_the_whole_track_and_its_currents_reach_the_dampers(clea
     assert all(h.mode.name == "PREVIEW" for h in on_track)
     assert clean.ecu["input_faults"] == {} and clean.daemon["input_faults"] == {}
     assert clean.daemon["valid_cycles"] >= 200  # from before the track's start
+    # In lockstep on clean inputs every cycle after the warm-up is valid.
+    assert clean.daemon["cycles_from_first_valid"] == clean.daemon["valid_cycles"]
     # The plant commands, at each 2 ms sample, the ECU's latest decision (sent at most one
     # 5 ms cycle earlier), to the DBC's 2 mA.
     cmd = clean.record.extras["damper_current_cmd_a"]
@@ -111,6 +113,9 @@ def test_a_sensor_fault_is_flagged_and_the_ecu_follows(runner, faults, reason, d
     # Flagged at the first daemon cycle (10 ms) after the fault became decidable.
     assert decidable_s <= o.detected_after_s <= decidable_s + 0.010 + 1e-9, o
     assert reason in o.reasons
+    # The invalid cycles it caused count against the share valid after the warm-up.
+    d = run.daemon
+    assert d["cycles_from_first_valid"] > d["valid_cycles"] > 0
     # The ECU: within one cycle of the flag (or of its own IMU check, the same 20 ms).
     assert o.ecu_mode == mode
     if mode == "skyhook":

@@ -116,6 +116,9 @@ def bench_loop(duration_s: float, interface: str = "udp_multicast",
             "plant_kernel": describe(),
             "cpu_cores": r.cpu_cores, "daemon_cycles": cycles,
             "valid_fraction": d.get("valid_cycles", 0) / cycles if cycles else 0.0,
+            "valid_after_warmup_fraction": (d.get("valid_cycles", 0)
+                                            / d.get("cycles_from_first_valid", 0)
+                                            if d.get("cycles_from_first_valid") else 0.0),
             "missed_deadlines": d.get("missed_deadlines", 0), "plant_cycles": r.plant_cycles,
             "plant_late_fraction": r.plant_late_cycles / max(r.plant_cycles, 1),
             "ecu_mode_cycles": r.ecu.get("mode_cycles", {})}
@@ -125,7 +128,9 @@ def format_loop(r: dict[str, Any]) -> str:
     cores = ", ".join(f"{name} {v:.2f}" for name, v in r["cpu_cores"].items())
     return (f"loop in real time ({r['track_s']:g} s of track on {r['interface']}, "
             f"{r['wall_s']:.1f} s wall): CPU cores {cores}; daemon {r['daemon_cycles']} cycles, "
-            f"{100 * r['valid_fraction']:.1f} % valid, {r['missed_deadlines']} missed; plant "
+            f"{100 * r['valid_fraction']:.1f} % valid "
+            f"({100 * r.get('valid_after_warmup_fraction', 0.0):.1f} % after the warm-up), "
+            f"{r['missed_deadlines']} missed; plant "
             f"{100 * r['plant_late_fraction']:.1f} % of {r['plant_cycles']} cycles late; "
             f"{r.get('plant_kernel', 'plant kernel: ?')}")
 

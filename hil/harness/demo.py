@@ -470,9 +470,11 @@ def format_summary(r: DemoReport) -> str:
         if s and s.get("count"):
             lines.append(f"  {stage:<18} {s['count']:6d} {_ms(s['p50_s']):>8} "
                          f"{_ms(s['p90_s']):>8} {_ms(s['p99_s']):>8} {_ms(s['max_s']):>8}")
+    after = d.get("cycles_from_first_valid", 0)
+    share = f" ({100 * d.get('valid_cycles', 0) / after:.1f} % after the warm-up)" if after else ""
     lines.append(f"  cycles {d.get('cycles', 0)}, missed deadlines {d.get('missed_deadlines', 0)}"
-                 f", valid {d.get('valid_cycles', 0)}; plant cycles {r.plant_cycles}, late "
-                 f"{r.plant_late_cycles}")
+                 f", valid {d.get('valid_cycles', 0)}{share}; plant cycles {r.plant_cycles}, "
+                 f"late {r.plant_late_cycles}")
     modes = r.ecu.get("mode_cycles", {})
     if modes:
         total = sum(modes.values())
