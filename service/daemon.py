@@ -106,8 +106,14 @@ def _range_max(signal) -> float:  # type: ignore[no-untyped-def]
     return float(min(abs(signal.minimum), abs(signal.maximum)))
 
 
+def read_messages(config: DaemonConfig) -> tuple[str, ...] | None:
+    """The messages the daemon's bus passes to it (its kernel filters); None: every frame."""
+    return INPUT_MESSAGES if config.kernel_filters else None
+
+
 def bus_factory(config: DaemonConfig, contract: BusContract) -> Callable[[], can.BusABC]:
-    filters = kernel_filters(contract, INPUT_MESSAGES) if config.kernel_filters else None
+    reads = read_messages(config)
+    filters = None if reads is None else kernel_filters(contract, reads)
     return lambda: make_bus(config.interface, config.channel, can_filters=filters)
 
 

@@ -53,6 +53,11 @@ log = logging.getLogger("hil.ecu")
 RECEIVED_MESSAGES = (*INPUT_MESSAGES, *PREDICTOR_MESSAGES, TRAVEL_MESSAGE)
 
 
+def read_messages(config: EcuConfig) -> tuple[str, ...] | None:
+    """The messages the ECU's bus passes to it (its kernel filters); None: every frame."""
+    return RECEIVED_MESSAGES if config.kernel_filters else None
+
+
 def estimator_config(config: EcuConfig, imu_rate_hz: float) -> EstimatorConfig:
     params = load_vehicle(config.vehicle, total_mass_kg=config.total_mass_kg)
     offset = imu_offset_from_cg_m(params, config.imu_position_m)
@@ -87,8 +92,8 @@ class EcuNode:
             stop_clearance(config))
         self.encoder = EcuEncoder(codec)
         if open_bus is None:
-            filters = kernel_filters(self.contract, RECEIVED_MESSAGES) \
-                if config.kernel_filters else None
+            reads = read_messages(config)
+            filters = None if reads is None else kernel_filters(self.contract, reads)
             def open_bus() -> can.BusABC:
                 return make_bus(config.interface, config.channel, can_filters=filters)
         self.link = BusLink(open_bus, self.clock, self.listener.on_message_received,

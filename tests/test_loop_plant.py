@@ -180,3 +180,25 @@ def test_the_lockstep_bus_filters_at_the_sender_and_copies_per_receiver():
     finally:
         for bus in (sender, picky, everything, deaf):
             bus.shutdown()
+
+
+def test_a_full_lockstep_queue_raises_after_the_others_have_the_frame():
+    """As python-can's virtual bus: a receiver whose queue is full makes the send raise,
+    and every other receiver still gets the frame."""
+    import can
+
+    clock = ManualClock(0.0)
+    channel = f"full-test-{id(clock)}"
+    sender = StampedVirtualBus(clock, channel=channel)
+    small = StampedVirtualBus(clock, channel=channel, rx_queue_size=1)
+    other = StampedVirtualBus(clock, channel=channel)
+    msg = can.Message(arbitration_id=0x090, is_extended_id=False, data=bytes(8))
+    try:
+        sender.send(msg)
+        with pytest.raises(can.CanOperationError):
+            sender.send(msg, timeout=0.0)
+        assert [other.recv(0) is not None for _ in range(3)] == [True, True, False]
+        assert small.recv(0) is not None and small.recv(0) is None
+    finally:
+        for bus in (sender, small, other):
+            bus.shutdown()

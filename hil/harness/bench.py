@@ -116,9 +116,9 @@ def bench_loop(duration_s: float, interface: str = "udp_multicast",
             "plant_kernel": describe(),
             "cpu_cores": r.cpu_cores, "daemon_cycles": cycles,
             "valid_fraction": d.get("valid_cycles", 0) / cycles if cycles else 0.0,
-            "valid_after_warmup_fraction": (d.get("valid_cycles", 0)
-                                            / d.get("cycles_from_first_valid", 0)
-                                            if d.get("cycles_from_first_valid") else 0.0),
+            "valid_after_warmup_fraction": (d.get("valid_cycles", 0) / after
+                                            if (after := d.get("cycles_from_first_valid"))
+                                            else 0.0),
             "missed_deadlines": d.get("missed_deadlines", 0), "plant_cycles": r.plant_cycles,
             "plant_late_fraction": r.plant_late_cycles / max(r.plant_cycles, 1),
             "ecu_mode_cycles": r.ecu.get("mode_cycles", {})}
@@ -291,11 +291,10 @@ class _Counted:
 
 
 def daemon_ids(config: DaemonConfig, contract) -> set[int] | None:
-    from service.daemon import INPUT_MESSAGES
+    from service.daemon import read_messages
 
-    if not config.kernel_filters:
-        return None
-    return {contract.message(n).frame_id for n in INPUT_MESSAGES}
+    reads = read_messages(config)
+    return None if reads is None else {contract.message(n).frame_id for n in reads}
 
 
 def bench_daemon(duration_s: float, *, ingest_fps: float | None = None, cpu: int | None = 0,

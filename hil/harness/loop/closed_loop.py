@@ -30,7 +30,7 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
-from hil.canbus.bus_facts import DAMPER_CMD_MESSAGE, INPUT_MESSAGES
+from hil.canbus.bus_facts import DAMPER_CMD_MESSAGE
 from hil.canbus.codec import Codec
 from hil.canbus.contract import BusContract, load_contract
 from hil.canbus.link import BusLink
@@ -51,7 +51,8 @@ from hil.sim.scenario import Scenario
 from service.config import DaemonConfig
 from sim_ecu.config import EcuConfig
 from sim_ecu.controller import EcuCycle
-from sim_ecu.node import RECEIVED_MESSAGES, EcuNode
+from sim_ecu.node import EcuNode
+from sim_ecu.node import read_messages as ecu_reads
 
 #: ``oracle`` is preview fed with the true future energies instead of the model's (see
 #: :class:`OracleNode`): what the law could do with a perfect prediction. ``mpc`` and
@@ -93,6 +94,7 @@ class StampedVirtualBus(VirtualBus):
         self._check_if_open()
         msg.timestamp = now = self._clock.now()
         fid, data = msg.arbitration_id, msg.data
+        all_sent = True
         for bus_queue in self.channel:
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
@@ -110,8 +112,9 @@ class StampedVirtualBus(VirtualBus):
             try:
                 bus_queue.put(copy, block=True, timeout=timeout)
             except queue.Full:
-                raise can.CanOperationError("Could not send message to one or more "
-                                            "recipients") from None
+                all_sent = False
+        if not all_sent:  # as python-can's own send: the others have it
+            raise can.CanOperationError("Could not send message to one or more recipients")
 
 
 def frame_ids(contract: BusContract, names: Iterable[str]) -> frozenset[int]:
@@ -271,6 +274,7 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
     ``mpc_rear`` (NON-CAUSAL) run the ECU's skyhook with the clairvoyant planner's
     currents in place of its own (``mpc_config``; ``rear_only`` set by the name)."""
     from service.daemon import Daemon
+    from service.daemon import read_messages as daemon_reads
 
     if case.controller not in CONTROLLERS:
         raise ValueError(f"controller {case.controller!r} is not one of {CONTROLLERS}")
@@ -304,8 +308,7 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
         duration_s=None)
     mode = {"oracle": "preview", "mpc": "skyhook", "mpc_rear": "skyhook"}
     ecu_cfg = ecu_cfg.with_overrides({"mode": mode.get(case.controller, case.controller)})
-    ecu = EcuNode(ecu_cfg, open_bus=bus_for(RECEIVED_MESSAGES if ecu_cfg.kernel_filters
-                                            else None), clock=clock, contract=contract,
+    ecu = EcuNode(ecu_cfg, open_bus=bus_for(ecu_reads(ecu_cfg)), clock=clock, contract=contract,
                   wall=clock.now, keep_history=True)
     planner = None
     if case.controller in MPC_CONTROLLERS:
@@ -328,8 +331,7 @@ def run_case(case: LoopCase, *, ecu_config: EcuConfig | None = None,
             raise ValueError("the preview controller needs the predictor's model (runner)")
         d_cfg = dataclasses.replace(daemon_config or DaemonConfig(), interface="virtual",
                                     channel=channel, status_every_s=0.0, duration_s=None)
-        daemon = Daemon(d_cfg, runner, open_bus=bus_for(INPUT_MESSAGES if d_cfg.kernel_filters
-                                                        else None), clock=clock,
+        daemon = Daemon(d_cfg, runner, open_bus=bus_for(daemon_reads(d_cfg)), clock=clock,
                         contract=contract, wall=clock.now)
         nodes.append(daemon)
     nodes.append(ecu)
